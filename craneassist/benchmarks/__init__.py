@@ -1,0 +1,1 @@
+"""craneassist.benchmarks."""

@@ -1,0 +1,27 @@
+"""The stable core: crane model (Pinocchio) and the Cartesian velocity resolver.
+
+Imports nothing from the rest of craneassist; needs numpy, pin, qpsolvers and osqp only.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from craneassist.kinematics.types import TipCommand
+
+_LAZY = {
+    "CraneModel": "craneassist.kinematics.crane_model",
+    "JointRoles": "craneassist.kinematics.crane_model",
+    "bundled_urdf": "craneassist.kinematics.crane_model",
+    "CartesianResolver": "craneassist.kinematics.resolver",
+    "Resolution": "craneassist.kinematics.resolver",
+    "ResolverConfig": "craneassist.kinematics.resolver",
+}
+
+__all__ = sorted([*_LAZY, "TipCommand"])
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'craneassist.kinematics' has no attribute {name!r}")
