@@ -73,3 +73,19 @@ class TipCommand:
 
     def __hash__(self) -> int:
         return hash((tuple(self.v_tip.tolist()), self.rotate, self.grip))
+
+
+def command_from_action(action, tip_speed: float = 1.0) -> TipCommand:
+    """The TipCommand for a normalised action (5,) in [-1, 1]: tip velocity (3, times
+    ``tip_speed`` [m/s]), rotate, grip. Out-of-range or non-finite actions raise."""
+    a = as_vector(action, 5, "action")
+    if np.any(np.abs(a) > 1.0 + 1e-9):
+        raise InvalidInput(f"action components must lie in [-1, 1], got {a.tolist()}")
+    a = np.clip(a, -1.0, 1.0)
+    return TipCommand(v_tip=a[:3] * tip_speed, rotate=float(a[3]), grip=float(a[4]))
+
+
+def action_from_command(cmd: TipCommand, tip_speed: float = 1.0) -> np.ndarray:
+    """The normalised action (5,) float32 for ``cmd`` (tip velocity clipped to ``tip_speed``)."""
+    v = np.clip(cmd.v_tip / tip_speed, -1.0, 1.0)
+    return np.array([v[0], v[1], v[2], cmd.rotate, cmd.grip], dtype=np.float32)
