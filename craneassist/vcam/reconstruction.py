@@ -58,3 +58,21 @@ class Reconstruction:
     @property
     def shape(self) -> tuple[int, int]:
         return self.height.shape  # type: ignore[return-value]
+
+    @property
+    def pixel_size(self) -> tuple[float, float]:
+        """(dx, dy): side of one map pixel along x and y [m]."""
+        x_min, x_max, y_min, y_max = self.extent
+        h, w = self.height.shape
+        return ((x_max - x_min) / w, (y_max - y_min) / h)
+
+    @property
+    def background_grey(self) -> float:
+        """Grey seen outside the map: the median grey of the map's outer ring of pixels.
+
+        The capture looks far beyond the pile, so its border is ground (or the background a
+        capture fills in where it saw nothing); extending it keeps the view uniform.
+        """
+        g = self.grey
+        ring = np.concatenate([g[0], g[-1], g[1:-1, 0], g[1:-1, -1]])
+        return float(np.median(ring))

@@ -1,0 +1,181 @@
+"""The virtual camera: a 2 x 64 x 64 depth + grey image from a frozen reconstruction.
+
+How a render works (all numpy, no per-pixel Python):
+
+1. The pixel grid is fixed: pixel ``(i, k)`` of an ``N x N`` image looks at the camera-frame
+   offset ``(u, v) = ((k + 0.5) / N - 0.5, 0.5 - (i + 0.5) / N)`` times the side ``s`` (u to
+   the image's right, v to its top). It is precomputed once as a ``(3, N*N)`` matrix of
+   rows ``[1, u, v]``.
+2. A pose gives the world point of each pixel, ``c + s R(yaw) (u, v)``, and the map's
+   continuous pixel coordinates are affine in that point, so both compose into one
+   ``2 x 3`` matrix: one matmul gives every sample's (column, row) coordinate.
+3. Bilinear interpolation in cell form: for the cell with corners ``f00 f01 / f10 f11`` the
+   value is ``a + b fx + fy (c + d fx)`` with ``a = f00``, ``b = f01 - f00``,
+   ``c = f10 - f00``, ``d = f11 - f10 - f01 + f00``. Those four coefficients of both
+   channels are precomputed per cell (once per reconstruction, cached), so a render is one
+   gather of 8 floats per pixel and three fused multiply-adds.
+4. Outside the map: the maps are padded with a ring at the ground height and background
+   grey, and sample coordinates are clamped into the padded map, so everything beyond reads
+   the background (with a bilinear blend over the last half pixel of the map).
+
+The depth coefficients hold ``-height / depth_max``; adding ``z / depth_max`` gives the
+normalised depth.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from craneassist.errors import InvalidInput
+from craneassist.vcam.config import VcamConfig
+from craneassist.vcam.reconstruction import Reconstruction
+
+_PAD = 2  # background ring around the map [map pixels]
+
+
+class _Prepared:
+    """Per-reconstruction data of a render: cell coefficients and the map's geometry."""
+
+    __slots__ = ("coef", "wp", "hp", "x0", "y1", "inv_dx", "inv_dy", "fgmax", "strides")
+
+    def __init__(self, recon: Reconstruction, depth_max: float) -> None:
+        h, w = recon.shape
+        bg_h = recon.ground
+        bg_g = recon.background_grey
+        hp, wp = h + 2 * _PAD, w + 2 * _PAD
+        depth = np.full((hp + 1, wp + 1), -bg_h / depth_max, dtype=np.float64)
+        grey = np.full((hp + 1, wp + 1), bg_g, dtype=np.float64)
+        depth[_PAD : _PAD + h, _PAD : _PAD + w] = -recon.height.astype(np.float64) / depth_max
+        grey[_PAD : _PAD + h, _PAD : _PAD + w] = recon.grey
+        coef = np.empty((8, hp, wp), dtype=np.float64)
+        for ch, m in enumerate((depth, grey)):
+            f00, f01 = m[:-1, :-1], m[:-1, 1:]
+            f10, f11 = m[1:, :-1], m[1:, 1:]
+            coef[0 + ch] = f00
+            coef[2 + ch] = f01 - f00
+            coef[4 + ch] = f10 - f00
+            coef[6 + ch] = f11 - f10 - f01 + f00
+        # (cells, 8): one row per cell, so the gather reads 32 contiguous bytes per pixel.
+        self.coef = np.ascontiguousarray(coef.reshape(8, hp * wp).T, dtype=np.float32)
+        self.hp, self.wp = hp, wp
+        x_min, x_max, y_min, y_max = recon.extent
+        self.x0, self.y1 = x_min, y_max
+        self.inv_dx = w / (x_max - x_min)
+        self.inv_dy = h / (y_max - y_min)
+        # clamp so that floor() stays a valid cell and the fraction reaches (almost) 1
+        self.fgmax = np.array([[wp - 1 - 1e-3], [hp - 1 - 1e-3]], dtype=np.float32)
+        self.strides = np.array([1.0, wp], dtype=np.float32)
+
+
+class VirtualCamera:
+    """Orthographic straight-down RGB-D camera on the grapple, reading a frozen reconstruction.
+
+    The reconstruction never updates (not after grasping either); only the camera moves.
+    Per-reconstruction tables are cached by identity, which is safe because a
+    :class:`Reconstruction` is frozen and its arrays are read-only.
+
+    Args:
+        config: camera parameters (paper defaults).
+    """
+
+    def __init__(self, config: VcamConfig | None = None) -> None:
+        self.config = config if config is not None else VcamConfig()
+        n = int(self.config.resolution)
+        c = (np.arange(n, dtype=np.float64) + 0.5) / n - 0.5
+        u = np.tile(c, n)  # column offset, image right
+        v = np.repeat(-c, n)  # row offset, image up (row 0 at the top)
+        self._grid = np.stack([np.ones(n * n), u, v]).astype(np.float32)  # (3, N*N)
+        self._n = n
+        self._cache: tuple[Reconstruction, _Prepared] | None = None
+
+    def _prepared(self, recon: Reconstruction) -> _Prepared:
+        cache = self._cache
+        if cache is not None and cache[0] is recon:
+            return cache[1]
+        if not isinstance(recon, Reconstruction):
+            raise InvalidInput(f"recon must be a Reconstruction, got {type(recon).__name__}")
+        prep = _Prepared(recon, self.config.depth_max)
+        self._cache = (recon, prep)
+        return prep
+
+    def side(self, z: float) -> float:
+        """Image side [m] at camera height ``z`` [m] (see :class:`VcamConfig`)."""
+        return self.config.side(z)
+
+    def pixel_points(self, r_rel, yaw_rel: float) -> np.ndarray:
+        """Pile-frame (x, y) [m] each pixel looks at, shape (N, N, 2), row 0 the image top."""
+        x, y, z, yaw = _pose(r_rel, yaw_rel)
+        s = self.config.side(z)
+        c, sn = math.cos(yaw), math.sin(yaw)
+        u = self._grid[1].astype(np.float64) * s
+        v = self._grid[2].astype(np.float64) * s
+        pts = np.stack([x + c * u - sn * v, y + sn * u + c * v], axis=-1)
+        return pts.reshape(self._n, self._n, 2)
+
+    def render(self, recon: Reconstruction, r_rel, yaw_rel: float) -> np.ndarray:
+        """Render one frame.
+
+        Args:
+            recon: the pile's frozen reconstruction.
+            r_rel: (3,) camera (grapple) position relative to the pile frame origin [m];
+                ``z`` is the height above the pile frame and sets the image side.
+            yaw_rel: grapple yaw relative to the pile [rad]; turning the grapple by
+                ``theta`` turns the image content by ``-theta``.
+
+        Returns:
+            (2, N, N) float32: channel 0 depth in [0, 1] (0 .. ``depth_max`` metres from
+            the camera plane), channel 1 grey in [0, 1]. Row 0 is the image top (the
+            camera's +y side), column 0 its left.
+
+        Raises:
+            InvalidInput: a non-finite or wrongly shaped pose, or ``recon`` not a
+                :class:`Reconstruction`.
+        """
+        x, y, z, yaw = _pose(r_rel, yaw_rel)
+        prep = self._prepared(recon)
+        s = self.config.side(z)
+        c, sn = math.cos(yaw) * s, math.sin(yaw) * s
+        # map column f = (X - x_min) / dx - 0.5 + PAD, row g = (y_max - Y) / dy - 0.5 + PAD,
+        # with X = x + c u - sn v, Y = y + sn u + c v
+        ix, iy = prep.inv_dx, prep.inv_dy
+        m = np.array(
+            [
+                [(x - prep.x0) * ix + (_PAD - 0.5), c * ix, -sn * ix],
+                [(prep.y1 - y) * iy + (_PAD - 0.5), -sn * iy, -c * iy],
+            ],
+            dtype=np.float32,
+        )
+        fg = m @ self._grid  # (2, N*N) float32: column, row
+        np.maximum(fg, 0.0, out=fg)
+        np.minimum(fg, prep.fgmax, out=fg)
+        cell = np.floor(fg)
+        fg -= cell  # now the fractions (fx, fy)
+        idx = (prep.strides @ cell).astype(np.intp)  # row * W + column, exact in float32
+        g = prep.coef.take(idx, axis=0).T.copy()  # (8, N*N), channel pairs a, b, c, d
+        fx, fy = fg[0], fg[1]
+        out = g[2:4] * fx
+        out += g[0:2]
+        cd = g[6:8] * fx
+        cd += g[4:6]
+        cd *= fy
+        out += cd
+        out[0] += z / self.config.depth_max
+        np.clip(out[0], 0.0, 1.0, out=out[0])
+        return out.reshape(2, self._n, self._n)
+
+
+def _pose(r_rel, yaw_rel) -> tuple[float, float, float, float]:
+    try:
+        x, y, z = r_rel
+        x, y, z, yaw = float(x), float(y), float(z), float(yaw_rel)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInput(
+            f"r_rel must be 3 numbers [m] and yaw_rel one number [rad], got {r_rel!r}, {yaw_rel!r}"
+        ) from exc
+    if not (
+        math.isfinite(x) and math.isfinite(y) and math.isfinite(z) and math.isfinite(yaw)
+    ):
+        raise InvalidInput(f"camera pose must be finite, got r_rel={r_rel!r}, yaw_rel={yaw_rel!r}")
+    return x, y, z, yaw
