@@ -9,4 +9,4 @@ from __future__ import annotations
 from craneassist.policies.base import Policy, ZeroPolicy
 from craneassist.policies.registry import available, load, register
 
-__all__ = sorted(["Policy", "ZeroPolicy", "available", "load", "register"])
+__all__ = ["Policy", "ZeroPolicy", "available", "load", "register"]

@@ -21,6 +21,9 @@ class TerrainConfig:
     base_cells: int = 2  # Perlin lattice cells per side of the patch at the lowest octave
     colour: tuple[float, float, float] = (0.55, 0.85, 0.35)  # one uniform bright ground colour
     lateral_friction: float = 0.8
+    border: float = 1.0  # the relief fades to 0 (the rim height) over this outer band [m]
+    apron_half: float = 16.0  # flat ground around the patch out to this from its centre [m]
+    apron_thickness: float = 0.5  # depth of the apron boxes below the rim [m]
 
 
 @dataclass(frozen=True)
@@ -53,10 +56,13 @@ class MachineConfig:
     control_hz: float = 20.0
     max_joint_speed: float = 1.0  # joint velocity targets clipped to +-1 m/s or rad/s
     solver_iterations: int = 50
-    swing_friction: float = 1000.0  # friction torque of each passive swing hinge [N m]
+    swing_friction: float = 50.0  # Coulomb friction torque of each passive swing hinge [N m]
     jaw_speed: float = 0.6  # jaw angular speed at grip = +-1 [rad/s]
     rotator_speed: float = 1.0  # rotator speed at rotate = +-1 [rad/s]
     jaw_friction: float = 0.8  # lateral friction of the jaws and head
+    jaw_force: float = 20000.0  # torque limit of each jaw's cylinder [N m] (20 kNm holds 5 logs)
+    swing_damping: float = 200.0  # viscous damping of each swing hinge [N m s/rad]
+    start_q: tuple[float, float, float, float] | None = None  # crane start (a-d); None: crane.neutral()
 
 
 @dataclass(frozen=True)
@@ -75,3 +81,60 @@ class SimConfig:
     pile: PileConfig = field(default_factory=PileConfig)
     machine: MachineConfig = field(default_factory=MachineConfig)
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """r = r_target + r_guide + r_energy (paper, sec. 2.5)."""
+
+    grasp_weight: float = 25.0  # r_target = 25 G(x_grasp; 0.5 m) + 1.12 N_logs, on success only
+    grasp_sigma: float = 0.5  # [m]
+    per_log: float = 1.12  # reward per log held at success
+    tilt_sigma: float = 0.2  # r_guide = r_stage G(tilt; 0.2) / N_steps [rad]
+    approach_sigma: float = 1.0  # stage 1: proximity G(distance to the grasp point; sigma) [m]
+    yaw_sigma: float = 0.3  # stage 1: alignment G(yaw error; sigma) [rad]
+    stage2_radius: float = 0.35  # stage 2 starts within this of the grasp point [m]
+    energy_weight: float = 2e-7  # r_energy = -w * summed actuator power [W] per step
+
+
+@dataclass(frozen=True)
+class ObservationConfig:
+    """Which observations the agent gets: the paper's by default; flags make the ablations."""
+
+    depth: bool = True  # camera channel 0 (the "-depth" ablation sets False)
+    grey: bool = True  # camera channel 1 ("-grey")
+    target_angle: bool = False  # append the yaw error to the target ("+target_angle")
+    joint_angles: bool = False  # append crane joints a-d scaled to [-1, 1] ("+joint_angles")
+    clip: float = 10.0  # unscaled scalars are clipped to [-clip, clip]
+    swing_speed_limit: float = 3.0  # swing speed that maps to 1 [rad/s]
+
+    @classmethod
+    def variant(cls, name: str) -> ObservationConfig:
+        """The paper's ablation variants by name: "", "+target_angle", "+joint_angles",
+        "-depth", "-grey", "-cameras+target_angle"."""
+        table = {
+            "": {},
+            "paper": {},
+            "+target_angle": {"target_angle": True},
+            "+joint_angles": {"joint_angles": True},
+            "-depth": {"depth": False},
+            "-grey": {"grey": False},
+            "-cameras+target_angle": {"depth": False, "grey": False, "target_angle": True},
+        }
+        if name not in table:
+            from craneassist.errors import UnknownName
+
+            raise UnknownName("observation variant", name, [k for k in table if k])
+        return cls(**table[name])
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The grasping environment: the simulator, the episode, the reward and the observation."""
+
+    sim: SimConfig = field(default_factory=SimConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    obs: ObservationConfig = field(default_factory=ObservationConfig)
+    tip_speed: float = 1.0  # crane-tip speed of a full-scale action [m/s]
+    pile_library: str | None = None  # None: a fresh pile per reset; "train"/"eval"/path: sample it
+    difficulty: float = 1.0  # used when reset() gets no difficulty option

@@ -1,0 +1,74 @@
+"""The paper's network: a small CNN on the 2 x 64 x 64 camera, concatenated with the scalars.
+
+Feature extractor: 3 conv layers of 8 filters (kernels 8, 4, 3; strides 4, 2, 1), ReLU, then a
+linear layer to 64 features; the state vector is concatenated unchanged. Policy and value heads
+of (64, 64) with tanh are SB3's ``net_arch``; :func:`policy_kwargs` builds the whole setting.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from craneassist.errors import require
+
+torch = require("torch", "rl")
+nn = torch.nn
+_sb3_layers = require("stable_baselines3.common.torch_layers", "rl")
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    conv_filters: tuple[int, int, int] = (8, 8, 8)
+    conv_kernels: tuple[int, int, int] = (8, 4, 3)
+    conv_strides: tuple[int, int, int] = (4, 2, 1)
+    camera_features: int = 64
+    head: tuple[int, int] = (64, 64)  # policy and value heads, tanh
+
+
+class CraneCNN(_sb3_layers.BaseFeaturesExtractor):
+    """SB3 features extractor for ``Dict(camera=Box(C, 64, 64), state=Box(S))``.
+
+    The camera is expected already scaled (the env renders floats in [0, 1]), channel-first.
+    An observation without a ``camera`` key (the "-cameras" ablation) passes the state only.
+    """
+
+    def __init__(self, observation_space, config: NetworkConfig | None = None):
+        cfg = config or NetworkConfig()
+        spaces = observation_space.spaces
+        n_state = int(spaces["state"].shape[0])
+        has_camera = "camera" in spaces
+        n_cam = cfg.camera_features if has_camera else 0
+        super().__init__(observation_space, features_dim=n_cam + n_state)
+        self.has_camera = has_camera
+        if has_camera:
+            c, h, w = spaces["camera"].shape
+            layers: list[nn.Module] = []
+            prev = c
+            for f, k, s in zip(cfg.conv_filters, cfg.conv_kernels, cfg.conv_strides):
+                layers += [nn.Conv2d(prev, f, kernel_size=k, stride=s), nn.ReLU()]
+                prev = f
+            layers.append(nn.Flatten())
+            self.cnn = nn.Sequential(*layers)
+            with torch.no_grad():
+                n_flat = self.cnn(torch.zeros(1, c, h, w)).shape[1]
+            self.linear = nn.Sequential(nn.Linear(n_flat, cfg.camera_features), nn.ReLU())
+
+    def forward(self, observations):
+        state = observations["state"]
+        if not self.has_camera:
+            return state
+        cam = self.linear(self.cnn(observations["camera"]))
+        return torch.cat([cam, state], dim=1)
+
+
+def policy_kwargs(config: NetworkConfig | None = None) -> dict:
+    """``policy_kwargs`` for ``PPO("MultiInputPolicy", ...)`` giving the paper's network."""
+    cfg = config or NetworkConfig()
+    return dict(
+        features_extractor_class=CraneCNN,
+        features_extractor_kwargs=dict(config=cfg),
+        net_arch=dict(pi=list(cfg.head), vf=list(cfg.head)),
+        activation_fn=nn.Tanh,
+        normalize_images=False,
+        share_features_extractor=True,
+    )

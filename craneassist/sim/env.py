@@ -1,0 +1,262 @@
+"""``craneassist/MultiLogGrasp-v0``: grasp logs from a pile with the virtual camera.
+
+A thin gymnasium layer over :class:`craneassist.sim.world.World` (``env.unwrapped.world``):
+the action is a normalised TipCommand passed through the core resolver, the observation is
+the paper's (camera 2 x 64 x 64 + 16 scalars), the reward is r_target + r_guide + r_energy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from craneassist.errors import InvalidInput
+from craneassist.kinematics.types import TipCommand, action_from_command, command_from_action
+from craneassist.sim.config import EnvConfig, ObservationConfig
+
+ENV_ID = "craneassist/MultiLogGrasp-v0"
+
+
+def gaussian(x: float, sigma: float) -> float:
+    """G(x; sigma) = exp(-0.5 (x / sigma)^2)."""
+    return math.exp(-0.5 * (x / sigma) ** 2)
+
+
+def wrap_half_pi(a: float) -> float:
+    """An angle folded into [-pi/2, pi/2): a log looks the same turned by pi."""
+    return (a + math.pi / 2) % math.pi - math.pi / 2
+
+
+def observation_layout(obs_cfg: ObservationConfig) -> dict:
+    """What a checkpoint must match: camera channels and state size."""
+    channels = [c for c, on in (("depth", obs_cfg.depth), ("grey", obs_cfg.grey)) if on]
+    n_state = 16 + int(obs_cfg.target_angle) + 4 * int(obs_cfg.joint_angles)
+    return {"channels": channels, "state": n_state}
+
+
+class MultiLogGraspEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, **overrides):
+        from craneassist.sim.world import World
+        from craneassist.vcam import VirtualCamera
+
+        cfg = config or EnvConfig()
+        if overrides:
+            cfg = replace(cfg, **overrides)
+        if render_mode not in (None, "rgb_array"):
+            raise InvalidInput(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.config = cfg
+        self.render_mode = render_mode
+        self.world = World(cfg.sim)
+        self.camera = VirtualCamera()
+        self.layout = observation_layout(cfg.obs)
+        self._channels = [0 if c == "depth" else 1 for c in self.layout["channels"]]
+        obs_spaces: dict[str, spaces.Space] = {}
+        res = self.camera.config.resolution
+        if self._channels:
+            obs_spaces["camera"] = spaces.Box(0.0, 1.0, (len(self._channels), res, res), np.float32)
+        c = cfg.obs.clip
+        obs_spaces["state"] = spaces.Box(-c, c, (self.layout["state"],), np.float32)
+        self.observation_space = spaces.Dict(obs_spaces)
+        self.action_space = spaces.Box(-1.0, 1.0, (5,), np.float32)
+        self._library = None
+        self._pile = None
+        self.max_steps = cfg.sim.episode.steps
+
+    # -- helpers ------------------------------------------------------------------------
+    def set_difficulty(self, d: float) -> None:
+        """The difficulty used when reset() gets none (the curriculum moves it)."""
+        d = float(d)
+        if not (0.0 <= d <= 1.0):
+            raise InvalidInput(f"difficulty must lie in [0, 1], got {d}")
+        self.config = replace(self.config, difficulty=d)
+
+    def action_from_command(self, cmd: TipCommand) -> np.ndarray:
+        return action_from_command(cmd, self.config.tip_speed)
+
+    def _library_pile(self, index: int):
+        from craneassist.sim.library import load_library
+
+        if self._library is None:
+            self._library = load_library(self.config.pile_library or "eval")
+        n = len(self._library)
+        if not (0 <= index < n):
+            raise InvalidInput(f"pile index {index} outside the library's 0..{n - 1}")
+        return self._library[index]
+
+    def _draw_pile(self, options: dict):
+        from craneassist.sim.piles import generate_pile
+
+        rng = self.np_random
+        if "pile" in options and options["pile"] is not None:
+            return self._library_pile(int(options["pile"]))
+        n_logs = options.get("n_logs")
+        pc = self.config.sim.pile
+        if n_logs is None:
+            n_logs = int(rng.integers(pc.min_logs, pc.max_logs + 1))
+        if not (isinstance(n_logs, (int, np.integer)) and pc.min_logs <= n_logs <= pc.max_logs):
+            raise InvalidInput(f"n_logs must be an integer in {pc.min_logs}..{pc.max_logs}, got {n_logs!r}")
+        if self.config.pile_library is not None:
+            if self._library is None:
+                self._library_pile(0)
+            idx = [i for i, p in enumerate(self._library) if p.n_logs == n_logs] if "n_logs" in options else list(range(len(self._library)))
+            if not idx:
+                raise InvalidInput(f"library {self.config.pile_library!r} has no {n_logs}-log pile")
+            return self._library[int(rng.choice(idx))]
+        seed = int(rng.integers(0, 2**31 - 1))
+        return generate_pile(seed, int(n_logs), self.config.sim)
+
+    # -- gymnasium API ------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        from craneassist.sim.placement import lift_height, pile_pose
+
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"difficulty", "pile", "n_logs"}
+        if unknown:
+            raise InvalidInput(f"unknown reset options {sorted(unknown)}; known: difficulty, pile, n_logs")
+        d = float(options.get("difficulty", self.config.difficulty))
+        if not (0.0 <= d <= 1.0):
+            raise InvalidInput(f"difficulty must lie in [0, 1], got {d}")
+        pile = self._draw_pile(options)
+        pose = pile_pose(d, self.np_random, self.world.start_tip_xy, self.config.sim)
+        self.world.reset(pile=pile, pile_pose=pose)
+        self._pile = pile
+        self._pile_pose = np.asarray(pose, dtype=float)
+        self.difficulty = d
+        self.lift_required = lift_height(d, self.config.sim)
+        c, s = math.cos(pose[3]), math.sin(pose[3])
+        tx, ty, tz, tyaw = (float(v) for v in pile.target)
+        self.target = np.array([pose[0] + c * tx - s * ty, pose[1] + s * tx + c * ty, pose[2] + tz,
+                                tyaw + pose[3]])
+        self._rot = np.array([[c, s], [-s, c]])  # world -> pile frame
+        self.steps = 0
+        self.grasp_pose = None
+        self._log_z0 = self.world.state().log_poses[:, 2].copy()
+        self._max_stage = 0
+        st = self.world.state()
+        obs = self._observation(st)
+        return obs, self._info(st, {"r_target": 0.0, "r_guide": 0.0, "r_energy": 0.0, "stage": 1})
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (5,) or not np.all(np.isfinite(a)):
+            raise InvalidInput(f"action must be 5 finite numbers, got {action!r}")
+        cmd = command_from_action(np.clip(a, -1.0, 1.0), self.config.tip_speed)
+        self.world.apply(cmd)
+        st = self.world.step()
+        self.steps += 1
+        terms, success = self._reward(st)
+        reward = terms["r_target"] + terms["r_guide"] + terms["r_energy"]
+        truncated = not success and self.steps >= self.max_steps
+        info = self._info(st, terms)
+        if success or truncated:
+            info["is_success"] = bool(success)
+        return self._observation(st), float(reward), bool(success), bool(truncated), info
+
+    # -- observation, reward, info ------------------------------------------------------
+    def _observation(self, st) -> dict:
+        cfg = self.config.obs
+        m = self.world.limits
+        rel = st.grapple_pos - self.target[:3]
+        vel = st.grapple_vel
+        unscaled = np.concatenate([rel, vel, [np.linalg.norm(vel)]])
+        scaled = np.array([
+            st.rotator_angle / m["rotator_angle"],
+            st.rotator_speed / m["rotator_speed"],
+            st.swing_angles[0] / m["swing_angle"],
+            st.swing_speeds[0] / cfg.swing_speed_limit,
+            st.swing_angles[1] / m["swing_angle"],
+            st.swing_speeds[1] / cfg.swing_speed_limit,
+            st.jaw_opening / m["jaw_opening"],
+            st.jaw_speed / m["jaw_speed"],
+        ])
+        parts = [np.clip(unscaled, -cfg.clip, cfg.clip), np.clip(scaled, -1.0, 1.0),
+                 [np.clip(st.load, -cfg.clip, cfg.clip)]]
+        if cfg.target_angle:
+            parts.append([wrap_half_pi(st.grapple_yaw - self.target[3]) / (math.pi / 2)])
+        if cfg.joint_angles:
+            lo, hi = self.world.crane.lower, self.world.crane.upper
+            parts.append(np.clip(2 * (st.q - lo) / (hi - lo) - 1, -1, 1))
+        obs = {"state": np.concatenate(parts).astype(np.float32)}
+        if self._channels:
+            r = st.grapple_pos - self._pile_pose[:3]
+            xy = self._rot @ r[:2]
+            img = self.camera.render(self._pile.reconstruction, (xy[0], xy[1], r[2]),
+                                     st.grapple_yaw - self._pile_pose[3])
+            obs["camera"] = img[self._channels] if len(self._channels) < 2 else img
+        return obs
+
+    def _reward(self, st) -> tuple[dict, bool]:
+        rc = self.config.reward
+        held = list(st.logs_in_grapple)
+        dist = float(np.linalg.norm(st.grasp_point - self.target[:3]))
+        yaw_err = wrap_half_pi(st.grapple_yaw - self.target[3])
+        jaw = self.world.limits["jaw_opening"]
+        open_frac = float(np.clip(st.jaw_opening / jaw, 0.0, 1.0))
+        lift = 0.0
+        if held:
+            lift = float(np.mean(st.log_poses[held, 2] - self._log_z0[held]))
+        if held and open_frac < 0.5:
+            stage = 3
+            r_stage = 2.0 + float(np.clip(lift / self.lift_required, 0.0, 1.0))
+        elif dist < rc.stage2_radius:
+            stage = 2
+            r_stage = 1.0 + (1.0 - open_frac)
+        else:
+            stage = 1
+            r_stage = (gaussian(dist, rc.approach_sigma) + gaussian(yaw_err, rc.yaw_sigma) + open_frac) / 3
+        r_guide = r_stage * gaussian(st.grapple_tilt, rc.tilt_sigma) / self.max_steps
+        r_energy = -rc.energy_weight * float(st.power)
+        success = bool(held) and stage == 3 and lift >= self.lift_required
+        r_target = 0.0
+        if success:
+            com = st.log_poses[held, :3].mean(axis=0)
+            x = float(np.linalg.norm(st.grasp_point - com))
+            r_target = rc.grasp_weight * gaussian(x, rc.grasp_sigma) + rc.per_log * len(held)
+        if stage == 3 and self.grasp_pose is None:
+            self.grasp_pose = (*st.grapple_pos.tolist(), float(st.grapple_yaw))
+        return {"r_target": r_target, "r_guide": r_guide, "r_energy": r_energy, "stage": stage}, success
+
+    def _info(self, st, terms: dict) -> dict:
+        return {
+            **terms,
+            "n_grasped": len(st.logs_in_grapple),
+            "target": self.target.copy(),
+            "grasp_pose": self.grasp_pose,
+            "grapple_pos": st.grapple_pos.copy(),
+            "grasp_point": st.grasp_point.copy(),
+            "grapple_yaw": float(st.grapple_yaw),
+            "jaw_opening": float(st.jaw_opening),
+            "head_contact": bool(st.head_contact),
+            "log_poses": st.log_poses.copy(),
+            "tip": st.tip.copy(),
+            "lift_required": self.lift_required,
+            "difficulty": self.difficulty,
+            "n_logs": self._pile.n_logs,
+            "pile_seed": self._pile.seed,
+            "steps": self.steps,
+        }
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return self.world.render_rgb()
+
+    def close(self):
+        self.world.close()
+
+
+def make_env(config: EnvConfig | None = None, **overrides) -> MultiLogGraspEnv:
+    """The env without gymnasium's wrappers (what evaluation and the demo use)."""
+    return MultiLogGraspEnv(config, **overrides)
+
+
+def register() -> None:
+    if ENV_ID not in gym.registry:
+        gym.register(id=ENV_ID, entry_point="craneassist.sim.env:MultiLogGraspEnv", max_episode_steps=None)
