@@ -1,0 +1,107 @@
+"""The learned grasping agent: a Stable-Baselines3 PPO checkpoint behind the Policy interface."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from craneassist.errors import InvalidInput
+from craneassist.kinematics.types import TipCommand, command_from_action
+from craneassist.policies.base import Policy
+
+#: the checkpoint shipped in the package (made by the command in docs/training.md)
+SHIPPED = "ppo_grasp.zip"
+#: what every checkpoint written by ``craneassist train`` records beside the SB3 model
+LAYOUT_FILE = "craneassist_layout.json"
+
+
+def shipped_checkpoint() -> Path:
+    return Path(str(resources.files("craneassist.policies") / "data" / SHIPPED))
+
+
+def read_layout(path: Path) -> dict | None:
+    """The observation layout recorded in a checkpoint, or None for a plain SB3 zip."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            if LAYOUT_FILE not in z.namelist():
+                return None
+            return json.loads(z.read(LAYOUT_FILE))
+    except (zipfile.BadZipFile, OSError, json.JSONDecodeError) as exc:
+        raise InvalidInput(f"{path} is not a craneassist/SB3 checkpoint: {exc}") from exc
+
+
+def write_layout(path: Path, layout: dict) -> None:
+    """Record the observation layout inside an SB3 zip (so a mismatch can be refused)."""
+    with zipfile.ZipFile(path, "a") as z:
+        if LAYOUT_FILE not in z.namelist():
+            z.writestr(LAYOUT_FILE, json.dumps(layout))
+
+
+class PPOPolicy(Policy):
+    """Deterministic actions of a trained PPO model."""
+
+    def __init__(self, model, layout: dict, path: Path | None = None):
+        self.model = model
+        self.layout = layout
+        self.path = path
+        self.tip_speed = float(layout.get("tip_speed", 1.0))
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, expect_layout: dict | None = None) -> PPOPolicy:
+        """Load ``path``; refuse it if its observation layout differs from ``expect_layout``
+        (default: the paper's layout, camera depth + grey and 16 scalars)."""
+        from stable_baselines3 import PPO
+
+        from craneassist.sim.config import ObservationConfig
+        from craneassist.sim.env import observation_layout
+
+        path = Path(path)
+        if not path.is_file():
+            raise InvalidInput(f"checkpoint not found: {path}")
+        layout = read_layout(path)
+        if layout is None:
+            raise InvalidInput(f"{path} has no {LAYOUT_FILE}: not written by craneassist train")
+        want = expect_layout or observation_layout(ObservationConfig())
+        got = {k: layout.get(k) for k in want}
+        if got != want:
+            raise InvalidInput(
+                f"checkpoint {path.name} was trained on observations {got}, not {want}; "
+                "pass the matching ObservationConfig variant"
+            )
+        try:
+            model = PPO.load(path, device="cpu")
+        except Exception as exc:  # SB3 raises many kinds on a foreign zip
+            raise InvalidInput(f"cannot load checkpoint {path}: {exc}") from exc
+        return cls(model, layout, path)
+
+    def _check(self, obs: Any) -> None:
+        if not isinstance(obs, dict) or "state" not in obs:
+            raise InvalidInput("PPOPolicy.act needs the env's observation dict (camera, state)")
+        n = np.shape(obs["state"])[-1]
+        if n != self.layout["state"]:
+            raise InvalidInput(f"observation has {n} scalars, the checkpoint expects {self.layout['state']}")
+
+    def act(self, obs: Any, info: dict | None = None) -> TipCommand:
+        self._check(obs)
+        action, _ = self.model.predict(obs, deterministic=True)
+        return command_from_action(np.clip(action, -1.0, 1.0), self.tip_speed)
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True, info=None):
+        self._check(obs)
+        action, _ = self.model.predict(obs, deterministic=deterministic)
+        return np.clip(action, -1.0, 1.0).astype(np.float32), None
+
+
+def load_shipped(**kwargs) -> PPOPolicy:
+    path = shipped_checkpoint()
+    if not path.is_file():
+        raise InvalidInput(
+            f"no shipped PPO checkpoint at {path}; train one with 'craneassist train' "
+            "(docs/training.md) or load a checkpoint path"
+        )
+    return PPOPolicy.from_checkpoint(path, **kwargs)
