@@ -233,6 +233,8 @@ class MultiLogGraspEnv(gym.Env):
             "grasp_point": st.grasp_point.copy(),
             "grapple_yaw": float(st.grapple_yaw),
             "jaw_opening": float(st.jaw_opening),
+            "jaw_open_fraction": float(np.clip(st.jaw_opening / self.world.limits["jaw_opening"], 0, 1)),
+            "grapple_vel": st.grapple_vel.copy(),
             "head_contact": bool(st.head_contact),
             "log_poses": st.log_poses.copy(),
             "tip": st.tip.copy(),
