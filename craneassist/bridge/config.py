@@ -1,0 +1,118 @@
+"""Every number of the bridge in one place: wire limits, arbitration, geo-fence, transport.
+
+Frozen dataclasses; defaults follow the paper's 20 Hz control tick (PAPER.md) and the
+wire format of DESIGN.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from craneassist.errors import InvalidInput
+
+#: the paper's control rate [Hz]
+CONTROL_HZ = 20.0
+
+MODES = ("manual", "auto", "shared")
+SOURCE_NAMES = ("operator", "agent", "blend", "none")
+
+
+@dataclass(frozen=True)
+class WireLimits:
+    """What a message on the wire may contain; anything else is dropped and counted."""
+
+    max_speed: float = 5.0  # largest accepted |v_tip| component [m/s]; "huge values" beyond
+    max_stamp: float = 1.0e11  # largest accepted |stamp| [s] (year 5138 in Unix time)
+    max_json_bytes: int = 16_384  # largest accepted JSON payload [bytes]
+    max_joint_value: float = 1.0e3  # largest accepted |q|, |qdot|, |tip| entry in a state message
+    camera_shape: tuple[int, int, int] = (2, 64, 64)  # camera image (depth, grey), float32 LE
+
+
+@dataclass(frozen=True)
+class SourceConfig:
+    """One command source of the arbiter (twist_mux's "topic")."""
+
+    name: str
+    priority: int  # higher wins
+    timeout: float  # a command older than this (receiver clock) is stale [s]
+    human: bool = False  # True: drives only while its deadman is held; allowed in manual mode
+
+    def __post_init__(self) -> None:
+        if not self.name or not isinstance(self.name, str):
+            raise InvalidInput(f"source name must be a non-empty string, got {self.name!r}")
+        if not (self.timeout > 0.0):
+            raise InvalidInput(f"source {self.name!r}: timeout must be > 0 s, got {self.timeout!r}")
+
+
+def _default_sources() -> tuple[SourceConfig, ...]:
+    return (
+        SourceConfig("operator", priority=100, timeout=0.3, human=True),
+        SourceConfig("agent", priority=10, timeout=0.2),
+    )
+
+
+@dataclass(frozen=True)
+class ArbiterConfig:
+    """Arbitration of command sources.
+
+    ``alpha`` is the operator's authority in ``shared`` mode at zero operator input; it grows
+    linearly to 1 as the operator's tip speed reaches ``full_input`` (the operator dominates
+    as its input grows).
+    """
+
+    sources: tuple[SourceConfig, ...] = field(default_factory=_default_sources)
+    mode: str = "auto"  # start mode: manual | auto | shared
+    alpha: float = 0.5  # operator authority in shared mode at zero operator input, in [0, 1]
+    full_input: float = 0.5  # operator tip speed at which it has full authority [m/s]
+    tick: float = 1.0 / CONTROL_HZ  # control tick [s]
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise InvalidInput(f"mode must be one of {MODES}, got {self.mode!r}")
+        if not (0.0 <= self.alpha <= 1.0):
+            raise InvalidInput(f"alpha must be in [0, 1], got {self.alpha!r}")
+        if not (self.full_input > 0.0):
+            raise InvalidInput(f"full_input must be > 0 m/s, got {self.full_input!r}")
+        names = [s.name for s in self.sources]
+        if len(set(names)) != len(names):
+            raise InvalidInput(f"source names must be unique, got {names}")
+        if any(n in ("blend", "none") for n in names):
+            raise InvalidInput("'blend' and 'none' are reserved output labels, not source names")
+
+
+@dataclass(frozen=True)
+class FenceConfig:
+    """The geo-fence's control-barrier-function filter.
+
+    Per constraint with barrier value h [m] (distance to the boundary, margin included):
+    ``dh/dt >= -gamma * h``, so the approach speed towards a boundary is at most ``gamma * h``:
+    the tip slows smoothly, linearly in its distance, and never crosses.
+    """
+
+    gamma: float = 2.0  # barrier decay rate [1/s]; gamma * tick must stay < 1
+    margin: float = 0.15  # keep-out volumes are inflated by this [m]: lag and curvature buffer
+    terrain_step: float = 0.05  # finite-difference step for the terrain slope [m]
+    solver: str = "daqp"  # qpsolvers backend for the projection QP
+    tolerance: float = 1e-9  # a command within this of every constraint [m/s] passes unchanged
+
+    def __post_init__(self) -> None:
+        if not (self.gamma > 0.0) or self.gamma / CONTROL_HZ >= 1.0:
+            raise InvalidInput(f"gamma must be in (0, {CONTROL_HZ}) 1/s, got {self.gamma!r}")
+        if not (self.margin >= 0.0):
+            raise InvalidInput(f"margin must be >= 0 m, got {self.margin!r}")
+
+
+@dataclass(frozen=True)
+class TransportConfig:
+    """Zenoh session settings: peer mode on loopback, multicast scouting off."""
+
+    crane_id: str = "crane1"
+    mode: str = "peer"  # zenoh mode: peer | client
+    listen: tuple[str, ...] = ()  # e.g. ("tcp/127.0.0.1:7447",)
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    tick_hz: float = CONTROL_HZ  # mixer and sim rate [Hz]
+
+    def key(self, suffix: str) -> str:
+        """The full key expression ``craneassist/<crane-id>/<suffix>``."""
+        return f"craneassist/{self.crane_id}/{suffix}"

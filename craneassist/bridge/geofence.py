@@ -1,0 +1,335 @@
+r"""Geo-fence: keep-out volumes, a maximum reach and a ground clearance, as a CBF filter.
+
+Every constraint i has a barrier value :math:`h_i(p)` [m] at the tip position p (positive
+where allowed) and a gradient :math:`\nabla h_i`. A tip velocity v is admissible when
+
+.. math::  \nabla h_i(p) \cdot v \ge -\gamma\, h_i(p) \quad \text{for every } i,
+
+i.e. the approach speed towards a boundary is at most :math:`\gamma h`: the tip slows
+smoothly, linearly in its distance, and never crosses. The filter is the projection
+
+.. math::  v^* = \arg\min_v \|v - u\|^2 \;\; \text{s.t.} \;\; A v \le b,\quad
+           A_i = -\nabla h_i,\; b_i = \gamma h_i,
+
+solved with a real QP solver (qpsolvers), and exactly the identity where u already
+satisfies every row. ``(A, b)`` is also what the resolver takes as extra tip-velocity
+constraints, so the same barrier can sit inside its QP.
+
+Why it holds in discrete time: a keep-out volume here is convex (a box, a vertical
+cylinder), so the distance to it is a convex function and
+:math:`d(p + v\,\Delta t) \ge d(p) + \nabla d \cdot v\,\Delta t \ge (1 - \gamma \Delta t)\, d(p)`:
+with :math:`\gamma \Delta t < 1` a point tip that starts outside never enters. The margin
+(``FenceConfig.margin``) absorbs the crane's curvature and lag.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from craneassist.bridge.config import FenceConfig
+from craneassist.errors import InvalidInput
+from craneassist.kinematics.types import TipCommand, as_vector
+
+Terrain = Callable[[float, float], float]
+
+
+def flat_terrain(x: float, y: float) -> float:
+    """Terrain at height 0 m everywhere."""
+    return 0.0
+
+
+# -- keep-out volumes ----------------------------------------------------------------------
+@dataclass(frozen=True)
+class Box:
+    """Axis-aligned box keep-out volume, world frame [m]."""
+
+    name: str
+    min: np.ndarray
+    max: np.ndarray
+
+    def __post_init__(self) -> None:
+        lo = as_vector(self.min, 3, f"keepout {self.name!r} min")
+        hi = as_vector(self.max, 3, f"keepout {self.name!r} max")
+        if np.any(hi <= lo):
+            raise InvalidInput(f"keepout {self.name!r}: max {hi.tolist()} must exceed min {lo.tolist()}")
+        object.__setattr__(self, "min", lo)
+        object.__setattr__(self, "max", hi)
+
+    def signed_distance(self, p: np.ndarray) -> tuple[float, np.ndarray]:
+        """Signed distance [m] (negative inside) and its unit gradient (3,)."""
+        c = 0.5 * (self.min + self.max)
+        half = 0.5 * (self.max - self.min)
+        d = p - c
+        qv = np.abs(d) - half
+        outside = np.maximum(qv, 0.0)
+        n = float(np.linalg.norm(outside))
+        if n > 0.0:
+            return n, np.sign(d) * outside / n
+        i = int(np.argmax(qv))
+        g = np.zeros(3)
+        g[i] = 1.0 if d[i] >= 0.0 else -1.0
+        return float(qv[i]), g
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """Vertical cylinder keep-out volume: centre (x, y) [m], radius [m], z range [m]."""
+
+    name: str
+    center: np.ndarray
+    radius: float
+    z: np.ndarray
+
+    def __post_init__(self) -> None:
+        c = as_vector(self.center, 2, f"keepout {self.name!r} center")
+        z = as_vector(self.z, 2, f"keepout {self.name!r} z")
+        r = float(self.radius)
+        if not (math.isfinite(r) and r > 0.0):
+            raise InvalidInput(f"keepout {self.name!r}: radius must be > 0 m, got {self.radius!r}")
+        if z[1] <= z[0]:
+            raise InvalidInput(f"keepout {self.name!r}: z must be [low, high] with low < high, got {z.tolist()}")
+        object.__setattr__(self, "center", c)
+        object.__setattr__(self, "z", z)
+        object.__setattr__(self, "radius", r)
+
+    def signed_distance(self, p: np.ndarray) -> tuple[float, np.ndarray]:
+        """Signed distance [m] (negative inside) and its unit gradient (3,)."""
+        dxy = p[:2] - self.center
+        rho = float(np.hypot(dxy[0], dxy[1]))
+        radial = rho - self.radius
+        zc = 0.5 * (self.z[0] + self.z[1])
+        vert = abs(p[2] - zc) - 0.5 * (self.z[1] - self.z[0])
+        er = dxy / rho if rho > 1e-12 else np.array([1.0, 0.0])
+        ez = 1.0 if p[2] >= zc else -1.0
+        if radial > 0.0 or vert > 0.0:
+            a, b = max(radial, 0.0), max(vert, 0.0)
+            n = math.hypot(a, b)
+            return n, np.array([er[0] * a / n, er[1] * a / n, ez * b / n])
+        if radial >= vert:
+            return radial, np.array([er[0], er[1], 0.0])
+        return vert, np.array([0.0, 0.0, ez])
+
+
+KeepOut = Box | Cylinder
+
+
+@dataclass(frozen=True)
+class FenceResult:
+    """What :meth:`GeoFence.filter` returns.
+
+    Attributes:
+        cmd: the filtered command (rotate and grip untouched).
+        limited: whether the tip velocity was changed.
+        active: names of the constraints that bind (``reach``, ``ground``, keep-out names).
+        feasible: False where no velocity satisfied every constraint and zero was returned.
+    """
+
+    cmd: TipCommand
+    limited: bool
+    active: tuple[str, ...] = ()
+    feasible: bool = True
+
+
+@dataclass
+class GeoFence:
+    """Keep-out volumes, a maximum reach and a minimum tip height above terrain.
+
+    Args:
+        keepouts: boxes and vertical cylinders the tip must stay out of.
+        max_reach: largest horizontal distance of the tip from the slew axis [m], or None.
+        ground_clearance: smallest tip height above the terrain under it [m], or None.
+        terrain: terrain height z(x, y) [m]; flat at 0 m by default.
+        axis: (x, y) of the slew axis [m].
+        config: barrier rate, margin and solver.
+    """
+
+    keepouts: Sequence[KeepOut] = ()
+    max_reach: float | None = None
+    ground_clearance: float | None = None
+    terrain: Terrain = flat_terrain
+    axis: tuple[float, float] = (0.0, 0.0)
+    config: FenceConfig = field(default_factory=FenceConfig)
+
+    def __post_init__(self) -> None:
+        self.keepouts = tuple(self.keepouts)
+        for k in self.keepouts:
+            if not isinstance(k, (Box, Cylinder)):
+                raise InvalidInput(f"keepouts must be Box or Cylinder, got {type(k).__name__}")
+        names = [k.name for k in self.keepouts]
+        if len(set(names)) != len(names):
+            raise InvalidInput(f"keep-out names must be unique, got {names}")
+        if self.max_reach is not None and not (math.isfinite(self.max_reach) and self.max_reach > 0):
+            raise InvalidInput(f"max_reach must be > 0 m, got {self.max_reach!r}")
+        if self.ground_clearance is not None and not math.isfinite(self.ground_clearance):
+            raise InvalidInput(f"ground clearance must be finite, got {self.ground_clearance!r}")
+        self.axis = tuple(as_vector(self.axis, 2, "axis").tolist())
+
+    # -- loading --------------------------------------------------------------------------
+    @classmethod
+    def from_file(
+        cls, path: str | Path, terrain: Terrain = flat_terrain, config: FenceConfig | None = None
+    ) -> GeoFence:
+        """Load a zone file (TOML, or YAML where PyYAML is installed); see DESIGN.md."""
+        path = Path(path)
+        if not path.is_file():
+            raise InvalidInput(f"zone file not found: {path}")
+        text = path.read_bytes()
+        if path.suffix.lower() in (".yaml", ".yml"):
+            try:
+                import yaml
+            except ImportError as exc:
+                raise InvalidInput(f"{path}: YAML zone files need PyYAML (pip install pyyaml); use TOML") from exc
+            try:
+                data = yaml.safe_load(text)
+            except yaml.YAMLError as exc:
+                raise InvalidInput(f"{path}: malformed YAML: {exc}") from exc
+        else:
+            import tomllib
+
+            try:
+                data = tomllib.loads(text.decode())
+            except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+                raise InvalidInput(f"{path}: malformed TOML: {exc}") from exc
+        return cls.from_dict(data, terrain=terrain, config=config, where=str(path))
+
+    @classmethod
+    def from_dict(
+        cls,
+        data: dict,
+        terrain: Terrain = flat_terrain,
+        config: FenceConfig | None = None,
+        where: str = "zones",
+    ) -> GeoFence:
+        """Build from the parsed zone-file table; errors name the file and the entry."""
+        if not isinstance(data, dict):
+            raise InvalidInput(f"{where}: the zone file must be a table, got {type(data).__name__}")
+        unknown = set(data) - {"reach", "ground", "keepout", "fence"}
+        if unknown:
+            raise InvalidInput(f"{where}: unknown sections {sorted(unknown)}; known: reach, ground, keepout, fence")
+
+        def table(key: str) -> dict:
+            t = data.get(key, {})
+            if not isinstance(t, dict):
+                raise InvalidInput(f"{where}: [{key}] must be a table")
+            return t
+
+        def num(t: dict, key: str, section: str) -> float:
+            v = t.get(key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise InvalidInput(f"{where}: [{section}] {key} must be a finite number, got {v!r}")
+            return float(v)
+
+        reach = table("reach")
+        ground = table("ground")
+        fence = table("fence")
+        max_reach = num(reach, "max", "reach") if reach else None
+        axis = tuple(reach.get("axis", (0.0, 0.0)))
+        clearance = num(ground, "clearance", "ground") if ground else None
+        cfg = config or FenceConfig()
+        if fence:
+            kw = {k: num(fence, k, "fence") for k in ("gamma", "margin") if k in fence}
+            cfg = FenceConfig(**{**cfg.__dict__, **kw})
+        items = data.get("keepout", [])
+        if not isinstance(items, list):
+            raise InvalidInput(f"{where}: keepout must be an array of tables ([[keepout]])")
+        keepouts: list[KeepOut] = []
+        for i, item in enumerate(items):
+            if not isinstance(item, dict):
+                raise InvalidInput(f"{where}: keepout #{i + 1} must be a table")
+            name = item.get("name", f"keepout{i + 1}")
+            kind = item.get("kind")
+            try:
+                if kind == "box":
+                    keepouts.append(Box(name, item["min"], item["max"]))
+                elif kind == "cylinder":
+                    keepouts.append(Cylinder(name, item["center"], item["radius"], item.get("z", (-1e3, 1e3))))
+                else:
+                    raise InvalidInput(f"kind must be 'box' or 'cylinder', got {kind!r}")
+            except KeyError as exc:
+                raise InvalidInput(f"{where}: keepout {name!r} ({kind}) lacks field {exc.args[0]!r}") from None
+            except InvalidInput as exc:
+                raise InvalidInput(f"{where}: keepout {name!r}: {exc}") from None
+        try:
+            return cls(keepouts, max_reach, clearance, terrain, axis, cfg)
+        except InvalidInput as exc:
+            raise InvalidInput(f"{where}: {exc}") from None
+
+    # -- barrier --------------------------------------------------------------------------
+    def barriers(self, tip) -> list[tuple[str, float, np.ndarray]]:
+        """(name, h [m], grad h (3,)) per constraint at tip position ``tip`` [m]."""
+        p = as_vector(tip, 3, "tip")
+        out: list[tuple[str, float, np.ndarray]] = []
+        m = self.config.margin
+        for k in self.keepouts:
+            d, g = k.signed_distance(p)
+            out.append((k.name, d - m, g))
+        if self.max_reach is not None:
+            dxy = p[:2] - np.asarray(self.axis)
+            rho = float(np.hypot(dxy[0], dxy[1]))
+            er = dxy / rho if rho > 1e-12 else np.zeros(2)
+            out.append(("reach", self.max_reach - rho, np.array([-er[0], -er[1], 0.0])))
+        if self.ground_clearance is not None:
+            s = self.config.terrain_step
+            x, y = float(p[0]), float(p[1])
+            z0 = float(self.terrain(x, y))
+            dzdx = (float(self.terrain(x + s, y)) - float(self.terrain(x - s, y))) / (2 * s)
+            dzdy = (float(self.terrain(x, y + s)) - float(self.terrain(x, y - s))) / (2 * s)
+            out.append(("ground", p[2] - z0 - self.ground_clearance, np.array([-dzdx, -dzdy, 1.0])))
+        return out
+
+    def constraints(self, tip) -> tuple[np.ndarray, np.ndarray]:
+        """Linear tip-velocity constraints ``A v <= b`` [m/s] at tip ``tip`` (rows per barrier)."""
+        bars = self.barriers(tip)
+        if not bars:
+            return np.zeros((0, 3)), np.zeros(0)
+        A = -np.array([g for _, _, g in bars])
+        b = self.config.gamma * np.array([h for _, h, _ in bars])
+        return A, b
+
+    def violations(self, tip) -> list[str]:
+        """Names of the constraints the tip breaks now (keep-outs as declared, no margin)."""
+        p = as_vector(tip, 3, "tip")
+        bad = [k.name for k in self.keepouts if k.signed_distance(p)[0] < 0.0]
+        for name, h, _ in self.barriers(p):
+            if name in ("reach", "ground") and h < 0.0:
+                bad.append(name)
+        return bad
+
+    # -- the filter -----------------------------------------------------------------------
+    def filter_velocity(self, v, tip) -> tuple[np.ndarray, tuple[str, ...], bool]:
+        """Project tip velocity ``v`` [m/s] onto the admissible set at ``tip`` [m].
+
+        Returns (v*, names of binding constraints, feasible). Exactly ``v`` when it already
+        satisfies every constraint; zero when the constraints admit no velocity.
+        """
+        u = as_vector(v, 3, "v_tip")
+        bars = self.barriers(tip)
+        if not bars:
+            return u, (), True
+        A = -np.array([g for _, _, g in bars])
+        b = self.config.gamma * np.array([h for _, h, _ in bars])
+        tol = self.config.tolerance
+        if np.all(A @ u <= b + tol):
+            return u, (), True
+        import qpsolvers
+
+        sol = qpsolvers.solve_qp(
+            2.0 * np.eye(3), -2.0 * u, A, b, solver=self.config.solver
+        )
+        if sol is None or not np.all(np.isfinite(sol)) or np.any(A @ sol > b + 1e-6):
+            return np.zeros(3), tuple(n for (n, _, _) in bars), False
+        names = tuple(n for (n, _, _), row, bi in zip(bars, A, b) if row @ sol >= bi - 1e-6)
+        return np.asarray(sol, dtype=float), names, True
+
+    def filter(self, cmd: TipCommand, tip) -> FenceResult:
+        """The command with its tip velocity minimally changed to respect every zone."""
+        v, active, feasible = self.filter_velocity(cmd.v_tip, tip)
+        if not active and feasible:
+            return FenceResult(cmd, False)
+        out = TipCommand(v_tip=v, rotate=cmd.rotate, grip=cmd.grip)
+        return FenceResult(out, True, active, feasible)

@@ -1,0 +1,311 @@
+"""The wire format of DESIGN.md ("Wire format"): encode and strictly decode every message.
+
+Decoders raise :class:`~craneassist.errors.InvalidInput` saying what was wrong; a node wraps
+them in a :class:`DropCounter`, which drops a malformed message, counts it by key and
+reason, and keeps running. Unknown extra fields are ignored (forward compatibility); known
+ones are validated: finite numbers, the right sizes, no huge values.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from craneassist.bridge.config import MODES, SOURCE_NAMES, WireLimits
+from craneassist.errors import InvalidInput
+from craneassist.kinematics.types import TipCommand
+
+DEFAULT_LIMITS = WireLimits()
+
+
+# -- JSON helpers ---------------------------------------------------------------------------
+def _reject_constant(name: str) -> Any:
+    raise InvalidInput(f"non-finite number {name} in message")
+
+
+def _loads(payload: bytes, limits: WireLimits) -> Any:
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        raise InvalidInput(f"payload must be bytes, got {type(payload).__name__}")
+    if len(payload) > limits.max_json_bytes:
+        raise InvalidInput(f"message of {len(payload)} bytes exceeds {limits.max_json_bytes}")
+    try:
+        return json.loads(bytes(payload), parse_constant=_reject_constant)
+    except InvalidInput:
+        raise
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
+        raise InvalidInput(f"bad JSON: {exc}") from exc
+
+
+def _dumps(obj: Any) -> bytes:
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+
+
+def _number(d: dict, key: str, lo: float = -math.inf, hi: float = math.inf) -> float:
+    if key not in d:
+        raise InvalidInput(f"missing field {key!r}")
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise InvalidInput(f"field {key!r} must be a number, got {v!r}")
+    v = float(v)
+    if not math.isfinite(v):
+        raise InvalidInput(f"field {key!r} must be finite, got {v!r}")
+    if v < lo or v > hi:
+        raise InvalidInput(f"field {key!r} = {v!r} outside [{lo}, {hi}]")
+    return v
+
+
+def _vector(d: dict, key: str, n: int | None, bound: float) -> np.ndarray:
+    if key not in d:
+        raise InvalidInput(f"missing field {key!r}")
+    v = d[key]
+    if not isinstance(v, list) or (n is not None and len(v) != n):
+        raise InvalidInput(f"field {key!r} must be a list of {n} numbers, got {v!r:.80}")
+    if n is None and len(v) > 64:
+        raise InvalidInput(f"field {key!r} has {len(v)} entries, at most 64 accepted")
+    if any(isinstance(c, bool) or not isinstance(c, (int, float)) for c in v):
+        raise InvalidInput(f"field {key!r} must hold numbers only, got {v!r:.80}")
+    arr = np.asarray(v, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInput(f"field {key!r} must be finite, got {v!r:.80}")
+    if np.any(np.abs(arr) > bound):
+        raise InvalidInput(f"field {key!r} has entries beyond +-{bound}: {v!r:.80}")
+    return arr
+
+
+def _bool(d: dict, key: str, default: bool | None = None) -> bool | None:
+    if key not in d:
+        return default
+    v = d[key]
+    if not isinstance(v, bool):
+        raise InvalidInput(f"field {key!r} must be true or false, got {v!r}")
+    return v
+
+
+def _object(payload: bytes, limits: WireLimits) -> dict:
+    d = _loads(payload, limits)
+    if not isinstance(d, dict):
+        raise InvalidInput(f"message must be a JSON object, got {type(d).__name__}")
+    return d
+
+
+# -- commands -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CommandMsg:
+    """A decoded ``cmd/operator``, ``cmd/agent`` or ``cmd/out`` message.
+
+    Attributes:
+        cmd: the TipCommand (v_tip [m/s], rotate, grip in [-1, 1]).
+        stamp: the sender's clock [s].
+        deadman: operator messages: whether the deadman key is held (None where absent).
+        source: ``cmd/out`` only: "operator", "agent", "blend" or "none".
+        limited: ``cmd/out`` only: whether a filter changed the command.
+        ref: ``cmd/out`` only: stamp of the source command that produced it, or None.
+    """
+
+    cmd: TipCommand
+    stamp: float
+    deadman: bool | None = None
+    source: str | None = None
+    limited: bool | None = None
+    ref: float | None = None
+
+
+def encode_command(
+    cmd: TipCommand,
+    stamp: float,
+    *,
+    deadman: bool | None = None,
+    source: str | None = None,
+    limited: bool | None = None,
+    ref: float | None = None,
+) -> bytes:
+    """JSON bytes ``{"v_tip": [x, y, z], "rotate": r, "grip": g, "stamp": t, ...}``."""
+    if not isinstance(cmd, TipCommand):
+        raise InvalidInput(f"cmd must be a TipCommand, got {type(cmd).__name__}")
+    if not math.isfinite(stamp):
+        raise InvalidInput(f"stamp must be finite, got {stamp!r}")
+    d: dict[str, Any] = cmd.to_dict()
+    d["stamp"] = float(stamp)
+    if deadman is not None:
+        d["deadman"] = bool(deadman)
+    if source is not None:
+        if source not in SOURCE_NAMES:
+            raise InvalidInput(f"source must be one of {SOURCE_NAMES}, got {source!r}")
+        d["source"] = source
+    if limited is not None:
+        d["limited"] = bool(limited)
+    if ref is not None:
+        d["ref"] = float(ref)
+    return _dumps(d)
+
+
+def decode_command(payload: bytes, limits: WireLimits = DEFAULT_LIMITS) -> CommandMsg:
+    """Strictly decode a command message; :class:`InvalidInput` says what was wrong."""
+    d = _object(payload, limits)
+    v = _vector(d, "v_tip", 3, limits.max_speed)
+    rotate = _number(d, "rotate", -1.0, 1.0)
+    grip = _number(d, "grip", -1.0, 1.0)
+    stamp = _number(d, "stamp", -limits.max_stamp, limits.max_stamp)
+    source = d.get("source")
+    if source is not None and source not in SOURCE_NAMES:
+        raise InvalidInput(f"field 'source' must be one of {SOURCE_NAMES}, got {source!r}")
+    ref = None
+    if d.get("ref") is not None:
+        ref = _number(d, "ref", -limits.max_stamp, limits.max_stamp)
+    return CommandMsg(
+        cmd=TipCommand(v_tip=v, rotate=rotate, grip=grip),
+        stamp=stamp,
+        deadman=_bool(d, "deadman"),
+        source=source,
+        limited=_bool(d, "limited"),
+        ref=ref,
+    )
+
+
+# -- state ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class StateMsg:
+    """A decoded ``state`` message (units: s, rad or m, rad/s or m/s, m, rad, -, kg).
+
+    ``obs`` (optional, not in DESIGN.md's minimum) carries the policy's state vector so an
+    agent node on another machine sees what the in-process agent sees.
+    """
+
+    stamp: float
+    q: np.ndarray
+    qdot: np.ndarray
+    tip: np.ndarray
+    grapple_yaw: float = 0.0
+    grip_opening: float = 0.0
+    load: float = 0.0
+    mode: str = "auto"
+    estop: bool = False
+    obs: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+    def to_json(self) -> bytes:
+        d: dict[str, Any] = {
+            "stamp": float(self.stamp),
+            "q": [float(x) for x in self.q],
+            "qdot": [float(x) for x in self.qdot],
+            "tip": [float(x) for x in self.tip],
+            "grapple_yaw": float(self.grapple_yaw),
+            "grip_opening": float(self.grip_opening),
+            "load": float(self.load),
+            "mode": self.mode,
+            "estop": bool(self.estop),
+        }
+        if self.obs is not None:
+            d["obs"] = [float(x) for x in self.obs]
+        d.update(self.extra)
+        return _dumps(d)
+
+
+def decode_state(payload: bytes, limits: WireLimits = DEFAULT_LIMITS) -> StateMsg:
+    """Strictly decode a ``state`` message."""
+    d = _object(payload, limits)
+    big = limits.max_joint_value
+    mode = d.get("mode", "auto")
+    if mode not in MODES:
+        raise InvalidInput(f"field 'mode' must be one of {MODES}, got {mode!r}")
+    obs = _vector(d, "obs", None, 1e6) if "obs" in d else None
+    return StateMsg(
+        stamp=_number(d, "stamp", -limits.max_stamp, limits.max_stamp),
+        q=_vector(d, "q", None, big),
+        qdot=_vector(d, "qdot", None, big),
+        tip=_vector(d, "tip", 3, big),
+        grapple_yaw=_number(d, "grapple_yaw", -big, big) if "grapple_yaw" in d else 0.0,
+        grip_opening=_number(d, "grip_opening", -big, big) if "grip_opening" in d else 0.0,
+        load=_number(d, "load", -1e6, 1e6) if "load" in d else 0.0,
+        mode=mode,
+        estop=bool(_bool(d, "estop", False)),
+        obs=obs,
+    )
+
+
+# -- camera, mode, estop --------------------------------------------------------------------
+def encode_camera(image: np.ndarray, limits: WireLimits = DEFAULT_LIMITS) -> bytes:
+    """Raw 2 x 64 x 64 float32 little-endian bytes (depth, grey)."""
+    arr = np.asarray(image, dtype="<f4")
+    if arr.shape != limits.camera_shape:
+        raise InvalidInput(f"camera image must have shape {limits.camera_shape}, got {arr.shape}")
+    return arr.tobytes()
+
+
+def decode_camera(payload: bytes, limits: WireLimits = DEFAULT_LIMITS) -> np.ndarray:
+    """The (2, 64, 64) float32 image, or :class:`InvalidInput` for a wrong size or NaN."""
+    n = int(np.prod(limits.camera_shape)) * 4
+    if len(payload) != n:
+        raise InvalidInput(f"camera message must be {n} bytes, got {len(payload)}")
+    arr = np.frombuffer(bytes(payload), dtype="<f4").reshape(limits.camera_shape)
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInput("camera image holds non-finite values")
+    return arr.astype(np.float32)
+
+
+def encode_mode(mode: str) -> bytes:
+    if mode not in MODES:
+        raise InvalidInput(f"mode must be one of {MODES}, got {mode!r}")
+    return _dumps(mode)
+
+
+def decode_mode(payload: bytes, limits: WireLimits = DEFAULT_LIMITS) -> str:
+    """A JSON string among ``manual``, ``auto``, ``shared``."""
+    m = _loads(payload, limits)
+    if m not in MODES:
+        raise InvalidInput(f"mode must be one of {MODES} as a JSON string, got {m!r:.80}")
+    return m
+
+
+def encode_estop(latch: bool) -> bytes:
+    """``true`` latches the e-stop, ``{"reset": true}`` releases it."""
+    return _dumps(True) if latch else _dumps({"reset": True})
+
+
+def decode_estop(payload: bytes, limits: WireLimits = DEFAULT_LIMITS) -> bool:
+    """True for a latch, False for a reset; anything else is malformed."""
+    m = _loads(payload, limits)
+    if m is True:
+        return True
+    if isinstance(m, dict) and m.get("reset") is True:
+        return False
+    raise InvalidInput(f'estop must be true or {{"reset": true}}, got {m!r:.80}')
+
+
+# -- drop counting --------------------------------------------------------------------------
+class DropCounter:
+    """Decode with a decoder, drop what fails, count drops by key; thread-safe.
+
+    ``counts`` maps a key expression to the number of dropped messages; ``last_reason``
+    keeps the newest reason per key for logs.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.counts: Counter[str] = Counter()
+        self.last_reason: dict[str, str] = {}
+        self.accepted: Counter[str] = Counter()
+
+    def decode(self, key: str, decoder: Callable[[bytes], Any], payload: bytes) -> Any | None:
+        """``decoder(payload)``, or None (counted) when the message is malformed."""
+        try:
+            msg = decoder(payload)
+        except InvalidInput as exc:
+            with self._lock:
+                self.counts[key] += 1
+                self.last_reason[key] = str(exc)
+            return None
+        with self._lock:
+            self.accepted[key] += 1
+        return msg
+
+    @property
+    def total(self) -> int:
+        with self._lock:
+            return sum(self.counts.values())

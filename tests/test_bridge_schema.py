@@ -1,0 +1,98 @@
+"""Wire format: round trips, and every kind of malformed message is rejected with a reason."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from craneassist.bridge import schema
+from craneassist.errors import InvalidInput
+from craneassist.kinematics.types import TipCommand
+
+unit = st.floats(-1.0, 1.0, allow_nan=False)
+spd = st.floats(-5.0, 5.0, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(spd, spd, spd, unit, unit, st.floats(0, 1e10), st.booleans())
+def test_command_round_trip(x, y, z, r, g, stamp, dm):
+    cmd = TipCommand(v_tip=(x, y, z), rotate=r, grip=g)
+    msg = schema.decode_command(schema.encode_command(cmd, stamp, deadman=dm))
+    assert msg.cmd == cmd and msg.stamp == stamp and msg.deadman is dm
+
+
+def test_out_message_carries_source_and_limited():
+    raw = schema.encode_command(TipCommand(), 1.0, source="none", limited=False, ref=0.5)
+    d = json.loads(raw)
+    assert d["source"] == "none" and d["limited"] is False
+    m = schema.decode_command(raw)
+    assert (m.source, m.limited, m.ref) == ("none", False, 0.5)
+
+
+GOOD = {"v_tip": [0.1, 0.2, 0.3], "rotate": 0.0, "grip": 0.0, "stamp": 1.0}
+
+
+@pytest.mark.parametrize(
+    "payload, match",
+    [
+        (b"{not json", "bad JSON"),
+        (b"\xff\xfe", "bad JSON"),
+        (b'{"v_tip": [NaN, 0, 0], "rotate": 0, "grip": 0, "stamp": 1}', "non-finite"),
+        (b'{"v_tip": [Infinity, 0, 0], "rotate": 0, "grip": 0, "stamp": 1}', "non-finite"),
+        (json.dumps({**GOOD, "v_tip": [0, 0]}).encode(), "list of 3"),
+        (json.dumps({**GOOD, "v_tip": [0, 0, 0, 0]}).encode(), "list of 3"),
+        (json.dumps({**GOOD, "v_tip": [1e300, 0, 0]}).encode(), "beyond"),
+        (json.dumps({**GOOD, "v_tip": [6.0, 0, 0]}).encode(), "beyond"),
+        (json.dumps({**GOOD, "v_tip": ["a", 0, 0]}).encode(), "numbers only"),
+        (json.dumps({**GOOD, "grip": 2.0}).encode(), "grip"),
+        (json.dumps({**GOOD, "rotate": True}).encode(), "rotate"),
+        (json.dumps({**GOOD, "stamp": 1e300}).encode(), "stamp"),
+        (json.dumps({**GOOD, "deadman": "yes"}).encode(), "deadman"),
+        (json.dumps({**GOOD, "source": "ghost"}).encode(), "source"),
+        (json.dumps({k: v for k, v in GOOD.items() if k != "stamp"}).encode(), "missing field 'stamp'"),
+        (b"[1, 2, 3]", "JSON object"),
+        (b"1e999", "non-finite|bad JSON|object"),
+        (b"[" * 100_000, "exceeds"),
+    ],
+)
+def test_malformed_commands_rejected(payload, match):
+    with pytest.raises(InvalidInput, match=match):
+        schema.decode_command(payload)
+
+
+def test_drop_counter_counts_and_keeps_going():
+    dc = schema.DropCounter()
+    assert dc.decode("k", schema.decode_command, b"nope") is None
+    assert dc.decode("k", schema.decode_command, b'{"v_tip": [NaN,0,0]}') is None
+    ok = dc.decode("k", schema.decode_command, json.dumps(GOOD).encode())
+    assert ok is not None and dc.counts["k"] == 2 and dc.accepted["k"] == 1 and dc.total == 2
+    assert "non-finite" in dc.last_reason["k"]
+
+
+def test_state_camera_mode_estop():
+    st_ = schema.StateMsg(stamp=2.0, q=np.zeros(4), qdot=np.ones(4), tip=np.array([1.0, 2, 3]),
+                          load=112.0, mode="shared", obs=np.arange(16.0))
+    back = schema.decode_state(st_.to_json())
+    assert back.mode == "shared" and back.load == 112.0 and np.array_equal(back.obs, np.arange(16.0))
+    assert np.array_equal(back.tip, [1, 2, 3])
+    with pytest.raises(InvalidInput, match="tip"):
+        schema.decode_state(json.dumps({"stamp": 1, "q": [0] * 4, "qdot": [0] * 4, "tip": [0, 0]}).encode())
+    img = np.random.default_rng(0).random((2, 64, 64)).astype(np.float32)
+    assert np.array_equal(schema.decode_camera(schema.encode_camera(img)), img)
+    with pytest.raises(InvalidInput, match="32768 bytes"):
+        schema.decode_camera(b"\x00" * 100)
+    bad = img.copy()
+    bad[0, 0, 0] = np.nan
+    with pytest.raises(InvalidInput, match="non-finite"):
+        schema.decode_camera(schema.encode_camera(bad))
+    assert schema.decode_mode(schema.encode_mode("manual")) == "manual"
+    with pytest.raises(InvalidInput, match="mode"):
+        schema.decode_mode(b'"turbo"')
+    assert schema.decode_estop(schema.encode_estop(True)) is True
+    assert schema.decode_estop(schema.encode_estop(False)) is False
+    with pytest.raises(InvalidInput, match="estop"):
+        schema.decode_estop(b"false")
