@@ -45,6 +45,7 @@ class PileConfig:
     drop_gap: float = 0.25  # vertical gap between stacked logs at the drop [m]
     settle_time: float = 10.0  # a pile must settle within this [s]
     settle_speed: float = 5e-3  # mean log speed below which a pile counts as settled [m/s]
+    settle_hold: float = 0.5  # the mean speed must stay below settle_speed this long [s]
     max_redraws: int = 20  # redraw a discarded pile at most this many times
     capture_resolution: int = 128  # pixels per side of the top-down RGB-D reconstruction
     capture_size: float = 15.0  # side of the reconstruction's square footprint [m]

@@ -1,0 +1,512 @@
+"""The simulated world: a fixed forwarder with its crane, a pile of logs, a plain step API.
+
+One :class:`World` owns one PyBullet DIRECT client. Each control step (20 Hz) applies the
+last :class:`~craneassist.kinematics.types.TipCommand` through the Cartesian resolver as
+joint-velocity targets and runs ``physics_hz / control_hz`` physics steps (60 Hz).
+The gymnasium environment is a thin layer on this object.
+
+Example::
+
+    with World() as world:
+        world.reset()
+        world.apply(TipCommand(v_tip=(0.0, 0.0, -0.3), grip=-1.0))
+        state = world.step()
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from craneassist.errors import InvalidInput, require
+from craneassist.kinematics.crane_model import CraneModel
+from craneassist.kinematics.types import TipCommand, as_vector
+from craneassist.sim import machine as mach
+from craneassist.sim.config import SimConfig
+from craneassist.sim.logs import create_log
+
+#: Point between the jaws in the grapple-head frame: on the axis at jaw-hinge height [m].
+GRAPPLE_POINT = (0.0, 0.0, -0.30)
+#: A log counts as held only if the grapple axis passes within this distance of its axis [m].
+HELD_RADIUS = 0.65
+#: A driven joint this close to a limit is at its end stop [rad or m] ...
+END_STOP_BAND = 0.005
+#: ... which holds this many times the cylinder's force limit.
+END_STOP_GAIN = 20.0
+#: Position-hold gain of joints (a)-(e) [1/s] and the largest reference lead [rad or m].
+HOLD_GAIN = 4.0
+HOLD_BAND = 0.05
+
+
+@dataclass(frozen=True)
+class WorldState:
+    """Everything an observer of the world reads after a step (world frame, SI units).
+
+    Attributes:
+        t: simulated time since reset [s].
+        q, qdot: crane joints (a)-(d) [rad, rad, rad, m] and their speeds, shape (4,).
+        tip, tip_vel: crane tip [m] and its velocity [m/s], shape (3,).
+        grapple_pos, grapple_vel: the point between the jaws at hinge height [m], [m/s].
+        grapple_yaw: heading of the grapple's x axis (along a held log) [rad].
+        grapple_tilt: angle of the grapple's z axis from vertical [rad].
+        rotator, rotator_speed: rotator (e) angle [rad] and speed [rad/s].
+        swing, swing_speed: swing hinges (g, h) angles [rad] and speeds [rad/s], shape (2,).
+        opening, opening_speed: mean jaw angle (0 closed .. 0.683 open) [rad], speed [rad/s].
+        load: load-cell reading (w - w_empty) / w_empty; about N * 112 / 249 with N logs.
+        log_poses: (n, 7) log positions [m] and quaternions (x, y, z, w).
+        logs_in_grapple: indices into ``log_ids`` of the logs the grapple holds.
+        head_contact: the grapple head touches a log or the ground.
+        jaw_contact: each jaw touches anything, shape (2,).
+    """
+
+    t: float
+    q: np.ndarray
+    qdot: np.ndarray
+    tip: np.ndarray
+    tip_vel: np.ndarray
+    grapple_pos: np.ndarray
+    grapple_vel: np.ndarray
+    grapple_yaw: float
+    grapple_tilt: float
+    rotator: float
+    rotator_speed: float
+    swing: np.ndarray
+    swing_speed: np.ndarray
+    opening: float
+    opening_speed: float
+    load: float
+    log_poses: np.ndarray
+    logs_in_grapple: tuple[int, ...]
+    head_contact: bool
+    jaw_contact: tuple[bool, bool]
+
+
+@dataclass(frozen=True)
+class _DLSResolution:
+    """Stand-in for ``craneassist.kinematics.resolver.Resolution`` until the resolver lands."""
+
+    qdot: np.ndarray
+    v_tip: np.ndarray
+    weights: np.ndarray
+    clipped: bool
+
+
+class _DampedLeastSquares:
+    """Temporary weighted damped least-squares resolver (used only if the real one is absent).
+
+    qdot = W J^T (J W J^T + lambda^2 I)^-1 v, W the articulation weights (1 mid-range,
+    0.1 at a limit), then clipped to +-max_joint_speed.
+    """
+
+    def __init__(self, crane: CraneModel, max_speed: float = 1.0, damping: float = 0.05):
+        self.crane = crane
+        self.max_speed = max_speed
+        self.damping = damping
+
+    def solve(self, q, v_tip) -> _DLSResolution:
+        q = np.clip(as_vector(q, 4, "q"), self.crane.lower, self.crane.upper)
+        v = as_vector(v_tip, 3, "v_tip")
+        _, J = self.crane.tip_kinematics(q)
+        span = self.crane.upper - self.crane.lower
+        u = (q - self.crane.lower) / span
+        w = 0.1 + 0.9 * np.clip(np.minimum(u, 1 - u) / 0.1, 0.0, 1.0)
+        JW = J * w
+        qdot = JW.T @ np.linalg.solve(JW @ J.T + self.damping**2 * np.eye(3), v)
+        peak = float(np.max(np.abs(qdot)))
+        clipped = peak > self.max_speed
+        if clipped:
+            qdot = qdot * (self.max_speed / peak)
+        return _DLSResolution(qdot=qdot, v_tip=J @ qdot, weights=w, clipped=clipped)
+
+
+def make_resolver(crane: CraneModel, max_speed: float):
+    """The project's ``CartesianResolver`` if it exists, else the temporary DLS stand-in."""
+    if importlib.util.find_spec("craneassist.kinematics.resolver") is not None:
+        mod = importlib.import_module("craneassist.kinematics.resolver")
+        return mod.CartesianResolver(crane)
+    return _DampedLeastSquares(crane, max_speed)
+
+
+class World:
+    """A forwarder crane over a pile of logs in PyBullet, stepped at the control rate.
+
+    Args:
+        config: every number of the simulator (:class:`SimConfig`).
+        seed: seeds :attr:`rng` (log colours of :meth:`add_logs`); the physics itself is
+            deterministic, so the same seed and actions give the same states.
+    """
+
+    def __init__(self, config: SimConfig | None = None, seed: int = 0):
+        self._p = require("pybullet", "sim")
+        self.config = config if config is not None else SimConfig()
+        m = self.config.machine
+        ratio = m.physics_hz / m.control_hz
+        if not (m.physics_hz > 0 and m.control_hz > 0 and abs(ratio - round(ratio)) < 1e-9):
+            raise InvalidInput(
+                f"physics_hz ({m.physics_hz}) must be a positive multiple of control_hz ({m.control_hz})"
+            )
+        self.substeps = int(round(ratio))
+        self.dt = 1.0 / m.control_hz
+        self.seed = int(seed)
+        self.rng = np.random.default_rng(self.seed)
+        self.crane = CraneModel.default()
+        self.resolver = make_resolver(self.crane, m.max_joint_speed)
+        self.client = self._p.connect(self._p.DIRECT)
+        self.crane_id = -1
+        self.ground_ids: list[int] = []
+        self.log_ids: list[int] = []
+        self.joint_index: dict[str, int] = {}
+        q0 = self.crane.neutral() if m.start_q is None else self.crane.check_configuration(m.start_q)
+        self.start_q = q0
+        self.start_tip_xy = self.crane.tip_position(q0)[:2].copy()
+        self._state: WorldState | None = None
+        self._closed = False
+
+    # -- episode ------------------------------------------------------------------------
+    def reset(self, pile=None, pile_pose=None, q0=None) -> WorldState:
+        """Start afresh: crane at ``q0`` (default: the start configuration), grapple open and
+        hanging still, and ``pile`` (a ``piles.Pile``) spawned at ``pile_pose`` =
+        (x, y, z, yaw) [m, rad]; no pile gives an empty world on a ground plane at z = 0.
+        """
+        p, c = self._p, self.client
+        m = self.config.machine
+        q0 = self.start_q if q0 is None else self.crane.check_configuration(q0)
+        p.resetSimulation(physicsClientId=c)
+        p.setGravity(0, 0, -mach.GRAVITY, physicsClientId=c)
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=1.0 / m.physics_hz,
+            numSolverIterations=m.solver_iterations,
+            numSubSteps=0,
+            deterministicOverlappingPairs=1,
+            physicsClientId=c,
+        )
+        plane_col = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
+        colour = [*self.config.terrain.colour, 1.0]
+        plane_vis = p.createVisualShape(
+            p.GEOM_BOX, halfExtents=[40, 40, 0.001], rgbaColor=colour, physicsClientId=c
+        )
+        plane = p.createMultiBody(0, plane_col, plane_vis, [0, 0, 0], physicsClientId=c)
+        p.changeDynamics(
+            plane, -1, lateralFriction=self.config.terrain.lateral_friction, physicsClientId=c
+        )
+        self.ground_ids = [plane]
+        self.crane_id, self._idx = mach.load_crane(p, c, self.crane, m)
+        self.joint_index = dict(self._idx.names)
+        idx = self._idx
+        for j, v in zip(idx.crane, q0):
+            p.resetJointState(self.crane_id, j, float(v), physicsClientId=c)
+        lim = [p.getJointInfo(self.crane_id, j, physicsClientId=c)[8:10] for j in idx.driven]
+        self._lower = np.array([a for a, _ in lim])
+        self._upper = np.array([b for _, b in lim])
+        for j in idx.jaws:
+            p.resetJointState(self.crane_id, j, float(self._upper[-1]), physicsClientId=c)
+        # Hang the grapple plumb: swing angles that undo the boom tip's pitch and roll.
+        tip_q = p.getLinkState(self.crane_id, idx.tip, physicsClientId=c)[5]
+        v = mach.rotation_matrix(p, tip_q).T @ np.array([0.0, 0.0, 1.0])
+        swing = (math.atan2(-v[1], v[2]), math.asin(max(-1.0, min(1.0, v[0]))))
+        for j, a in zip(idx.swing, swing):
+            p.resetJointState(self.crane_id, j, a, physicsClientId=c)
+        self._efforts = np.array(mach.drive_forces(p, c, self.crane_id, idx, m))
+        self._forces = self._efforts.tolist()
+        self._targets = [0.0] * len(idx.driven)
+        self._cmd = np.zeros(len(idx.driven))
+        self._ref = np.array([*q0, 0.0])  # (a)-(e)
+        mach.set_swing_friction(p, c, self.crane_id, idx, m)
+        if m.swing_damping > 0:
+            for j in idx.swing:
+                p.changeDynamics(self.crane_id, j, jointDamping=m.swing_damping, physicsClientId=c)
+        self._drive()
+        self._w_empty = mach.empty_weight(p, c, self.crane_id, idx)
+        self.log_ids = []
+        self._greys: list[float] = []
+        self.t = 0.0
+        if pile is not None:
+            self._spawn_pile(pile, pile_pose)
+        self._state = None
+        return self.state()
+
+    def _spawn_pile(self, pile, pile_pose) -> None:
+        from craneassist.sim import piles
+
+        pose = (0.0, 0.0, 0.0, 0.0) if pile_pose is None else tuple(as_vector(pile_pose, 4, "pile_pose"))
+        x, y, z, yaw = pose
+        spawned = piles.spawn_pile(self._p, self.client, pile, (x, y, z), yaw)
+        if getattr(spawned, "terrain_id", None) is not None and spawned.terrain_id >= 0:
+            self.ground_ids.append(spawned.terrain_id)
+        for b in spawned.log_ids:
+            self._register_log(int(b))
+
+    def add_logs(self, poses, greys=None) -> list[int]:
+        """Add logs at ``poses`` ((n, 7): position [m] + quaternion xyzw) with grey levels
+        ``greys`` ((n,) in [0, 1]; default drawn from :attr:`rng`); returns their body ids."""
+        poses = np.asarray(poses, dtype=float)
+        if poses.ndim != 2 or poses.shape[1] != 7 or not np.all(np.isfinite(poses)):
+            raise InvalidInput(f"poses must be a finite (n, 7) array, got shape {poses.shape}")
+        lc = self.config.log
+        if greys is None:
+            greys = np.clip(lc.grey * (1 + lc.grey_variation * self.rng.standard_normal(len(poses))), 0, 1)
+        greys = np.asarray(greys, dtype=float)
+        if greys.shape != (len(poses),):
+            raise InvalidInput(f"greys must have shape ({len(poses)},), got {greys.shape}")
+        ids = []
+        for pose, g in zip(poses, greys):
+            b = create_log(self._p, self.client, pose[:3], pose[3:], float(g), lc)
+            self._register_log(b)
+            ids.append(b)
+        self._state = None
+        return ids
+
+    def _register_log(self, body: int) -> None:
+        p, c = self._p, self.client
+        # Vehicle-log collisions off: a pile placed across the forwarder is not pushed away.
+        p.setCollisionFilterPair(body, self.crane_id, -1, -1, 0, physicsClientId=c)
+        self.log_ids.append(body)
+
+    # -- control ------------------------------------------------------------------------
+    def apply(self, cmd: TipCommand):
+        """Set the joint-velocity targets from ``cmd`` (held until the next ``apply``).
+
+        The tip velocity goes through the resolver (targets within +-max_joint_speed);
+        ``rotate`` and ``grip`` scale the rotator and jaw speeds. Returns the resolution.
+        """
+        if not isinstance(cmd, TipCommand):
+            raise InvalidInput(f"apply() needs a TipCommand, got {type(cmd).__name__}")
+        if self.crane_id < 0:
+            raise InvalidInput("call reset() before apply()")
+        m = self.config.machine
+        q = np.clip(self.state().q, self.crane.lower, self.crane.upper)
+        res = self.resolver.solve(q, cmd.v_tip)
+        qdot = np.clip(np.asarray(res.qdot, dtype=float), -m.max_joint_speed, m.max_joint_speed)
+        rot = float(np.clip(cmd.rotate * m.rotator_speed, -m.max_joint_speed, m.max_joint_speed))
+        jaw = float(np.clip(-cmd.grip * m.jaw_speed, -m.max_joint_speed, m.max_joint_speed))
+        self._cmd = np.array([*qdot.tolist(), rot, jaw, jaw])
+        return res
+
+    def _driven_positions(self, st: WorldState) -> np.ndarray:
+        return np.array([*st.q, st.rotator, *self._jaw_pos])
+
+    def _set_targets(self, pos: np.ndarray) -> None:
+        """Velocity targets and force limits for the next physics steps."""
+        k = len(self._ref)
+        targets = self._cmd.copy()
+        # Joints (a)-(e) track an integrated reference, so a zero command holds still under
+        # load instead of creeping as the velocity constraint leaves residual errors.
+        targets[:k] += HOLD_GAIN * (self._ref - pos[:k])
+        # Cylinder end stops: PyBullet's limit constraints give way to strong motors (their
+        # impulse is capped), so no target may carry a joint past its limit within a step.
+        targets = np.clip(targets, (self._lower - pos) / self.dt, (self._upper - pos) / self.dt)
+        self._targets = targets.tolist()
+        # At an end stop the stop itself holds: a stiff constraint instead of the cylinder's
+        # force limit, so an external load (the grapple pressed on the ground) cannot push a
+        # joint through its limit.
+        at_stop = (pos <= self._lower + END_STOP_BAND) | (pos >= self._upper - END_STOP_BAND)
+        self._forces = np.where(at_stop, self._efforts * END_STOP_GAIN, self._efforts).tolist()
+        self._drive()
+
+    def _drive(self) -> None:
+        self._p.setJointMotorControlArray(
+            self.crane_id,
+            self._idx.driven,
+            self._p.VELOCITY_CONTROL,
+            targetVelocities=self._targets,
+            forces=self._forces,
+            physicsClientId=self.client,
+        )
+
+    def step(self) -> WorldState:
+        """One control step: ``substeps`` physics steps at ``physics_hz``; returns the state."""
+        if self.crane_id < 0:
+            raise InvalidInput("call reset() before step()")
+        p, c = self._p, self.client
+        pos = self._driven_positions(self.state())
+        self._set_targets(pos)
+        for _ in range(self.substeps):
+            p.stepSimulation(physicsClientId=c)
+        # Advance the cylinders' position references (what a closed-loop valve tracks),
+        # never more than HOLD_BAND from where the joint really is (no wind-up when stalled).
+        ref = self._ref + self._cmd[: len(self._ref)] * self.dt
+        k = len(self._ref)
+        ref = np.clip(ref, pos[:k] - HOLD_BAND, pos[:k] + HOLD_BAND)
+        self._ref = np.clip(ref, self._lower[:k], self._upper[:k])
+        self.t += self.dt
+        self._state = None
+        return self.state()
+
+    # -- observation --------------------------------------------------------------------
+    def state(self) -> WorldState:
+        """The current :class:`WorldState` (computed once per step, then cached)."""
+        if self._state is not None:
+            return self._state
+        if self.crane_id < 0:
+            raise InvalidInput("call reset() before state()")
+        p, c, b, idx = self._p, self.client, self.crane_id, self._idx
+        js = p.getJointStates(b, idx.state_joints, physicsClientId=c)
+        pos = np.array([s[0] for s in js])
+        vel = np.array([s[1] for s in js])
+        self._jaw_pos = pos[7:9]
+        links = p.getLinkStates(b, [idx.tip, idx.rotator], computeLinkVelocity=1, physicsClientId=c)
+        tip = np.array(links[0][4])
+        tip_vel = np.array(links[0][6])
+        head_pos = np.array(links[1][4])
+        R = mach.rotation_matrix(p, links[1][5])
+        gp = head_pos + R @ np.asarray(GRAPPLE_POINT)
+        com = np.array(links[1][0])
+        omega = np.array(links[1][7])
+        gv = np.array(links[1][6]) + np.cross(omega, gp - com)
+        force = np.linalg.norm(js[4][2][:3])
+        load = (force - self._w_empty) / self._w_empty
+        n = len(self.log_ids)
+        log_poses = np.empty((n, 7))
+        for i, lb in enumerate(self.log_ids):
+            lp, lq = p.getBasePositionAndOrientation(lb, physicsClientId=c)
+            log_poses[i, :3] = lp
+            log_poses[i, 3:] = lq
+        held, head_contact, jaw_contact = self._contacts(log_poses, gp, R)
+        self._state = WorldState(
+            t=self.t,
+            q=pos[:4],
+            qdot=vel[:4],
+            tip=tip,
+            tip_vel=tip_vel,
+            grapple_pos=gp,
+            grapple_vel=gv,
+            grapple_yaw=math.atan2(R[1, 0], R[0, 0]),
+            grapple_tilt=math.acos(max(-1.0, min(1.0, R[2, 2]))),
+            rotator=float(pos[6]),
+            rotator_speed=float(vel[6]),
+            swing=pos[4:6],
+            swing_speed=vel[4:6],
+            opening=float(0.5 * (pos[7] + pos[8])),
+            opening_speed=float(0.5 * (vel[7] + vel[8])),
+            load=float(load),
+            log_poses=log_poses,
+            logs_in_grapple=held,
+            head_contact=head_contact,
+            jaw_contact=jaw_contact,
+        )
+        return self._state
+
+    def _contacts(self, log_poses: np.ndarray, gp: np.ndarray, R: np.ndarray):
+        """Held logs, head contact and jaw contacts from one pass over all contact points.
+
+        A log is held when it touches no ground, is joined to the grapple by a chain of
+        contacts (grapple link - log - log ...), and the grapple axis passes within
+        HELD_RADIUS of its axis between its ends (so a log hanging off one jaw tip at its
+        end does not count).
+        """
+        p, c, b = self._p, self.client, self.crane_id
+        head, jl, jr = self._idx.grapple_links
+        index = {lb: i for i, lb in enumerate(self.log_ids)}
+        ground = set(self.ground_ids)
+        on_ground: set[int] = set()
+        touching: set[int] = set()
+        neighbours: dict[int, set[int]] = {}
+        head_contact = False
+        jaw_l = jaw_r = False
+        for cp in p.getContactPoints(physicsClientId=c):
+            a, bb, la = cp[1], cp[2], cp[3]
+            lb_ = cp[4]
+            if bb == b and a != b:
+                a, bb, la, lb_ = bb, a, lb_, la
+            if a == b:
+                if la == head:
+                    head_contact = True
+                elif la == jl:
+                    jaw_l = True
+                elif la == jr:
+                    jaw_r = True
+                if la in (head, jl, jr) and bb in index:
+                    touching.add(index[bb])
+                continue
+            ia, ib = index.get(a), index.get(bb)
+            if ia is not None and ib is not None:
+                neighbours.setdefault(ia, set()).add(ib)
+                neighbours.setdefault(ib, set()).add(ia)
+            elif ia is not None and bb in ground:
+                on_ground.add(ia)
+            elif ib is not None and a in ground:
+                on_ground.add(ib)
+        reach = set(touching)
+        frontier = list(touching)
+        while frontier:
+            i = frontier.pop()
+            for k in neighbours.get(i, ()):
+                if k not in reach:
+                    reach.add(k)
+                    frontier.append(k)
+        half = self.config.log.length / 2
+        held = []
+        axis_g = R[:, 2]
+        for i in sorted(reach - on_ground):
+            centre = log_poses[i, :3]
+            Rl = mach.rotation_matrix(p, log_poses[i, 3:])
+            d = _line_distance(centre, Rl[:, 0], gp, axis_g, half)
+            if d < HELD_RADIUS:
+                held.append(i)
+        return tuple(held), head_contact, (jaw_l, jaw_r)
+
+    # -- rendering and lifetime -----------------------------------------------------------
+    def render_png(
+        self,
+        path: str | Path,
+        eye=(2.0, -7.0, 5.0),
+        target=(6.0, 0.0, 1.0),
+        size: tuple[int, int] = (800, 600),
+        fov: float = 50.0,
+    ) -> Path:
+        """Render the scene from ``eye`` looking at ``target`` [m] to a PNG file; returns its path."""
+        import imageio.v3 as iio
+
+        p, c = self._p, self.client
+        w, h = int(size[0]), int(size[1])
+        if w <= 0 or h <= 0:
+            raise InvalidInput(f"size must be positive, got {size}")
+        view = p.computeViewMatrix(list(eye), list(target), [0, 0, 1], physicsClientId=c)
+        proj = p.computeProjectionMatrixFOV(fov, w / h, 0.05, 100.0, physicsClientId=c)
+        img = p.getCameraImage(
+            w, h, view, proj, renderer=p.ER_TINY_RENDERER, shadow=1,
+            lightDirection=[1, -1, 2], physicsClientId=c,
+        )
+        rgb = np.asarray(img[2], dtype=np.uint8).reshape(h, w, 4)[:, :, :3]
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        iio.imwrite(path, rgb)
+        return path
+
+    def close(self) -> None:
+        """Disconnect the PyBullet client (idempotent)."""
+        if not getattr(self, "_closed", True):
+            self._closed = True
+            try:
+                self._p.disconnect(physicsClientId=self.client)
+            except Exception:  # already gone (interpreter shutdown)
+                pass
+
+    def __enter__(self) -> World:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        self.close()
+
+
+def _line_distance(c1: np.ndarray, u1: np.ndarray, c2: np.ndarray, u2: np.ndarray, half: float) -> float:
+    """Distance between the segment c1 + s u1 (|s| <= half) and the line c2 + t u2 [m]."""
+    w = c1 - c2
+    b = float(u1 @ u2)
+    denom = 1.0 - b * b
+    if denom < 1e-9:
+        s = 0.0
+    else:
+        s = (b * float(u2 @ w) - float(u1 @ w)) / denom
+    s = max(-half, min(half, s))
+    pt = c1 + s * u1
+    r = pt - c2
+    return float(np.linalg.norm(r - (r @ u2) * u2))
