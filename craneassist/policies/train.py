@@ -1,0 +1,556 @@
+"""``craneassist train``: the grasping agent, faster than the paper's 20 M PPO steps.
+
+Pipeline (each stage optional, all from one seed):
+
+1. **Behaviour cloning** from ``--bc-demos N`` scripted-expert episodes: the paper's network
+   regresses the expert's actions (MSE on the Gaussian mean) and its value head regresses
+   the demonstrations' discounted returns (so PPO does not start with a random critic and
+   wash the cloned behaviour out, a known failure).
+2. **DAgger** (``--dagger K`` rounds): the learner drives, the expert labels the states it
+   visits (the expert's phases are decided from the state, so it can), the data grow and the
+   network is refitted. This fixes plain cloning's drift.
+3. **PPO** (``--ppo-steps``) with the paper's hyperparameters and curriculum, starting from
+   the cloned network with a small action noise.
+
+Every stage writes a checkpoint (``bc.zip``, ``dagger_K.zip``, ``lesson_K.zip``,
+``best.zip``, ``last.zip``) with the observation layout recorded inside, an evaluation line in
+``evals.jsonl`` (env steps, wall-clock, success at d=1) and the training-curve PNG.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+
+import numpy as np
+
+from craneassist.errors import InvalidInput
+from craneassist.policies.curriculum import CurriculumConfig
+from craneassist.policies.network import NetworkConfig
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """The paper's PPO hyperparameters (sec. 2.7)."""
+
+    n_envs: int = 8
+    n_steps: int = 200  # per env per update: 8 x 200 = 1600 = one batch
+    batch_size: int = 1600
+    learning_rate: float = 2.5e-4
+    gamma: float = 0.99
+    n_epochs: int = 4
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    log_std_init: float = 0.0  # initial log std of the Gaussian policy (-1.5 after cloning)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    seed: int = 0
+    obs_variant: str = ""  # "" (the paper's) or an ablation, see ObservationConfig.variant
+    pile_library: str | None = "train"  # piles for training episodes (None: fresh piles)
+    difficulty: float = 1.0  # difficulty of demonstrations and evaluations
+    workers: int = 0  # processes for demonstrations/evaluations (0: all cores)
+    bc_demos: int = 0  # scripted-expert episodes to clone (0: no cloning)
+    bc_epochs: int = 25
+    bc_batch: int = 256
+    bc_lr: float = 1e-3
+    bc_value_weight: float = 0.5
+    dagger: int = 0  # DAgger rounds after cloning
+    dagger_episodes: int = 60  # learner episodes labelled per round
+    ppo_steps: int = 0  # PPO environment steps after cloning (0: none)
+    post_bc_log_std: float = -1.5  # action noise PPO starts with after cloning
+    post_bc_learning_rate: float = 5e-5  # PPO learning rate after cloning (paper's from scratch)
+    eval_episodes: int = 60  # evaluation episodes after each stage (at `difficulty`)
+    eval_seed: int = 900_000  # evaluation pile seeds start here (disjoint from training)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    net: NetworkConfig = field(default_factory=NetworkConfig)
+
+
+def apply_overrides(cfg: TrainConfig, pairs: list[str]) -> TrainConfig:
+    """``["ppo.learning_rate=1e-4", "bc_demos=200"]`` applied to ``cfg`` (types checked)."""
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep:
+            raise InvalidInput(f"--set takes KEY=VALUE, got {pair!r}")
+        path = key.strip().split(".")
+        cfg = _set(cfg, path, raw.strip(), key)
+    return cfg
+
+
+def _set(obj, path, raw, full):
+    names = {f.name: f for f in fields(obj)}
+    if path[0] not in names:
+        from craneassist.errors import UnknownName
+
+        raise UnknownName(f"setting of {type(obj).__name__}", full, list(names))
+    cur = getattr(obj, path[0])
+    if len(path) > 1:
+        return replace(obj, **{path[0]: _set(cur, path[1:], raw, full)})
+    try:
+        if isinstance(cur, bool):
+            val = raw.lower() in ("1", "true", "yes")
+        elif isinstance(cur, (int, float, str)) or cur is None:
+            val = json.loads(raw) if cur is None or not isinstance(cur, str) else raw
+            if isinstance(cur, float):
+                val = float(val)
+            elif isinstance(cur, int):
+                if float(val) != int(val):
+                    raise ValueError("not an integer")
+                val = int(val)
+        elif isinstance(cur, tuple):
+            val = tuple(json.loads(raw))
+        else:
+            raise ValueError(f"cannot set a {type(cur).__name__}")
+    except (ValueError, json.JSONDecodeError) as exc:
+        raise InvalidInput(f"bad value for {full}: {raw!r} ({exc})") from exc
+    return replace(obj, **{path[0]: val})
+
+
+def config_from_file(path: Path) -> list[str]:
+    """KEY=VALUE pairs from a JSON file of (nested) settings."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InvalidInput(f"cannot read training config {path}: {exc}") from exc
+
+    def flat(d, prefix=""):
+        for k, v in d.items():
+            if isinstance(v, dict):
+                yield from flat(v, f"{prefix}{k}.")
+            else:
+                yield f"{prefix}{k}={json.dumps(v) if not isinstance(v, str) else v}"
+
+    return list(flat(data))
+
+
+# -- environments -----------------------------------------------------------------------
+def env_config(cfg: TrainConfig, library: str | None = "keep"):
+    from craneassist.sim.config import EnvConfig, ObservationConfig
+
+    lib = cfg.pile_library if library == "keep" else library
+    return EnvConfig(obs=ObservationConfig.variant(cfg.obs_variant), pile_library=lib,
+                     difficulty=cfg.difficulty)
+
+
+def _make_env_fn(env_cfg, rank: int, seed: int):
+    def _init():
+        import torch
+
+        torch.set_num_threads(1)
+        from stable_baselines3.common.monitor import Monitor
+
+        from craneassist.sim.env import make_env
+
+        env = Monitor(make_env(env_cfg), info_keywords=("is_success",))
+        env.reset(seed=seed + rank)
+        return env
+
+    return _init
+
+
+def n_workers(cfg: TrainConfig) -> int:
+    return cfg.workers if cfg.workers > 0 else (os.cpu_count() or 1)
+
+
+# -- demonstrations and DAgger ----------------------------------------------------------
+_W: dict = {}
+
+
+def _rollout_init(env_cfg, model_path: str | None) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    from craneassist.policies.scripted import ScriptedExpert
+    from craneassist.sim.env import make_env
+
+    _W["env"] = make_env(env_cfg)
+    _W["expert"] = ScriptedExpert()
+    _W["learner"] = None
+    if model_path:
+        from stable_baselines3 import PPO
+
+        _W["learner"] = PPO.load(model_path, device="cpu")
+
+
+def _rollout(job: tuple[int, float, float]) -> dict:
+    """One episode; the learner drives if loaded (with prob 1 - beta per episode)."""
+    seed, difficulty, gamma = job
+    env, expert, learner = _W["env"], _W["expert"], _W["learner"]
+    obs, info = env.reset(seed=seed, options={"difficulty": difficulty})
+    expert.reset()
+    cams, states, acts, rews = [], [], [], []
+    done = False
+    while not done:
+        label = env.action_from_command(expert.act(obs, info))
+        if learner is not None:
+            drive, _ = learner.predict(obs, deterministic=True)
+        else:
+            drive = label
+        if "camera" in obs:
+            cams.append(np.round(obs["camera"] * 255).astype(np.uint8))
+        states.append(obs["state"])
+        acts.append(label)
+        obs, r, term, trunc, info = env.step(np.clip(drive, -1, 1))
+        rews.append(r)
+        done = term or trunc
+    rets = np.zeros(len(rews), np.float32)
+    g = 0.0
+    for i in range(len(rews) - 1, -1, -1):
+        g = rews[i] + gamma * g
+        rets[i] = g
+    return {
+        "camera": np.stack(cams) if cams else None,
+        "state": np.stack(states).astype(np.float32),
+        "action": np.stack(acts).astype(np.float32),
+        "return": rets,
+        "success": bool(info.get("is_success", False)),
+        "steps": len(rews),
+    }
+
+
+def rollouts(env_cfg, seeds: list[int], difficulty: float, gamma: float, workers: int,
+             model_path: str | None = None, desc: str = "demos") -> list[dict]:
+    from tqdm import tqdm
+
+    jobs = [(s, difficulty, gamma) for s in seeds]
+    out = []
+    if workers <= 1:
+        _rollout_init(env_cfg, model_path)
+        for j in tqdm(jobs, desc=desc, unit="ep"):
+            out.append(_rollout(j))
+        _W["env"].close()
+        return out
+    import multiprocessing as mp
+
+    ctx = mp.get_context("forkserver")
+    with ctx.Pool(workers, initializer=_rollout_init, initargs=(env_cfg, model_path)) as pool:
+        for r in tqdm(pool.imap(_rollout, jobs), total=len(jobs), desc=desc, unit="ep"):
+            out.append(r)
+    return out
+
+
+def stack(episodes: list[dict]) -> dict:
+    keys = ["state", "action", "return"] + (["camera"] if episodes[0]["camera"] is not None else [])
+    return {k: np.concatenate([e[k] for e in episodes]) for k in keys}
+
+
+def behaviour_clone(model, data: dict, epochs: int, batch: int, lr: float, value_weight: float,
+                    seed: int, log=None) -> list[float]:
+    """Fit the policy mean to the expert's actions and the value to the returns; returns the
+    imitation loss per epoch."""
+    import torch
+
+    policy = model.policy
+    policy.set_training_mode(True)
+    opt = torch.optim.Adam(policy.parameters(), lr=lr)
+    n = len(data["action"])
+    rng = np.random.default_rng(seed)
+    losses = []
+    for ep in range(epochs):
+        order = rng.permutation(n)
+        tot, cnt = 0.0, 0
+        for i in range(0, n, batch):
+            idx = order[i : i + batch]
+            obs = {"state": torch.as_tensor(data["state"][idx])}
+            if "camera" in data:
+                obs["camera"] = torch.as_tensor(data["camera"][idx], dtype=torch.float32) / 255.0
+            target = torch.as_tensor(data["action"][idx])
+            ret = torch.as_tensor(data["return"][idx])
+            features = policy.extract_features(obs)
+            latent_pi, latent_vf = policy.mlp_extractor(features)
+            mean = policy.action_net(latent_pi)
+            value = policy.value_net(latent_vf).squeeze(-1)
+            imit = torch.mean((mean - target) ** 2)
+            loss = imit + value_weight * torch.mean((value - ret) ** 2) / (1.0 + ret.abs().mean())
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
+            opt.step()
+            tot += float(imit) * len(idx)
+            cnt += len(idx)
+        losses.append(tot / cnt)
+        if log:
+            log(f"bc epoch {ep + 1}/{epochs}: imitation loss {losses[-1]:.4f}")
+    policy.set_training_mode(False)
+    return losses
+
+
+# -- evaluation and checkpoints ---------------------------------------------------------
+def save_checkpoint(model, path: Path, cfg: TrainConfig, extra: dict | None = None) -> Path:
+    from craneassist.policies.ppo import write_layout
+    from craneassist.sim.env import observation_layout
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    model.save(path)
+    layout = {**observation_layout(env_config(cfg).obs), "tip_speed": env_config(cfg).tip_speed,
+              "variant": cfg.obs_variant, "seed": cfg.seed, **(extra or {})}
+    write_layout(path, layout)
+    return path
+
+
+def evaluate_success(model_path: Path, cfg: TrainConfig, workers: int) -> dict:
+    """Success at ``cfg.difficulty`` on ``cfg.eval_episodes`` fresh held-out piles."""
+    from craneassist.policies.evaluate import episode_specs, run_specs, summarize
+    from craneassist.sim.env import observation_layout
+
+    specs = episode_specs(cfg.eval_episodes, cfg.eval_seed, (2, 5), cfg.difficulty)
+    lay = observation_layout(env_config(cfg).obs)
+    env_kwargs = {"config": env_config(cfg, library=None)}
+    del lay
+    recs = list(run_specs(str(model_path), specs, workers, env_kwargs))
+    return summarize(recs)
+
+
+class Run:
+    """Bookkeeping of one training run: the clock, env steps, evaluations, logs."""
+
+    def __init__(self, out: Path, cfg: TrainConfig):
+        self.out = out
+        self.cfg = cfg
+        self.t0 = time.perf_counter()
+        self.env_steps = 0
+        self.evals_path = out / "evals.jsonl"
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.json").write_text(json.dumps(asdict(cfg), indent=1))
+
+    def log(self, msg: str) -> None:
+        line = f"[{time.perf_counter() - self.t0:8.1f} s] {msg}"
+        print(line, flush=True)
+        with (self.out / "train.log").open("a") as f:
+            f.write(line + "\n")
+
+    def record_eval(self, stage: str, summary: dict, checkpoint: Path) -> None:
+        rec = {"stage": stage, "env_steps": self.env_steps,
+               "wall_s": round(time.perf_counter() - self.t0, 1),
+               "success": summary["success_rate"], "mean_return": summary["mean_return"],
+               "by_size": {k: v["success_rate"] for k, v in summary["by_pile_size"].items()},
+               "checkpoint": checkpoint.name}
+        with self.evals_path.open("a") as f:
+            f.write(json.dumps(rec) + "\n")
+        self.log(f"eval {stage}: success {rec['success']:.1%} at {self.env_steps} env steps")
+
+
+def build_model(cfg: TrainConfig, env, log_std: float | None = None):
+    from stable_baselines3 import PPO
+
+    from craneassist.policies.network import policy_kwargs
+
+    p = cfg.ppo
+    kw = policy_kwargs(cfg.net)
+    kw["log_std_init"] = p.log_std_init if log_std is None else log_std
+    return PPO(
+        "MultiInputPolicy", env, n_steps=p.n_steps, batch_size=p.batch_size,
+        learning_rate=p.learning_rate, gamma=p.gamma, n_epochs=p.n_epochs, ent_coef=p.ent_coef,
+        vf_coef=p.vf_coef, max_grad_norm=p.max_grad_norm, gae_lambda=p.gae_lambda,
+        clip_range=p.clip_range, policy_kwargs=kw, seed=cfg.seed, device="cpu", verbose=0,
+    )
+
+
+def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
+    """Run the pipeline; returns the path of the best checkpoint."""
+    import torch
+
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(1)
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    from craneassist.sim.env import make_env
+
+    run = Run(out, cfg)
+    workers = n_workers(cfg)
+    ecfg = env_config(cfg)
+    best = {"success": -1.0, "path": out / "best.zip"}
+
+    def consider(stage: str, path: Path) -> None:
+        s = evaluate_success(path, cfg, workers)
+        run.record_eval(stage, s, path)
+        if s["success_rate"] > best["success"]:
+            best["success"] = s["success_rate"]
+            save_checkpoint(model, best["path"], cfg, {"stage": stage, "success": s["success_rate"]})
+
+    if resume is not None:
+        from stable_baselines3 import PPO
+
+        if not Path(resume).is_file():
+            raise InvalidInput(f"--resume checkpoint not found: {resume}")
+        model = PPO.load(resume, device="cpu")
+        run.log(f"resumed from {resume} at {model.num_timesteps} PPO steps")
+    else:
+        model = build_model(cfg, DummyVecEnv([lambda: make_env(ecfg)]))
+    # 1-2: cloning and DAgger
+    if cfg.bc_demos > 0 and resume is None:
+        rng = np.random.default_rng(cfg.seed)
+        seeds = [int(s) for s in rng.integers(0, 2**31 - 1, cfg.bc_demos)]
+        eps = rollouts(ecfg, seeds, cfg.difficulty, cfg.ppo.gamma, workers, desc="expert demos")
+        run.env_steps += sum(e["steps"] for e in eps)
+        ok = sum(e["success"] for e in eps)
+        run.log(f"{len(eps)} expert demos, {ok} successful, {run.env_steps} steps")
+        data = stack([e for e in eps if e["success"]] or eps)
+        behaviour_clone(model, data, cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr, cfg.bc_value_weight,
+                        cfg.seed, run.log)
+        path = save_checkpoint(model, out / "bc.zip", cfg)
+        consider("bc", path)
+        for k in range(cfg.dagger):
+            seeds = [int(s) for s in rng.integers(0, 2**31 - 1, cfg.dagger_episodes)]
+            new = rollouts(ecfg, seeds, cfg.difficulty, cfg.ppo.gamma, workers, str(path),
+                           desc=f"dagger {k + 1}")
+            run.env_steps += sum(e["steps"] for e in new)
+            data = stack([data, stack(new)]) if isinstance(data, dict) else stack(new)
+            behaviour_clone(model, data, max(5, cfg.bc_epochs // 2), cfg.bc_batch, cfg.bc_lr,
+                            cfg.bc_value_weight, cfg.seed + k + 1, run.log)
+            path = save_checkpoint(model, out / f"dagger_{k + 1}.zip", cfg)
+            consider(f"dagger {k + 1}", path)
+        with torch.no_grad():
+            model.policy.log_std.fill_(cfg.post_bc_log_std)
+        model.learning_rate = cfg.post_bc_learning_rate
+        model._setup_lr_schedule()
+    # 3: PPO with the curriculum
+    if cfg.ppo_steps > 0:
+        from stable_baselines3.common.callbacks import CallbackList
+        from stable_baselines3.common.logger import configure
+
+        from craneassist.policies.curriculum import CurriculumCallback
+
+        n = cfg.ppo.n_envs
+        fns = [_make_env_fn(ecfg, i, cfg.seed * 1000) for i in range(n)]
+        venv = SubprocVecEnv(fns, start_method="forkserver") if n > 1 else DummyVecEnv(fns)
+        model.set_env(venv)
+        fmt = ["csv"]
+        try:
+            import tensorboard  # noqa: F401
+
+            fmt.append("tensorboard")
+        except ImportError:
+            pass
+        model.set_logger(configure(str(out / "logs"), fmt))
+        cur_cfg = cfg.curriculum
+        if cfg.bc_demos > 0:
+            cur_cfg = replace(cur_cfg, start=cfg.difficulty)
+        eval_env = make_env(env_config(cfg, library=None))
+        steps0 = run.env_steps
+
+        def on_lesson(cb):
+            p = save_checkpoint(model, out / f"lesson_{cb.lesson}.zip", cfg, {"difficulty": cb.difficulty})
+            run.log(f"lesson {cb.lesson} (d={cb.difficulty:.1f}) at {model.num_timesteps} PPO steps: {p.name}")
+
+        cur = CurriculumCallback(eval_env, cur_cfg, on_lesson=on_lesson)
+        stage_cb = _StageEval(lambda: consider(f"ppo {model.num_timesteps}",
+                                               save_checkpoint(model, out / "last.zip", cfg)),
+                              every=max(cfg.ppo_steps // 4, 1), run=run, steps0=steps0)
+        model.learn(cfg.ppo_steps, callback=CallbackList([cur, stage_cb]), progress_bar=True,
+                    reset_num_timesteps=resume is None)
+        (out / "curriculum.json").write_text(json.dumps(cur.log, indent=1))
+        venv.close()
+        eval_env.close()
+    last = save_checkpoint(model, out / "last.zip", cfg)
+    if cfg.ppo_steps > 0 or not best["path"].exists():
+        consider("final", last)
+    plot_training(out)
+    run.log(f"best checkpoint {best['path']} (success {best['success']:.1%})")
+    return best["path"]
+
+
+def _stage_eval_class():
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class StageEval(BaseCallback):
+        def __init__(self, fn, every: int, run: Run, steps0: int):
+            super().__init__()
+            self.fn, self.every, self.run, self.steps0 = fn, every, run, steps0
+            self._next = every
+
+        def _on_step(self) -> bool:
+            self.run.env_steps = self.steps0 + self.num_timesteps
+            if self.num_timesteps >= self._next:
+                self._next += self.every
+                self.fn()
+            return True
+
+    return StageEval
+
+
+def _StageEval(*a, **k):  # noqa: N802 (a class made on first use: SB3 is an optional extra)
+    return _stage_eval_class()(*a, **k)
+
+
+def plot_training(out: Path) -> Path | None:
+    """Training curve: evaluation success vs env steps, and the PPO reward/lesson if logged."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    evals = [json.loads(l) for l in (out / "evals.jsonl").read_text().splitlines()] \
+        if (out / "evals.jsonl").exists() else []
+    prog = out / "logs" / "progress.csv"
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    if evals:
+        axes[0].plot([e["env_steps"] for e in evals], [100 * e["success"] for e in evals], "o-")
+        for e in evals:
+            axes[0].annotate(e["stage"], (e["env_steps"], 100 * e["success"]), fontsize=7)
+    axes[0].set_xlabel("env steps")
+    axes[0].set_ylabel("success at d=1 [%]")
+    axes[0].set_ylim(0, 100)
+    axes[0].set_title("evaluation")
+    if prog.exists():
+        import csv
+
+        rows = list(csv.DictReader(prog.open()))
+        xs = [float(r["time/total_timesteps"]) for r in rows if r.get("rollout/ep_rew_mean")]
+        ys = [float(r["rollout/ep_rew_mean"]) for r in rows if r.get("rollout/ep_rew_mean")]
+        if ys:
+            axes[1].plot(xs, ys, alpha=0.4, label="reward")
+            k = max(1, len(ys) // 20)
+            sm = np.convolve(ys, np.ones(k) / k, mode="valid")
+            axes[1].plot(xs[k - 1:], sm, label="smoothed")
+        ls = [(float(r["time/total_timesteps"]), float(r["curriculum/lesson"])) for r in rows
+              if r.get("curriculum/lesson")]
+        if ls:
+            ax2 = axes[1].twinx()
+            ax2.step(*zip(*ls), "k--", where="post", label="lesson")
+            ax2.set_ylabel("lesson")
+        axes[1].legend(loc="lower right")
+    axes[1].set_xlabel("PPO steps")
+    axes[1].set_ylabel("episode reward")
+    axes[1].set_title("PPO")
+    fig.tight_layout()
+    path = out / "training.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="craneassist train", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("runs/train"))
+    ap.add_argument("--seed", type=int, default=None)
+    ap.add_argument("--bc-demos", type=int, default=None, help="scripted-expert episodes to clone")
+    ap.add_argument("--dagger", type=int, default=None, help="DAgger rounds after cloning")
+    ap.add_argument("--ppo-steps", type=int, default=None, help="PPO steps after cloning")
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--config", type=Path, default=None, help="JSON file of settings")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a setting, e.g. ppo.learning_rate=1e-4 (repeatable)")
+    ap.add_argument("--resume", type=Path, default=None, help="continue PPO from a checkpoint")
+    a = ap.parse_args(argv)
+    pairs = config_from_file(a.config) if a.config else []
+    for flag, key in (("seed", "seed"), ("bc_demos", "bc_demos"), ("dagger", "dagger"),
+                      ("ppo_steps", "ppo_steps"), ("workers", "workers")):
+        v = getattr(a, flag)
+        if v is not None:
+            pairs.append(f"{key}={v}")
+    cfg = apply_overrides(TrainConfig(), pairs + a.set)
+    if cfg.bc_demos == 0 and cfg.ppo_steps == 0:
+        raise InvalidInput("nothing to train: give --bc-demos N and/or --ppo-steps N")
+    best = train(cfg, a.out, a.resume)
+    print(f"best checkpoint: {best}")
+    return 0
