@@ -31,6 +31,26 @@ def wrap_half_pi(a: float) -> float:
     return (a + math.pi / 2) % math.pi - math.pi / 2
 
 
+def target_reward(x_grasp: float, n_logs: int, rc) -> float:
+    """r_target on success: 25 G(x_grasp; 0.5 m) + 1.12 N_logs (``rc``: RewardConfig)."""
+    return rc.grasp_weight * gaussian(x_grasp, rc.grasp_sigma) + rc.per_log * n_logs
+
+
+def stage_reward(dist: float, yaw_err: float, open_frac: float, held: int, lift: float,
+                 lift_required: float, rc) -> tuple[int, float]:
+    """(stage, r_stage) of the guide reward, r_stage in [0, 3] rising through the stages.
+
+    Stage 1 (approach): mean of proximity G(dist), yaw alignment G(yaw_err) and opening.
+    Stage 2 (within ``stage2_radius`` of the grasp point): 1 + how far the jaws are closed.
+    Stage 3 (closed on at least one log): 2 + lifted fraction of the required height.
+    """
+    if held and open_frac < 0.5:
+        return 3, 2.0 + float(np.clip(lift / lift_required, 0.0, 1.0))
+    if dist < rc.stage2_radius:
+        return 2, 1.0 + (1.0 - open_frac)
+    return 1, (gaussian(dist, rc.approach_sigma) + gaussian(yaw_err, rc.yaw_sigma) + open_frac) / 3
+
+
 def observation_layout(obs_cfg: ObservationConfig) -> dict:
     """What a checkpoint must match: camera channels and state size."""
     channels = [c for c, on in (("depth", obs_cfg.depth), ("grey", obs_cfg.grey)) if on]
@@ -202,15 +222,7 @@ class MultiLogGraspEnv(gym.Env):
         lift = 0.0
         if held:
             lift = float(np.mean(st.log_poses[held, 2] - self._log_z0[held]))
-        if held and open_frac < 0.5:
-            stage = 3
-            r_stage = 2.0 + float(np.clip(lift / self.lift_required, 0.0, 1.0))
-        elif dist < rc.stage2_radius:
-            stage = 2
-            r_stage = 1.0 + (1.0 - open_frac)
-        else:
-            stage = 1
-            r_stage = (gaussian(dist, rc.approach_sigma) + gaussian(yaw_err, rc.yaw_sigma) + open_frac) / 3
+        stage, r_stage = stage_reward(dist, yaw_err, open_frac, len(held), lift, self.lift_required, rc)
         r_guide = r_stage * gaussian(st.grapple_tilt, rc.tilt_sigma) / self.max_steps
         r_energy = -rc.energy_weight * float(st.power)
         success = bool(held) and stage == 3 and lift >= self.lift_required
@@ -218,7 +230,7 @@ class MultiLogGraspEnv(gym.Env):
         if success:
             com = st.log_poses[held, :3].mean(axis=0)
             x = float(np.linalg.norm(st.grasp_point - com))
-            r_target = rc.grasp_weight * gaussian(x, rc.grasp_sigma) + rc.per_log * len(held)
+            r_target = target_reward(x, len(held), rc)
         if stage == 3 and self.grasp_pose is None:
             self.grasp_pose = (*st.grapple_pos.tolist(), float(st.grapple_yaw))
         return {"r_target": r_target, "r_guide": r_guide, "r_energy": r_energy, "stage": stage}, success
