@@ -34,6 +34,8 @@ from craneassist.sim.logs import create_log
 GRAPPLE_POINT = (0.0, 0.0, -0.30)
 #: A log counts as held only if the grapple axis passes within this distance of its axis [m].
 HELD_RADIUS = 0.65
+#: Depth of the grasp point (centre of the closed jaws' hull) below grapple_pos [m].
+GRASP_DEPTH = 0.8
 #: A driven joint this close to a limit is at its end stop [rad or m] ...
 END_STOP_BAND = 0.005
 #: ... which holds this many times the cylinder's force limit.
@@ -54,14 +56,17 @@ class WorldState:
         grapple_pos, grapple_vel: the point between the jaws at hinge height [m], [m/s].
         grapple_yaw: heading of the grapple's x axis (along a held log) [rad].
         grapple_tilt: angle of the grapple's z axis from vertical [rad].
-        rotator, rotator_speed: rotator (e) angle [rad] and speed [rad/s].
-        swing, swing_speed: swing hinges (g, h) angles [rad] and speeds [rad/s], shape (2,).
-        opening, opening_speed: mean jaw angle (0 closed .. 0.683 open) [rad], speed [rad/s].
+        grasp_point: the centre of the closed jaws' hull, GRASP_DEPTH below grapple_pos
+            along the grapple axis, where held logs gather [m].
+        rotator_angle, rotator_speed: rotator (e) angle [rad] and speed [rad/s].
+        swing_angles, swing_speeds: swing hinges (g, h) angles [rad], speeds [rad/s], (2,).
+        jaw_opening, jaw_speed: mean jaw angle (0 closed .. 0.683 open) [rad], speed [rad/s].
         load: load-cell reading (w - w_empty) / w_empty; about N * 112 / 249 with N logs.
         log_poses: (n, 7) log positions [m] and quaternions (x, y, z, w).
         logs_in_grapple: indices into ``log_ids`` of the logs the grapple holds.
         head_contact: the grapple head touches a log or the ground.
         jaw_contact: each jaw touches anything, shape (2,).
+        power: summed actuator power of the driven joints, sum |tau * qdot| [W].
     """
 
     t: float
@@ -73,17 +78,19 @@ class WorldState:
     grapple_vel: np.ndarray
     grapple_yaw: float
     grapple_tilt: float
-    rotator: float
+    grasp_point: np.ndarray
+    rotator_angle: float
     rotator_speed: float
-    swing: np.ndarray
-    swing_speed: np.ndarray
-    opening: float
-    opening_speed: float
+    swing_angles: np.ndarray
+    swing_speeds: np.ndarray
+    jaw_opening: float
+    jaw_speed: float
     load: float
     log_poses: np.ndarray
     logs_in_grapple: tuple[int, ...]
     head_contact: bool
     jaw_contact: tuple[bool, bool]
+    power: float
 
 
 @dataclass(frozen=True)
@@ -190,7 +197,9 @@ class World:
         plane_vis = p.createVisualShape(
             p.GEOM_BOX, halfExtents=[40, 40, 0.001], rgbaColor=colour, physicsClientId=c
         )
-        plane = p.createMultiBody(0, plane_col, plane_vis, [0, 0, 0], physicsClientId=c)
+        # The plane lies under everything: at z = 0, or at a pile's rim if that is lower.
+        plane_z = 0.0 if pile_pose is None else min(0.0, float(as_vector(pile_pose, 4, "pile_pose")[2]))
+        plane = p.createMultiBody(0, plane_col, plane_vis, [0, 0, plane_z], physicsClientId=c)
         p.changeDynamics(
             plane, -1, lateralFriction=self.config.terrain.lateral_friction, physicsClientId=c
         )
@@ -205,6 +214,7 @@ class World:
         self._upper = np.array([b for _, b in lim])
         for j in idx.jaws:
             p.resetJointState(self.crane_id, j, float(self._upper[-1]), physicsClientId=c)
+        self._swing_limit = p.getJointInfo(self.crane_id, idx.swing[0], physicsClientId=c)[9]
         # Hang the grapple plumb: swing angles that undo the boom tip's pitch and roll.
         tip_q = p.getLinkState(self.crane_id, idx.tip, physicsClientId=c)[5]
         v = mach.rotation_matrix(p, tip_q).T @ np.array([0.0, 0.0, 1.0])
@@ -223,7 +233,7 @@ class World:
         self._drive()
         self._w_empty = mach.empty_weight(p, c, self.crane_id, idx)
         self.log_ids = []
-        self._greys: list[float] = []
+        self.pile = None
         self.t = 0.0
         if pile is not None:
             self._spawn_pile(pile, pile_pose)
@@ -235,9 +245,13 @@ class World:
 
         pose = (0.0, 0.0, 0.0, 0.0) if pile_pose is None else tuple(as_vector(pile_pose, 4, "pile_pose"))
         x, y, z, yaw = pose
-        spawned = piles.spawn_pile(self._p, self.client, pile, (x, y, z), yaw)
-        if getattr(spawned, "terrain_id", None) is not None and spawned.terrain_id >= 0:
-            self.ground_ids.append(spawned.terrain_id)
+        spawned = piles.spawn_pile(self._p, self.client, pile, (x, y, z), yaw, cfg=self.config)
+        self.pile = spawned
+        self.ground_ids.append(spawned.terrain_id)
+        if spawned.apron_id is not None:
+            self.ground_ids.append(spawned.apron_id)
+        for g in self.ground_ids[1:]:
+            self._p.setCollisionFilterPair(g, self.crane_id, -1, -1, 0, physicsClientId=self.client)
         for b in spawned.log_ids:
             self._register_log(int(b))
 
@@ -287,8 +301,21 @@ class World:
         self._cmd = np.array([*qdot.tolist(), rot, jaw, jaw])
         return res
 
+    @property
+    def limits(self) -> dict[str, float]:
+        """Scales of the grapple's observations: rotator angle [rad] and speed [rad/s], swing
+        angle [rad], jaw opening [rad] and jaw speed [rad/s] (the joints' limits)."""
+        m = self.config.machine
+        return {
+            "rotator_angle": float(self._upper[4]),
+            "rotator_speed": float(m.rotator_speed),
+            "swing_angle": float(self._swing_limit),
+            "jaw_opening": float(self._upper[5]),
+            "jaw_speed": float(m.jaw_speed),
+        }
+
     def _driven_positions(self, st: WorldState) -> np.ndarray:
-        return np.array([*st.q, st.rotator, *self._jaw_pos])
+        return np.array([*st.q, st.rotator_angle, *self._jaw_pos])
 
     def _set_targets(self, pos: np.ndarray) -> None:
         """Velocity targets and force limits for the next physics steps."""
@@ -359,6 +386,8 @@ class World:
         omega = np.array(links[1][7])
         gv = np.array(links[1][6]) + np.cross(omega, gp - com)
         force = np.linalg.norm(js[4][2][:3])
+        drv = (0, 1, 2, 3, 6, 7, 8)
+        power = float(sum(abs(js[i][3] * js[i][1]) for i in drv))
         load = (force - self._w_empty) / self._w_empty
         n = len(self.log_ids)
         log_poses = np.empty((n, 7))
@@ -377,17 +406,19 @@ class World:
             grapple_vel=gv,
             grapple_yaw=math.atan2(R[1, 0], R[0, 0]),
             grapple_tilt=math.acos(max(-1.0, min(1.0, R[2, 2]))),
-            rotator=float(pos[6]),
+            grasp_point=gp - GRASP_DEPTH * R[:, 2],
+            rotator_angle=float(pos[6]),
             rotator_speed=float(vel[6]),
-            swing=pos[4:6],
-            swing_speed=vel[4:6],
-            opening=float(0.5 * (pos[7] + pos[8])),
-            opening_speed=float(0.5 * (vel[7] + vel[8])),
+            swing_angles=pos[4:6],
+            swing_speeds=vel[4:6],
+            jaw_opening=float(0.5 * (pos[7] + pos[8])),
+            jaw_speed=float(0.5 * (vel[7] + vel[8])),
             load=float(load),
             log_poses=log_poses,
             logs_in_grapple=held,
             head_contact=head_contact,
             jaw_contact=jaw_contact,
+            power=power,
         )
         return self._state
 
@@ -451,17 +482,14 @@ class World:
         return tuple(held), head_contact, (jaw_l, jaw_r)
 
     # -- rendering and lifetime -----------------------------------------------------------
-    def render_png(
+    def render_rgb(
         self,
-        path: str | Path,
         eye=(2.0, -7.0, 5.0),
         target=(6.0, 0.0, 1.0),
-        size: tuple[int, int] = (800, 600),
+        size: tuple[int, int] = (320, 240),
         fov: float = 50.0,
-    ) -> Path:
-        """Render the scene from ``eye`` looking at ``target`` [m] to a PNG file; returns its path."""
-        import imageio.v3 as iio
-
+    ) -> np.ndarray:
+        """The scene seen from ``eye`` looking at ``target`` [m]: (h, w, 3) uint8 RGB."""
         p, c = self._p, self.client
         w, h = int(size[0]), int(size[1])
         if w <= 0 or h <= 0:
@@ -472,7 +500,20 @@ class World:
             w, h, view, proj, renderer=p.ER_TINY_RENDERER, shadow=1,
             lightDirection=[1, -1, 2], physicsClientId=c,
         )
-        rgb = np.asarray(img[2], dtype=np.uint8).reshape(h, w, 4)[:, :, :3]
+        return np.asarray(img[2], dtype=np.uint8).reshape(h, w, 4)[:, :, :3].copy()
+
+    def render_png(
+        self,
+        path: str | Path,
+        eye=(2.0, -7.0, 5.0),
+        target=(6.0, 0.0, 1.0),
+        size: tuple[int, int] = (800, 600),
+        fov: float = 50.0,
+    ) -> Path:
+        """Render the scene (see :meth:`render_rgb`) to a PNG file; returns its path."""
+        import imageio.v3 as iio
+
+        rgb = self.render_rgb(eye, target, size, fov)
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         iio.imwrite(path, rgb)
