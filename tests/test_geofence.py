@@ -169,3 +169,34 @@ def test_infeasible_constraints_stop_the_tip():
     p = np.array([0.2, 0.0, 1.0])  # inside both inflated boxes
     res = f.filter(TipCommand(v_tip=(1.0, 0.0, 0.0)), p)
     assert res.limited and (not res.feasible or res.cmd.v_tip[0] <= 0.0)
+
+
+@pytest.fixture(scope="module")
+def crane_and_resolver():
+    resolver_mod = pytest.importorskip("craneassist.kinematics.resolver")
+    from craneassist.kinematics.crane_model import CraneModel
+
+    crane = CraneModel.default()
+    return crane, resolver_mod.CartesianResolver(crane)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 3))
+def test_crane_tip_never_enters_a_keepout_in_closed_loop(fence, crane_and_resolver, seed, kind):
+    """The tip moves through the crane's kinematics: q += qdot * dt with qdot from the
+    resolver, which gets the fence's barrier rows as extra constraints (A v_tip <= b)."""
+    crane, resolver = crane_and_resolver
+    rng = np.random.default_rng(seed)
+    while True:
+        q = rng.uniform(crane.lower, crane.upper)
+        p = crane.tip_position(q)
+        if min(h for _, h, _ in fence.barriers(p)) > 0:
+            break
+    for _ in range(100):  # 100 examples x 100 = 10,000 commands
+        res = fence.filter(TipCommand(v_tip=_adversary(kind, p, fence, rng)), p)
+        A, b = fence.constraints(p)
+        qdot = resolver.solve(q, res.cmd.v_tip, A, b).qdot
+        q = q + DT * qdot
+        p = crane.tip_position(q)
+        inside = [k.name for k in fence.keepouts if k.signed_distance(p)[0] < 0]
+        assert not inside, f"tip entered {inside} at {p} (q = {q})"
