@@ -1,0 +1,173 @@
+"""``craneassist bench bridge``: Zenoh command round trip and the mixer's own cost.
+
+Round trip: this process publishes ``cmd/operator`` (deadman held), a mixer node in a
+separate process (Arbiter + GeoFence) passes it on, and this process receives the
+``cmd/out`` that carries the command's stamp (``ref``). Loopback, peer mode, multicast
+scouting off. Measured paced (``--hz``, like a real teleop) and back to back.
+
+Mixer cost: Arbiter + GeoFence per command, in-process, in microseconds, with the tip far
+from every zone (the fence is the identity) and pressed against the cab (the QP runs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ZONES = """
+[reach]
+max = 8.0
+[ground]
+clearance = 0.3
+[[keepout]]
+name = "cab"
+kind = "box"
+min = [-1.5, -1.2, 0.0]
+max = [1.0, 1.2, 3.2]
+[[keepout]]
+name = "tree"
+kind = "cylinder"
+center = [4.0, 3.0]
+radius = 0.6
+z = [-1.0, 20.0]
+"""
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _pct(x: list[float]) -> tuple[float, float]:
+    a = np.asarray(x) * 1e3
+    return float(np.percentile(a, 50)), float(np.percentile(a, 99))
+
+
+def round_trip(n: int, hz: float | None, zones: Path) -> tuple[list[float], int]:
+    """Round-trip times [s] of ``n`` commands (``hz`` None: back to back), and the losses."""
+    import zenoh
+
+    from craneassist.bridge import schema
+    from craneassist.kinematics.types import TipCommand
+
+    port = _free_port()
+    mixer = subprocess.Popen(
+        [sys.executable, "-m", "craneassist.bridge.nodes", "mixer", "--listen", f"tcp/127.0.0.1:{port}",
+         "--zones", str(zones)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    arrived: dict[float, float] = {}
+    got = threading.Event()
+    pending: list[float | None] = [None]
+
+    def on_out(sample) -> None:
+        t = time.perf_counter()
+        ref = json.loads(sample.payload.to_bytes()).get("ref")
+        if ref is not None and ref not in arrived:
+            arrived[ref] = t
+            if ref == pending[0]:
+                got.set()
+
+    try:
+        with zenoh.open(conf) as session:
+            sub = session.declare_subscriber("craneassist/crane1/cmd/out", on_out)
+            pub = session.declare_publisher("craneassist/crane1/cmd/operator", express=True)
+            state = session.declare_publisher("craneassist/crane1/state")
+            st = schema.StateMsg(0.0, np.zeros(4), np.zeros(4), np.array([5.0, 0.0, 2.0]))
+            end = time.monotonic() + 20
+            while not arrived and time.monotonic() < end:  # wait for the link and the first tick
+                state.put(st.to_json())
+                pub.put(schema.encode_command(TipCommand(), time.time(), deadman=True))
+                time.sleep(0.1)
+            if not arrived:
+                raise RuntimeError(f"mixer did not answer: {mixer.stderr.read() if mixer.poll() else ''}")
+            time.sleep(0.2)
+            sent: dict[float, float] = {}
+            rng = np.random.default_rng(0)
+            for i in range(n):
+                stamp = time.time() + i * 1e-6  # unique
+                cmd = TipCommand(v_tip=rng.uniform(-0.5, 0.5, 3))
+                got.clear()
+                pending[0] = stamp
+                sent[stamp] = time.perf_counter()
+                pub.put(schema.encode_command(cmd, stamp, deadman=True))
+                if hz is None:
+                    got.wait(0.5)
+                else:
+                    time.sleep(max(0.0, sent[stamp] + 1.0 / hz - time.perf_counter()))
+            time.sleep(0.3)
+            del sub
+    finally:
+        mixer.terminate()
+        mixer.wait(timeout=10)
+    rtt = [arrived[s] - t for s, t in sent.items() if s in arrived]
+    return rtt, n - len(rtt)
+
+
+def mixer_cost(n: int, zones: Path) -> dict[str, float]:
+    """Median Arbiter + GeoFence time per command [us] for a tip far away and one at the cab."""
+    from craneassist.bridge import Arbiter, GeoFence, Mixer
+    from craneassist.kinematics.types import TipCommand
+
+    out = {}
+    for label, tip, v in (("identity (far from zones)", (5.0, -2.0, 2.5), (0.3, 0.1, 0.0)),
+                          ("QP active (pushing the cab)", (1.3, 0.0, 1.5), (-0.8, 0.2, 0.0))):
+        m = Mixer(Arbiter(), GeoFence.from_file(zones))
+        m.update_tip(tip)
+        cmd = TipCommand(v_tip=v)
+        times = []
+        for i in range(n):
+            t0 = time.perf_counter()
+            m.arbiter.submit("operator", cmd, i * 1e-3, deadman=True)
+            o = m.output(i * 1e-3)
+            times.append(time.perf_counter() - t0)
+        assert o.limited == label.startswith("QP")
+        out[label] = float(np.median(times) * 1e6)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="craneassist bench bridge", description=__doc__.split("\n\n")[0])
+    p.add_argument("-n", type=int, default=500, help="commands per round-trip run")
+    p.add_argument("--hz", type=float, default=50.0, help="pace of the paced run [Hz]")
+    p.add_argument("--zones", type=Path, default=None, help="zone file (default: the DESIGN.md example)")
+    args = p.parse_args(argv)
+    with tempfile.TemporaryDirectory() as d:
+        zones = args.zones
+        if zones is None:
+            zones = Path(d) / "zones.toml"
+            zones.write_text(ZONES)
+        print(f"craneassist bench bridge  (python {sys.version.split()[0]}, {os.cpu_count()} CPUs; "
+              "separate processes over loopback, express=True)")
+        cost = mixer_cost(5000, zones)
+        print("mixer per-command cost, Arbiter + GeoFence, in-process (median):")
+        for k, v in cost.items():
+            print(f"  {k:<30} {v:8.1f} us")
+        print(f"round trip operator publish -> mixer -> cmd/out received, n = {args.n} (target p50 <= 1 ms, p99 <= 3 ms):")
+        for label, hz in ((f"paced at {args.hz:g} Hz", args.hz), ("back to back", None)):
+            rtt, lost = round_trip(args.n, hz, zones)
+            p50, p99 = _pct(rtt)
+            ok = "meets" if p50 <= 1.0 and p99 <= 3.0 else "misses"
+            print(f"  {label:<18} p50 {p50:6.3f} ms   p99 {p99:6.3f} ms   max {max(rtt) * 1e3:6.2f} ms   "
+                  f"lost {lost}   ({ok} target)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
