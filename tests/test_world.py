@@ -1,0 +1,86 @@
+"""The World step API: resolver-driven tip motion, swing damping, determinism, input checks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from craneassist.errors import InvalidInput
+from craneassist.kinematics.types import TipCommand
+from craneassist.sim.world import World
+
+
+@pytest.fixture(scope="module")
+def world():
+    with World(seed=0) as w:
+        yield w
+
+
+def test_tip_moves_in_commanded_direction(world):
+    rng = np.random.default_rng(1)
+    for _ in range(8):
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        world.reset()
+        world.apply(TipCommand(v_tip=0.3 * d))
+        world.step()  # the drives take up the command
+        p0 = world.state().tip.copy()
+        for _ in range(6):
+            world.apply(TipCommand(v_tip=0.3 * d))
+            s = world.step()
+        move = s.tip - p0
+        cos = float(move @ d / np.linalg.norm(move))
+        assert cos > 0.95, (d, move)
+        assert 0.5 < np.linalg.norm(move) / (0.3 * 6 * world.dt) < 1.2
+
+
+def _peak(x: np.ndarray) -> float:
+    return float(np.max(np.abs(x - x.mean())))
+
+
+def test_swing_decays_after_sudden_stop(world):
+    s = world.reset()
+    assert s.grapple_tilt < 0.01  # starts hanging plumb
+    for _ in range(30):  # 1.5 s sideways at 0.5 m/s, then a sudden stop
+        world.apply(TipCommand(v_tip=(0.0, 0.5, 0.0)))
+        world.step()
+    world.apply(TipCommand.zero())
+    tilt = np.array([world.step().grapple_tilt for _ in range(120)])
+    first, later = _peak(tilt[:20]), _peak(tilt[60:80])
+    assert first > 0.03, first  # it did swing
+    assert later < 0.5 * first, (first, later)  # halved within 3 s
+    assert tilt[-1] < 0.05  # and not frozen at a tilt
+
+
+def test_same_actions_same_states():
+    def run():
+        with World(seed=3) as w:
+            w.reset()
+            w.add_logs([[6.2, 0.0, 0.1, 0, 0, 0, 1], [6.2, 0.2, 0.1, 0, 0, 0, 1]])
+            out = []
+            for k in range(40):
+                w.apply(TipCommand(v_tip=(0.1, 0.05, -0.4), rotate=0.3, grip=-1.0 if k < 20 else 1.0))
+                s = w.step()
+                out.append(np.concatenate([s.q, s.tip, s.log_poses.ravel(), [s.load]]))
+            return np.array(out)
+
+    assert np.array_equal(run(), run())
+
+
+def test_bad_input_raises(world):
+    world.reset()
+    with pytest.raises(InvalidInput):
+        world.apply((0.0, 0.0, 0.0))
+    with pytest.raises(InvalidInput):
+        world.add_logs([[0.0, 0.0, 0.0]])
+    with pytest.raises(ValueError, match="main_boom"):
+        world.reset(q0=[0.0, 5.0, 0.0, 0.0])
+
+
+def test_render_png(world, tmp_path):
+    world.reset()
+    path = world.render_png(tmp_path / "w.png", size=(64, 48))
+    import imageio.v3 as iio
+
+    img = iio.imread(path)
+    assert img.shape == (48, 64, 3) and img.std() > 5  # a picture, not a blank frame
