@@ -96,3 +96,20 @@ def test_state_camera_mode_estop():
     assert schema.decode_estop(schema.encode_estop(False)) is False
     with pytest.raises(InvalidInput, match="estop"):
         schema.decode_estop(b"false")
+
+
+def test_operator_profile_loads_and_rejects_bad_segments(tmp_path):
+    from craneassist.bridge.profile import OperatorProfile
+
+    prof = OperatorProfile.from_file(__import__("pathlib").Path(__file__).parents[1] / "examples" / "operator_takeover.toml")
+    assert prof.duration == pytest.approx(31.5)
+    seg = prof.segment_at(8.0)
+    assert seg.deadman and np.allclose(seg.cmd.v_tip, [-0.9, 0.3, 0.0])
+    assert prof.segment_at(40.0) is None and not prof.segment_at(1.0).deadman
+    for text, match in [("rate = 5", "segment"), ("[[segment]]\nduration = -1", "duration"),
+                        ("[[segment]]\nduration = 1\ngrip = 3", "grip"),
+                        ("[[segment]]\nduration = 1\nmode = 'x'", "mode")]:
+        p = tmp_path / "p.toml"
+        p.write_text(text)
+        with pytest.raises(InvalidInput, match=match):
+            OperatorProfile.from_file(p)
