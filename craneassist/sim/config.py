@@ -21,6 +21,11 @@ class TerrainConfig:
     base_cells: int = 2  # Perlin lattice cells per side of the patch at the lowest octave
     colour: tuple[float, float, float] = (0.55, 0.85, 0.35)  # one uniform bright ground colour
     lateral_friction: float = 0.8
+    # Bullet rounds the logs' box corners by its collision margin, so the two-cuboid log
+    # rolls like a cylinder; an octagonal prism of radius r = 0.1 m tips only above 22.5 deg.
+    # Ground rolling friction restores that: Bullet combines it as rolling * log friction,
+    # 0.05 * 0.8 = 0.04 m ~ r tan(22.5 deg) [m].
+    rolling_friction: float = 0.05
     border: float = 1.0  # the relief fades to 0 (the rim height) over this outer band [m]
     apron_half: float = 16.0  # flat ground around the patch out to this from its centre [m]
     apron_thickness: float = 0.5  # depth of the apron boxes below the rim [m]

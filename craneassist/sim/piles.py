@@ -1,0 +1,559 @@
+"""Log piles: generate (drop and settle in a private client), target selection, spawn.
+
+A :class:`Pile` lives in its *pile frame*: the terrain patch centred at the origin, the
+patch rim (and the apron around it) at z = 0. :func:`generate_pile` builds it in its own
+DIRECT client: terrain, 2-5 logs stacked vertically with horizontal offsets
+~ N(0, ``offset_std``) and yaw ~ N(0, ``yaw_std``), dropped and stepped at the world's
+physics rate until the mean log speed stays below ``settle_speed`` for ``settle_hold``
+seconds; a pile not settled within ``settle_time`` is discarded and redrawn from the same
+random stream (the count is kept in ``Pile.discards``). The top-down reconstruction is
+captured once in that client, before any crane exists.
+
+:func:`spawn_pile` puts a stored pile rigidly into any client at a world pose, with no
+settling: terrain, apron and logs keep their relative poses exactly.
+
+Occlusion (used for the target): log ``j`` occludes log ``i`` when, at some point of
+``i``'s axis, ``j``'s axis passes horizontally closer than ``2 r - overlap_tol`` (their
+top-down footprints overlap by more than ``overlap_tol``; ``r`` = 0.1 m, the log radius)
+*and* ``j``'s axis is higher there than ``i``'s. The target is the unoccluded log whose
+centre is nearest the pile's combined centre of mass (equal masses: the mean of the log
+centres).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from craneassist.errors import CraneAssistError, InvalidInput
+from craneassist.sim.config import LogConfig, MachineConfig, PileConfig, SimConfig, TerrainConfig
+from craneassist.sim.logs import create_log
+from craneassist.sim.terrain import Terrain, create_apron_body, create_terrain_body, generate_terrain
+from craneassist.vcam.reconstruction import Reconstruction
+
+OVERLAP_TOL = 0.05  # footprints must overlap by more than this to count as occlusion [m]
+
+
+class PileNotSettled(CraneAssistError):
+    """Every draw of a pile kept moving past the settle time (raise ``max_redraws``)."""
+
+
+@dataclass(frozen=True)
+class Pile:
+    """A settled pile in its pile frame (see the module docstring).
+
+    Attributes:
+        seed: the seed :func:`generate_pile` drew it from.
+        n_logs: number of logs.
+        terrain: the heightfield patch under it (heights [m], size [m]).
+        log_poses: (n, 7) settled poses: centre xyz [m] + quaternion xyzw.
+        greys: (n,) grey level of each log in [0, 1].
+        target: (4,) target grasp pose (x, y, z [m], yaw [rad] in [-pi/2, pi/2)).
+        target_index: index of the target log in ``log_poses``.
+        reconstruction: the top-down RGB-D map captured once, or None.
+        settle_time: time the accepted draw took to settle [s] (start of the still window).
+        discards: draws discarded (did not settle) before this one.
+    """
+
+    seed: int
+    n_logs: int
+    terrain: Terrain
+    log_poses: np.ndarray
+    greys: np.ndarray
+    target: np.ndarray
+    target_index: int
+    reconstruction: Reconstruction | None = None
+    settle_time: float = float("nan")
+    discards: int = 0
+
+    def __post_init__(self) -> None:
+        poses = np.asarray(self.log_poses, dtype=np.float64)
+        greys = np.asarray(self.greys, dtype=np.float64)
+        target = np.asarray(self.target, dtype=np.float64)
+        n = int(self.n_logs)
+        if n < 1:
+            raise InvalidInput(f"a pile needs at least one log, got n_logs={n}")
+        if poses.shape != (n, 7):
+            raise InvalidInput(f"log_poses must be ({n}, 7) (xyz + quaternion xyzw), got {poses.shape}")
+        if greys.shape != (n,):
+            raise InvalidInput(f"greys must be ({n},), got {greys.shape}")
+        if target.shape != (4,):
+            raise InvalidInput(f"target must be (x, y, z, yaw), got shape {target.shape}")
+        if not (np.all(np.isfinite(poses)) and np.all(np.isfinite(greys)) and np.all(np.isfinite(target))):
+            raise InvalidInput("pile poses, greys and target must be finite")
+        if not 0 <= int(self.target_index) < n:
+            raise InvalidInput(f"target_index {self.target_index} is not a log index of {n} logs")
+        norms = np.linalg.norm(poses[:, 3:], axis=1)
+        if np.any(np.abs(norms - 1.0) > 1e-6):
+            raise InvalidInput("log quaternions must be unit quaternions (xyzw)")
+        for name, arr in (("log_poses", poses), ("greys", greys), ("target", target)):
+            arr = arr.copy()
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "n_logs", n)
+        object.__setattr__(self, "seed", int(self.seed))
+        object.__setattr__(self, "target_index", int(self.target_index))
+
+    @property
+    def centre_of_mass(self) -> np.ndarray:
+        """(3,) combined centre of mass of the logs in the pile frame [m]."""
+        return self.log_poses[:, :3].mean(axis=0)
+
+
+@dataclass(frozen=True)
+class SpawnedPile:
+    """A pile placed in a client by :func:`spawn_pile`.
+
+    Attributes:
+        terrain_id: the heightfield body.
+        log_ids: the log bodies, in the order of ``Pile.log_poses``.
+        apron_id: the flat ground around the patch, or None when not created.
+        origin: world position of the pile frame [m]; yaw: its turn about z [rad].
+        target: (4,) the target pose in the world (x, y, z [m], yaw [rad] in [-pi/2, pi/2)).
+        target_id: body id of the target log.
+        ground_min_z: world height of the lowest point of the terrain patch [m] (any
+            other ground, e.g. a plane, must lie below it or it cuts into the patch).
+    """
+
+    terrain_id: int
+    log_ids: tuple[int, ...]
+    apron_id: int | None
+    origin: tuple[float, float, float]
+    yaw: float
+    target: np.ndarray = field(repr=False)
+    target_id: int = -1
+    ground_min_z: float = float("nan")
+
+    @property
+    def body_ids(self) -> tuple[int, ...]:
+        """Every body of the pile (terrain, apron if any, logs)."""
+        ids = [self.terrain_id] + ([self.apron_id] if self.apron_id is not None else [])
+        return tuple(ids) + self.log_ids
+
+
+# --- geometry -----------------------------------------------------------------------
+
+
+def wrap_log_yaw(yaw: np.ndarray | float) -> np.ndarray:
+    """Wrap a log heading to [-pi/2, pi/2): a log looks the same turned by pi."""
+    return (np.asarray(yaw, dtype=np.float64) + np.pi / 2) % np.pi - np.pi / 2
+
+
+def _rotmat(q: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) rotation matrices of (n, 4) quaternions xyzw."""
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=1,
+    )
+
+
+def log_axes(poses: np.ndarray) -> np.ndarray:
+    """(n, 3) unit long axes (body x) of logs with (n, 7) poses."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 7)
+    return _rotmat(poses[:, 3:])[:, :, 0]
+
+
+def log_yaws(poses: np.ndarray) -> np.ndarray:
+    """(n,) heading of each log's long axis in the horizontal plane, in [-pi/2, pi/2)."""
+    ax = log_axes(poses)
+    return wrap_log_yaw(np.arctan2(ax[:, 1], ax[:, 0]))
+
+
+def occlusion_matrix(
+    poses: np.ndarray, cfg: LogConfig | None = None, overlap_tol: float = OVERLAP_TOL, step: float = 0.05
+) -> np.ndarray:
+    """``occ[j, i]`` is True when log ``j`` occludes log ``i`` from above.
+
+    See the module docstring for the definition. ``i``'s axis is sampled every ``step``
+    metres; log radius ``r = thickness / sqrt(2)``.
+
+    Args:
+        poses: (n, 7) log poses (xyz [m] + quaternion xyzw).
+    """
+    cfg = cfg or LogConfig()
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 7)
+    n = len(poses)
+    r = cfg.thickness / np.sqrt(2)
+    reach = 2 * r - overlap_tol
+    c = poses[:, :3]
+    ax = log_axes(poses)
+    half = cfg.length / 2
+    a = c - half * ax  # (n, 3) axis ends
+    b = c + half * ax
+    k = max(2, int(np.ceil(cfg.length / step)) + 1)
+    s = np.linspace(0.0, 1.0, k)
+    occ = np.zeros((n, n), dtype=bool)
+    for i in range(n):
+        samples = a[i] + s[:, None] * (b[i] - a[i])  # (k, 3)
+        for j in range(n):
+            if i == j:
+                continue
+            d2 = b[j, :2] - a[j, :2]
+            den = max(float(d2 @ d2), 1e-12)
+            t = np.clip(((samples[:, :2] - a[j, :2]) @ d2) / den, 0.0, 1.0)
+            pj = a[j] + t[:, None] * (b[j] - a[j])
+            horiz = np.linalg.norm(pj[:, :2] - samples[:, :2], axis=1)
+            occ[j, i] = bool(np.any((horiz < reach) & (pj[:, 2] > samples[:, 2])))
+    return occ
+
+
+def select_target(poses: np.ndarray, cfg: LogConfig | None = None) -> int:
+    """Index of the unoccluded log nearest the combined centre of mass, or -1 if none is.
+
+    Args:
+        poses: (n, 7) log poses in any common frame.
+    """
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 7)
+    occluded = occlusion_matrix(poses, cfg).any(axis=0)
+    if occluded.all():
+        return -1
+    com = poses[:, :3].mean(axis=0)
+    dist = np.linalg.norm(poses[:, :3] - com, axis=1)
+    dist[occluded] = np.inf
+    return int(np.argmin(dist))
+
+
+def target_pose(poses: np.ndarray, index: int) -> np.ndarray:
+    """(4,) grasp pose (x, y, z [m], yaw [rad]) of log ``index``."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 7)
+    return np.array([*poses[index, :3], log_yaws(poses[index : index + 1])[0]])
+
+
+# --- generation ---------------------------------------------------------------------
+
+
+def configure_physics(p, client: int, machine: MachineConfig | None = None) -> None:
+    """Gravity, time step and solver iterations of the world (so a pile settles as it will
+    stay), and deterministic pair ordering."""
+    machine = machine or MachineConfig()
+    p.setGravity(0, 0, -9.81, physicsClientId=client)
+    p.setPhysicsEngineParameter(
+        fixedTimeStep=1.0 / machine.physics_hz,
+        numSolverIterations=machine.solver_iterations,
+        deterministicOverlappingPairs=1,
+        physicsClientId=client,
+    )
+
+
+def mean_log_speed(p, client: int, log_ids: tuple[int, ...] | list[int]) -> float:
+    """Mean linear speed of the logs' centres [m/s]."""
+    return float(
+        np.mean([np.linalg.norm(p.getBaseVelocity(i, physicsClientId=client)[0]) for i in log_ids])
+    )
+
+
+def settle(
+    p, client: int, log_ids: list[int] | tuple[int, ...], cfg: PileConfig, physics_hz: float
+) -> float | None:
+    """Step until the mean log speed stays below ``cfg.settle_speed`` for ``cfg.settle_hold``.
+
+    Returns:
+        the time [s] at which the still window began, or None if it did not complete
+        within ``cfg.settle_time``.
+    """
+    dt = 1.0 / physics_hz
+    n_max = int(round(cfg.settle_time / dt))
+    n_hold = max(1, int(round(cfg.settle_hold / dt)))
+    still_since = None
+    for k in range(1, n_max + 1):
+        p.stepSimulation(physicsClientId=client)
+        if mean_log_speed(p, client, log_ids) < cfg.settle_speed:
+            if still_since is None:
+                still_since = k
+            if k - still_since + 1 >= n_hold:
+                return still_since * dt
+        else:
+            still_since = None
+    return None
+
+
+def _draw_logs(rng: np.random.Generator, n: int, terrain: Terrain, sim: SimConfig):
+    pc, lc = sim.pile, sim.log
+    offsets = rng.normal(0.0, pc.offset_std, size=(n, 2))
+    yaws = rng.normal(0.0, pc.yaw_std, size=n)
+    greys = np.clip(lc.grey * (1.0 + lc.grey_variation * rng.standard_normal(n)), 0.0, 1.0)
+    r = lc.thickness / np.sqrt(2)
+    base = max(float(terrain.heights.max()), 0.0) + r + pc.drop_gap
+    z = base + np.arange(n) * (2 * r + pc.drop_gap)
+    pos = np.column_stack([offsets, z])
+    quats = np.column_stack([np.zeros(n), np.zeros(n), np.sin(yaws / 2), np.cos(yaws / 2)])
+    return pos, quats, greys
+
+
+def generate_pile(
+    seed: int,
+    n_logs: int | None = None,
+    cfg: SimConfig | None = None,
+    capture: bool = True,
+) -> Pile:
+    """Generate one settled pile, deterministically from ``seed``.
+
+    Args:
+        seed: any non-negative integer; the whole pile (terrain, logs, redraws) is drawn
+            from ``numpy.random.default_rng(seed)``.
+        n_logs: number of logs; None draws it uniformly in [min_logs, max_logs].
+        cfg: the simulator config (terrain, log, pile, machine physics rate).
+        capture: capture the top-down reconstruction (needs ``craneassist.sim.capture``).
+
+    Raises:
+        InvalidInput: a negative seed or an n_logs below 1.
+        PileNotSettled: no draw settled in ``max_redraws + 1`` tries.
+    """
+    import pybullet as p
+
+    sim = cfg or SimConfig()
+    pc = sim.pile
+    if not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InvalidInput(f"pile seed must be a non-negative integer, got {seed!r}")
+    rng = np.random.default_rng(int(seed))
+    if n_logs is None:
+        n_logs = int(rng.integers(pc.min_logs, pc.max_logs + 1))
+    if not isinstance(n_logs, (int, np.integer)) or n_logs < 1:
+        raise InvalidInput(f"n_logs must be a positive integer, got {n_logs!r}")
+    n_logs = int(n_logs)
+    for attempt in range(pc.max_redraws + 1):
+        terrain = generate_terrain(rng, sim.terrain)
+        pos, quats, greys = _draw_logs(rng, n_logs, terrain, sim)
+        client = p.connect(p.DIRECT)
+        try:
+            configure_physics(p, client, sim.machine)
+            _build_ground(p, client, terrain, sim.terrain, (0.0, 0.0, 0.0), 0.0, apron=True)
+            ids = [
+                create_log(p, client, pos[k], quats[k], float(greys[k]), sim.log)
+                for k in range(n_logs)
+            ]
+            t_settle = settle(p, client, ids, pc, sim.machine.physics_hz)
+            if t_settle is None:
+                continue
+            poses = np.array(
+                [np.concatenate(p.getBasePositionAndOrientation(i, physicsClientId=client)) for i in ids]
+            )
+            index = select_target(poses, sim.log)
+            if index < 0:  # every log occluded (a woven pile): redraw too
+                continue
+            recon = None
+            if capture:
+                from craneassist.sim.capture import capture_reconstruction
+
+                recon = capture_reconstruction(
+                    p, client, (0.0, 0.0), pc.capture_size, pc.capture_resolution
+                )
+            return Pile(
+                seed=int(seed),
+                n_logs=n_logs,
+                terrain=terrain,
+                log_poses=poses,
+                greys=greys,
+                target=target_pose(poses, index),
+                target_index=index,
+                reconstruction=recon,
+                settle_time=float(t_settle),
+                discards=attempt,
+            )
+        finally:
+            p.disconnect(physicsClientId=client)
+    raise PileNotSettled(
+        f"pile seed {seed} ({n_logs} logs) did not settle below {pc.settle_speed} m/s within "
+        f"{pc.settle_time} s in {pc.max_redraws + 1} draws"
+    )
+
+
+# --- spawning -----------------------------------------------------------------------
+
+
+def _build_ground(
+    p, client: int, terrain: Terrain, tc: TerrainConfig, origin, yaw: float, apron: bool
+) -> tuple[int, int | None]:
+    tid = create_terrain_body(
+        p, client, terrain, tc.colour, tc.lateral_friction, tc.rolling_friction, origin, yaw
+    )
+    aid = None
+    if apron:
+        aid = create_apron_body(
+            p, client, terrain.size, tc.apron_half, tc.colour, tc.lateral_friction,
+            tc.rolling_friction, tc.apron_thickness, origin, yaw,
+        )
+    return tid, aid
+
+
+def pile_to_world(
+    poses: np.ndarray, origin: tuple[float, float, float], yaw: float
+) -> np.ndarray:
+    """(n, 7) poses in the pile frame -> world, for a pile frame at ``origin`` turned ``yaw``."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 7)
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = np.empty_like(poses)
+    out[:, 0] = origin[0] + c * poses[:, 0] - s * poses[:, 1]
+    out[:, 1] = origin[1] + s * poses[:, 0] + c * poses[:, 1]
+    out[:, 2] = origin[2] + poses[:, 2]
+    # q_world = q_yaw * q_log (Hamilton product, xyzw)
+    qz, qw = np.sin(yaw / 2), np.cos(yaw / 2)
+    x, y, z, w = poses[:, 3], poses[:, 4], poses[:, 5], poses[:, 6]
+    out[:, 3] = qw * x - qz * y
+    out[:, 4] = qw * y + qz * x
+    out[:, 5] = qw * z + qz * w
+    out[:, 6] = qw * w - qz * z
+    return out
+
+
+def world_to_pile(
+    poses: np.ndarray, origin: tuple[float, float, float], yaw: float
+) -> np.ndarray:
+    """Inverse of :func:`pile_to_world`."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 7)
+    shifted = poses.copy()
+    shifted[:, :3] -= np.asarray(origin, dtype=np.float64)
+    return pile_to_world(shifted, (0.0, 0.0, 0.0), -yaw)
+
+
+def _check_pose(origin, yaw) -> tuple[tuple[float, float, float], float]:
+    try:
+        o = tuple(float(v) for v in origin)
+        yw = float(yaw)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInput(f"origin must be 3 numbers and yaw a number, got {origin!r}, {yaw!r}") from exc
+    if len(o) != 3 or not (np.all(np.isfinite(o)) and np.isfinite(yw)):
+        raise InvalidInput(f"origin must be 3 finite numbers [m] and yaw finite [rad], got {origin!r}, {yaw!r}")
+    return o, yw  # type: ignore[return-value]
+
+
+def spawn_pile(
+    p,
+    client: int,
+    pile: Pile,
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    yaw: float = 0.0,
+    apron: bool = True,
+    cfg: SimConfig | None = None,
+) -> SpawnedPile:
+    """Place a stored pile rigidly in ``client`` with its pile frame at ``origin``, ``yaw``.
+
+    No settling: terrain, apron and logs are created at their stored relative poses with
+    zero velocity (a few ms). The logs stay still if the client has the physics the pile
+    settled under (:func:`configure_physics`: gravity, 60 Hz, 50 iterations).
+
+    Args:
+        p: the ``pybullet`` module; client: physics client id.
+        origin: world position of the pile frame [m] (the patch centre at rim height).
+        yaw: turn of the pile frame about the world z axis [rad].
+        apron: also create the flat ground around the patch (see ``terrain``).
+        cfg: colours, friction and log dimensions (defaults: the paper's).
+
+    Raises:
+        InvalidInput: a non-finite or misshapen origin or yaw.
+    """
+    sim = cfg or SimConfig()
+    o, yw = _check_pose(origin, yaw)
+    tid, aid = _build_ground(p, client, pile.terrain, sim.terrain, o, yw, apron)
+    world = pile_to_world(pile.log_poses, o, yw)
+    ids = tuple(
+        create_log(p, client, world[k, :3], world[k, 3:], float(pile.greys[k]), sim.log)
+        for k in range(pile.n_logs)
+    )
+    t = pile.target
+    c, s = np.cos(yw), np.sin(yw)
+    target = np.array(
+        [o[0] + c * t[0] - s * t[1], o[1] + s * t[0] + c * t[1], o[2] + t[2], wrap_log_yaw(t[3] + yw)]
+    )
+    zmin = o[2] + min(0.0, float(pile.terrain.heights.min()))
+    return SpawnedPile(tid, ids, aid, o, yw, target, ids[pile.target_index], zmin)
+
+
+def remove_pile(p, client: int, spawned: SpawnedPile) -> None:
+    """Remove every body of a spawned pile from ``client``."""
+    for b in spawned.body_ids:
+        p.removeBody(b, physicsClientId=client)
+
+
+def render_pile(
+    pile: Pile,
+    width: int = 640,
+    height: int = 480,
+    eye: tuple[float, float, float] = (5.5, -6.5, 4.5),
+    target: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    cfg: SimConfig | None = None,
+) -> np.ndarray:
+    """(height, width, 3) uint8 RGB picture of a pile (TINY renderer, fresh DIRECT client).
+
+    The target log is tinted red so the picture shows which log the agent should grasp.
+    """
+    import pybullet as p
+
+    client = p.connect(p.DIRECT)
+    try:
+        sp = spawn_pile(p, client, pile, cfg=cfg)
+        p.changeVisualShape(sp.target_id, -1, rgbaColor=[0.8, 0.25, 0.2, 1.0], physicsClientId=client)
+        view = p.computeViewMatrix(list(eye), list(target), [0, 0, 1], physicsClientId=client)
+        proj = p.computeProjectionMatrixFOV(50.0, width / height, 0.1, 60.0, physicsClientId=client)
+        img = p.getCameraImage(
+            width, height, view, proj, renderer=p.ER_TINY_RENDERER,
+            lightDirection=[2, -1, 4], shadow=1, physicsClientId=client,
+        )
+        rgba = np.asarray(img[2], dtype=np.uint8).reshape(height, width, 4)
+        return rgba[:, :, :3].copy()
+    finally:
+        p.disconnect(physicsClientId=client)
+
+
+def render_pile_png(pile: Pile, path, width: int = 640, cfg: SimConfig | None = None):
+    """Write :func:`render_pile` (and the pile's reconstruction, if any) to a PNG; returns the path.
+
+    With a reconstruction the picture has three panels: the rendered pile, the
+    reconstruction's height map and its greyscale.
+    """
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    rgb = render_pile(pile, width, int(width * 0.75), cfg=cfg)
+    rec = pile.reconstruction
+    n = 3 if rec is not None else 1
+    fig, axes = plt.subplots(1, n, figsize=(4.2 * n + (1.2 if n > 1 else 0), 4.0), squeeze=False)
+    axes = axes[0]
+    axes[0].imshow(rgb)
+    axes[0].set_title(f"pile seed {pile.seed}: {pile.n_logs} logs, target in red")
+    axes[0].axis("off")
+    if rec is not None:
+        ext = rec.extent
+        im = axes[1].imshow(rec.height, extent=ext, cmap="viridis")
+        axes[1].set_title("reconstruction: height [m]")
+        fig.colorbar(im, ax=axes[1], fraction=0.046)
+        axes[2].imshow(rec.grey, extent=ext, cmap="gray", vmin=0, vmax=1)
+        axes[2].plot(pile.target[0], pile.target[1], "r+", ms=12)
+        axes[2].set_title("reconstruction: grey (+ target)")
+        for a in axes[1:]:
+            a.set_xlabel("x [m]")
+            a.set_ylabel("y [m]")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def spawn_time_ms(pile: Pile, repeats: int = 20) -> float:
+    """Median wall time of :func:`spawn_pile` + :func:`remove_pile` in a fresh client [ms]."""
+    import pybullet as p
+
+    client = p.connect(p.DIRECT)
+    try:
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            sp = spawn_pile(p, client, pile)
+            remove_pile(p, client, sp)
+            times.append((time.perf_counter() - t0) * 1e3)
+        return float(np.median(times))
+    finally:
+        p.disconnect(physicsClientId=client)
