@@ -1,0 +1,243 @@
+"""QP backends of the resolver: OSQP (persistent workspace), DAQP (direct), any qpsolvers name.
+
+Every backend solves the problem that :func:`craneassist.kinematics.resolver.build_qp`
+returns, over z = (q̇_a, q̇_b, q̇_c, q̇_d, s)::
+
+    minimise    ½ zᵀ P z + cᵀ z
+    subject to  A_eq z = 0            (J q̇ = s v: the tip moves along v)
+                G z ≤ h               (optional tip-velocity constraints, A_tip J q̇ ≤ b)
+                lb ≤ z ≤ ub           (joint speed and position-step bounds, 0 ≤ s ≤ 1)
+
+and returns z, or ``None`` when the solver did not report an optimum.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from craneassist.errors import UnknownName
+
+#: Name of the closed-form backend, always available.
+ANALYTIC = "analytic"
+
+
+@dataclass(frozen=True)
+class BackendSettings:
+    """Solver tolerances, tight enough to agree with the exact answer to 1e-6."""
+
+    osqp_eps: float = 1e-9
+    osqp_max_iter: int = 20000
+    daqp_primal_tol: float = 1e-10
+    proxqp_eps: float = 1e-10
+
+
+class Backend:
+    """A QP solver for the resolver's problem (see the module docstring)."""
+
+    name: str = ""
+
+    def solve(self, P_diag, c, A_eq, G, h, lb, ub) -> np.ndarray | None:  # pragma: no cover
+        raise NotImplementedError
+
+
+class OSQPBackend(Backend):
+    """OSQP through its own API: one workspace per number of tip constraints, set up once
+    and updated in place each tick (``update(Px=, Ax=, q=, l=, u=)``), warm-started from the
+    previous tick. Polishing makes the answer exact once the active set is found."""
+
+    name = "osqp"
+
+    def __init__(self, settings: BackendSettings):
+        import osqp  # noqa: F401  (fail early, at construction, if missing)
+
+        self._settings = settings
+        self._work: dict[int, tuple] = {}
+
+    def _workspace(self, m: int):
+        ws = self._work.get(m)
+        if ws is not None:
+            return ws
+        import osqp
+        import scipy.sparse as sp
+
+        n = 5
+        rows = 3 + n + m
+        # Pattern: A_eq dense (3 x 5), identity bounds, G dense in the 4 joint columns.
+        pattern = np.zeros((rows, n), dtype=bool)
+        pattern[:3, :] = True
+        pattern[3 : 3 + n, :] = np.eye(n, dtype=bool)
+        pattern[3 + n :, :4] = True
+        cols, rws = np.nonzero(pattern.T)  # column-major order = CSC data order
+        flat = rws * n + cols  # index into a C-ordered dense (rows, n) matrix
+        dense = np.zeros((rows, n))
+        dense[3 : 3 + n, :] = np.eye(n)
+        A0 = sp.csc_matrix((np.ones(flat.size), (rws, cols)), shape=(rows, n))
+        A0.data[:] = dense.ravel()[flat] + 1.0  # placeholder values, no explicit zeros dropped
+        P0 = sp.csc_matrix(sp.diags(np.ones(n)))
+        s = self._settings
+        prob = osqp.OSQP()
+        prob.setup(
+            P0,
+            np.zeros(n),
+            A0,
+            -np.ones(rows),
+            np.ones(rows),
+            eps_abs=s.osqp_eps,
+            eps_rel=s.osqp_eps,
+            max_iter=s.osqp_max_iter,
+            polishing=True,
+            warm_starting=True,
+            verbose=False,
+        )
+        ws = (prob, dense, flat, np.empty(rows), np.empty(rows))
+        self._work[m] = ws
+        return ws
+
+    def solve(self, P_diag, c, A_eq, G, h, lb, ub):
+        m = 0 if G is None else G.shape[0]
+        prob, dense, flat, lo, up = self._workspace(m)
+        dense[:3] = A_eq
+        lo[:3] = 0.0
+        up[:3] = 0.0
+        lo[3:8] = lb
+        up[3:8] = ub
+        if m:
+            dense[8:, :4] = G[:, :4]
+            lo[8:] = -np.inf
+            up[8:] = h
+        prob.update(Px=P_diag, q=c, Ax=dense.ravel()[flat], l=lo, u=up)
+        res = prob.solve(raise_error=False)
+        if res.info.status_val not in (1, 2):  # solved, solved inaccurate
+            return None
+        return np.asarray(res.x)
+
+
+class DAQPBackend(Backend):
+    """DAQP's dual active-set solver called directly (qpsolvers' wrapper adds ~20 us)."""
+
+    name = "daqp"
+
+    def __init__(self, settings: BackendSettings):
+        import daqp
+
+        self._daqp = daqp
+        self._tol = settings.daqp_primal_tol
+        self._sense: dict[int, np.ndarray] = {}
+
+    def solve(self, P_diag, c, A_eq, G, h, lb, ub):
+        m = 0 if G is None else G.shape[0]
+        sense = self._sense.get(m)
+        if sense is None:
+            sense = np.zeros(5 + m + 3, dtype=np.intc)
+            sense[5 + m :] = 5  # equality rows
+            self._sense[m] = sense
+        if m:
+            A = np.concatenate([G, A_eq])
+            bu = np.concatenate([ub, h, np.zeros(3)])
+            bl = np.concatenate([lb, np.full(m, -1e30), np.zeros(3)])
+        else:
+            A = A_eq
+            bu = np.concatenate([ub, np.zeros(3)])
+            bl = np.concatenate([lb, np.zeros(3)])
+        x, _, flag, _ = self._daqp.solve(
+            np.diag(P_diag), c, A, bu, bl, sense, primal_tol=self._tol
+        )
+        if flag < 1:
+            return None
+        return np.asarray(x)
+
+
+class ProxQPBackend(Backend):
+    """ProxQP (proxsuite) dense solver called directly, one workspace per number of tip
+    constraints, re-initialised each tick (its ``update`` keeps the old preconditioner)."""
+
+    name = "proxqp"
+
+    def __init__(self, settings: BackendSettings):
+        import proxsuite
+
+        self._dense = proxsuite.proxqp.dense
+        self._eps = settings.proxqp_eps
+        self._work: dict[int, object] = {}
+
+    def _workspace(self, m: int):
+        qp = self._work.get(m)
+        if qp is None:
+            qp = self._dense.QP(5, 3, m, True)
+            st = qp.settings
+            st.eps_abs = self._eps
+            st.eps_rel = 0.0
+            st.eps_primal_inf = 1e-12  # the problem is always feasible: no false alarms
+            st.eps_dual_inf = 1e-12
+            st.max_iter = 10000
+            st.verbose = False
+            self._work[m] = qp
+        return qp
+
+    def solve(self, P_diag, c, A_eq, G, h, lb, ub):
+        m = 0 if G is None else G.shape[0]
+        qp = self._workspace(m)
+        if m:
+            qp.init(np.diag(P_diag), c, A_eq, np.zeros(3), G, np.full(m, -1e30), h, lb, ub)
+        else:
+            qp.init(np.diag(P_diag), c, A_eq, np.zeros(3), None, None, None, lb, ub)
+        qp.solve()
+        if qp.results.info.status != self._dense_status_solved():
+            return None
+        return np.array(qp.results.x)
+
+    def _dense_status_solved(self):
+        import proxsuite
+
+        return proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+
+
+class QPSolversBackend(Backend):
+    """Any solver qpsolvers knows (``qpsolvers.available_solvers``), e.g. ProxQP."""
+
+    def __init__(self, name: str, settings: BackendSettings):
+        import qpsolvers
+
+        self._qpsolvers = qpsolvers
+        self.name = name
+        self._kwargs: dict = {}
+
+    def solve(self, P_diag, c, A_eq, G, h, lb, ub):
+        x = self._qpsolvers.solve_qp(
+            np.diag(P_diag), c, G, h, A_eq, np.zeros(3), lb, ub, solver=self.name, **self._kwargs
+        )
+        return None if x is None else np.asarray(x)
+
+
+def known_solvers() -> tuple[str, ...]:
+    """``"analytic"`` plus every QP solver qpsolvers finds installed."""
+    try:
+        import qpsolvers
+
+        installed = list(qpsolvers.available_solvers)
+    except ImportError:  # pragma: no cover - qpsolvers is a core dependency
+        installed = []
+    return (ANALYTIC, *sorted(installed))
+
+
+def make_backend(name: str, settings: BackendSettings | None = None) -> Backend | None:
+    """The backend called ``name`` (``None`` for ``"analytic"``), or :class:`UnknownName`."""
+    settings = settings or BackendSettings()
+    if not isinstance(name, str):
+        raise UnknownName("solver", repr(name), known_solvers())
+    if name == ANALYTIC:
+        return None
+    known = known_solvers()
+    if name not in known:
+        raise UnknownName(
+            "solver", name, known, hint="Install more with: pip install 'qpsolvers[open_source_solvers]'"
+        )
+    if name == "osqp":
+        return OSQPBackend(settings)
+    if name == "daqp":
+        return DAQPBackend(settings)
+    if name == "proxqp":
+        return ProxQPBackend(settings)
+    return QPSolversBackend(name, settings)

@@ -1,0 +1,528 @@
+"""The Cartesian velocity resolver: desired crane-tip velocity -> joint velocities (a)-(d).
+
+The paper resolves the 3 tip components over 4 joints with a weighted pseudo-inverse,
+q̇ = W Jᵀ (J W Jᵀ)⁻¹ v, with articulation weights W (:mod:`.weights`). Here that is posed
+as a QP over z = (q̇, s), where s in [0, 1] is the fraction of the command achieved::
+
+    minimise    ½ q̇ᵀ W⁻¹ q̇ + ½ ε s² − γ s
+    subject to  J q̇ = s v                       tip moves along v, never elsewhere
+                lo ≤ q̇ ≤ hi                     lo = max(-q̇_max, (q_min - q)/dt), hi likewise
+                0 ≤ s ≤ 1
+                A_tip J q̇ ≤ b                   optional tip-velocity constraints
+
+γ = κ (pᵀ W⁻¹ p + ε), with p the weighted pseudo-inverse of v and κ > 1, rewards speed
+relative to what the full command costs, so the unconstrained optimum is s = κ > 1 and
+the problem stays well scaled whatever |v| (iterative solvers need that): where v can be
+met, s = 1 and the answer is exactly the weighted pseudo-inverse (W⁻¹ is the
+minimum-norm metric). Where it cannot, s drops and the tip
+slows down along v instead of turning (as MoveIt Servo does); where no motion along v is
+possible at all, s = 0 and the tip stops (``status == "blocked"``).
+
+Damping: near a singularity of J W^½ (smallest singular value below ``singular_value``,
+e.g. the tip on the slew axis) v is replaced by the damped-least-squares tip velocity
+v_λ = J W Jᵀ (J W Jᵀ + λ² I)⁻¹ v, with λ² rising smoothly from 0 to ``damping``² as the
+singular value falls to 0 (Nakamura & Hanafusa). Away from singularities λ = 0, so
+tracking is exact; near them joint speeds stay bounded by the box and nothing is NaN.
+
+The ``"analytic"`` backend solves this QP in closed form: q̇ = u n + s p, with p the
+weighted pseudo-inverse of v_λ and n the null vector of J, leaves a 2-variable problem
+with a diagonal Hessian (n and p are W⁻¹-orthogonal) over a polygon; its optimum is the
+unconstrained point, or the best feasible projection onto an edge, or a vertex.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from craneassist.errors import InvalidInput
+from craneassist.kinematics.crane_model import LIMIT_TOLERANCE, CraneModel
+from craneassist.kinematics.qp_backends import (
+    ANALYTIC,
+    BackendSettings,
+    known_solvers,
+    make_backend,
+)
+from craneassist.kinematics.types import as_vector
+from craneassist.kinematics.weights import articulation_weight_list
+
+#: Default backend: the fastest one that meets exactness (see ``craneassist bench resolver``):
+#: the closed form is exact for every active set and ~3x faster than DAQP called directly.
+DEFAULT_SOLVER = ANALYTIC
+
+_F64 = np.dtype(np.float64)
+
+
+@dataclass(frozen=True)
+class ResolverConfig:
+    """Parameters of :class:`CartesianResolver` (paper values as defaults).
+
+    Attributes:
+        dt: Control period [s]: no joint may pass a position limit within it (20 Hz).
+        max_joint_speed: Bound on every joint speed [rad/s or m/s] (paper: clipped to ±1).
+        weight_floor: Articulation weight at a range limit (paper: 10 %).
+        weight_margin: Fraction of each joint's range, from each limit, over which its
+            weight falls from 1 to ``weight_floor``.
+        singular_value: Smallest singular value of J W^½ [m/rad] below which damping starts.
+        damping: λ at an exact singularity [m/rad].
+        scale_reward: κ, the reward for achieving the command relative to its joint cost
+            (γ = κ (pᵀ W⁻¹ p + ε)); > 1, larger trades joint effort for speed when saturated.
+        scale_cost: ε, curvature on s [(rad/s)²] (keeps the QP strictly convex).
+        limit_tolerance: Accepted drift of q past a limit [rad or m]; beyond it the
+            configuration is rejected.
+        limit_margin: Distance kept from a limit when bounding the step [rad or m]; covers
+            floating-point rounding of q + q̇ dt.
+        solver_settings: Tolerances of the iterative backends.
+    """
+
+    dt: float = 0.05
+    max_joint_speed: float = 1.0
+    weight_floor: float = 0.1
+    weight_margin: float = 0.15
+    singular_value: float = 0.05
+    damping: float = 0.05
+    scale_reward: float = 10.0
+    scale_cost: float = 1e-3
+    limit_tolerance: float = LIMIT_TOLERANCE
+    limit_margin: float = 1e-10
+    solver_settings: BackendSettings = field(default_factory=BackendSettings)
+
+    def __post_init__(self) -> None:
+        for name in ("dt", "max_joint_speed", "weight_margin", "scale_reward", "scale_cost"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise InvalidInput(f"ResolverConfig.{name} must be a positive number, got {v!r}")
+        if self.scale_reward <= 1.0:
+            raise InvalidInput(f"ResolverConfig.scale_reward must exceed 1, got {self.scale_reward!r}")
+        if not 0.0 < self.weight_floor <= 1.0:
+            raise InvalidInput(f"ResolverConfig.weight_floor must be in (0, 1], got {self.weight_floor!r}")
+        for name in ("singular_value", "damping", "limit_tolerance", "limit_margin"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise InvalidInput(f"ResolverConfig.{name} must be a number >= 0, got {v!r}")
+
+
+class Resolution(NamedTuple):
+    """The answer of :meth:`CartesianResolver.solve`.
+
+    Attributes:
+        qdot: Joint velocity targets (a)-(d) [rad/s, rad/s, rad/s, m/s], within the bounds.
+        v_tip: Tip velocity these give, J q̇ [m/s], world frame.
+        weights: Articulation weights used, in [weight_floor, 1].
+        saturated: Which joints sit on a bound (speed or position step), bool (4,).
+        scale: Fraction of the (damped) command achieved, s in [0, 1].
+        status: ``"tracked"`` (s = 1), ``"scaled"`` (0 < s < 1: slowed along v),
+            ``"blocked"`` (no motion along v possible: stopped), ``"infeasible"`` (the tip
+            constraints exclude even stopping: stopped), ``"failed"`` (a backend found no
+            optimum: stopped).
+        damped: True where singularity damping changed the command.
+        solver: Backend that produced the answer.
+
+    Immutable (a named tuple: cheap to build at every tick).
+    """
+
+    qdot: np.ndarray
+    v_tip: np.ndarray
+    weights: np.ndarray
+    saturated: np.ndarray
+    scale: float
+    status: str
+    damped: bool
+    solver: str
+
+
+@dataclass(frozen=True)
+class ResolverQP:
+    """The QP the resolver solves at one tick, over z = (q̇_a, q̇_b, q̇_c, q̇_d, s).
+
+    ``minimise ½ zᵀ P z + qᵀ z  s.t.  G z ≤ h,  A z = b,  lb ≤ z ≤ ub`` (qpsolvers' names),
+    so ``qpsolvers.solve_qp(qp.P, qp.q, qp.G, qp.h, qp.A, qp.b, qp.lb, qp.ub, solver=...)``
+    solves it. ``J``, ``weights`` and ``v_target`` (the damped command) are what it was built from.
+    """
+
+    P: np.ndarray
+    q: np.ndarray
+    G: np.ndarray | None
+    h: np.ndarray | None
+    A: np.ndarray
+    b: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
+    J: np.ndarray
+    weights: np.ndarray
+    v_target: np.ndarray
+    damped: bool
+
+    def to_problem(self):
+        """The same problem as a ``qpsolvers.Problem``."""
+        import qpsolvers
+
+        return qpsolvers.Problem(self.P, self.q, self.G, self.h, self.A, self.b, self.lb, self.ub)
+
+
+def _vector(x, n: int, name: str) -> tuple[np.ndarray, list[float]]:
+    """(array, list) of a finite (n,) float vector; fast for float64 ndarrays."""
+    if type(x) is np.ndarray and x.dtype == _F64 and x.shape == (n,):
+        xs = x.tolist()
+        t = sum(xs)
+        if t - t == 0.0:
+            return x, xs
+    arr = as_vector(x, n, name)  # raises with the precise complaint
+    return arr, arr.tolist()
+
+
+class _Tick:
+    """Everything one solve derives from (q, v): kept in Python floats for speed."""
+
+    __slots__ = ("J", "w", "lo", "hi", "p", "v", "damped", "s_lo", "s_hi", "infeasible", "G", "h",
+                 "beta", "gamma")
+
+
+class CartesianResolver:
+    """Turns a desired crane-tip velocity into joint velocity targets for joints (a)-(d).
+
+    Args:
+        crane: The crane model (Jacobian, limits).
+        solver: ``"analytic"`` (default, closed form) or a qpsolvers name (``"osqp"``,
+            ``"daqp"``, ``"proxqp"``, ...); see :func:`known_solvers`.
+        config: Resolver parameters.
+
+    Raises:
+        UnknownName: ``solver`` is not known; the message lists the known ones.
+        InvalidInput: ``crane`` is not a :class:`CraneModel`.
+    """
+
+    def __init__(self, crane: CraneModel, solver: str = DEFAULT_SOLVER, config: ResolverConfig | None = None):
+        if not isinstance(crane, CraneModel):
+            raise InvalidInput(f"crane must be a CraneModel, got {type(crane).__name__}")
+        import pinocchio as pin
+
+        self.crane = crane
+        self.config = cfg = config or ResolverConfig()
+        self._backend = make_backend(solver, cfg.solver_settings)
+        self.solver: str = solver
+        model = crane.model
+        self._model = model
+        self._data = model.createData()
+        self._frame = model.getFrameId(crane.roles.tip_frame)
+        self._cfj = pin.computeFrameJacobian
+        self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        perm = [model.joints[model.getJointId(j)].idx_q for j in crane.joint_names]
+        self._perm = None if perm == [0, 1, 2, 3] else np.array(perm)
+        self._qbuf = np.zeros(model.nq)
+        self._lower = crane.lower.tolist()
+        self._upper = crane.upper.tolist()
+        urdf_v = crane.max_velocity.tolist()
+        self._vmax = [
+            min(cfg.max_joint_speed, v) if (math.isfinite(v) and v > 0) else cfg.max_joint_speed
+            for v in urdf_v
+        ]
+        self._joints = tuple(zip(self._lower, self._upper, self._vmax))
+
+    # -- the per-tick problem -------------------------------------------------------------
+    def _jacobian(self, qa: np.ndarray) -> list[list[float]]:
+        if self._perm is None:
+            J6 = self._cfj(self._model, self._data, qa, self._frame, self._lwa)
+            return J6[:3].tolist()
+        self._qbuf[self._perm] = qa
+        J6 = self._cfj(self._model, self._data, self._qbuf, self._frame, self._lwa)
+        return J6[:3, self._perm].tolist()
+
+    def _tick(self, q, v_tip, A, b) -> _Tick:
+        cfg = self.config
+        qa, ql = _vector(q, 4, "q")
+        _, v = _vector(v_tip, 3, "v_tip")
+        tol = cfg.limit_tolerance
+        for qi, (lo_i, up_i, _) in zip(ql, self._joints):
+            if qi < lo_i - tol or qi > up_i + tol:
+                self.crane.check_configuration(qa, tol)  # raises, naming the joint
+        t = _Tick()
+        t.v = v
+        t.J = J = self._jacobian(qa)
+        inv_dt = 1.0 / cfg.dt
+        eps = cfg.limit_margin
+        floor, margin = cfg.weight_floor, cfg.weight_margin
+        w = articulation_weight_list(ql, self._lower, self._upper, floor, margin)
+        lo = []
+        hi = []
+        for qi, (lo_i, up_i, vmax) in zip(ql, self._joints):
+            h_ = (up_i - qi - eps) * inv_dt
+            lo_ = (lo_i - qi + eps) * inv_dt
+            hi.append(vmax if h_ > vmax else (h_ if h_ > 0.0 else 0.0))
+            lo.append(-vmax if lo_ < -vmax else (lo_ if lo_ < 0.0 else 0.0))
+        t.w, t.lo, t.hi = w, lo, hi
+
+        # M = J W Jᵀ (symmetric 3x3), in plain floats: numpy's per-call cost dominates here.
+        a0, a1, a2, a3 = J[0]
+        b0, b1, b2, b3 = J[1]
+        c0, c1, c2, c3 = J[2]
+        w0, w1, w2, w3 = w
+        aw0, aw1, aw2, aw3 = a0 * w0, a1 * w1, a2 * w2, a3 * w3
+        bw0, bw1, bw2, bw3 = b0 * w0, b1 * w1, b2 * w2, b3 * w3
+        cw0, cw1, cw2, cw3 = c0 * w0, c1 * w1, c2 * w2, c3 * w3
+        m00 = a0 * aw0 + a1 * aw1 + a2 * aw2 + a3 * aw3
+        m01 = b0 * aw0 + b1 * aw1 + b2 * aw2 + b3 * aw3
+        m02 = c0 * aw0 + c1 * aw1 + c2 * aw2 + c3 * aw3
+        m11 = b0 * bw0 + b1 * bw1 + b2 * bw2 + b3 * bw3
+        m12 = c0 * bw0 + c1 * bw1 + c2 * bw2 + c3 * bw3
+        m22 = c0 * cw0 + c1 * cw1 + c2 * cw2 + c3 * cw3
+        # Damping only below the singular-value threshold: Sylvester's test on M - σ0² I.
+        s0 = cfg.singular_value * cfg.singular_value
+        d00, d11, d22 = m00 - s0, m11 - s0, m22 - s0
+        t.damped = False
+        if not (
+            d00 > 0.0
+            and d00 * d11 - m01 * m01 > 0.0
+            and d00 * (d11 * d22 - m12 * m12) - m01 * (m01 * d22 - m12 * m02)
+            + m02 * (m01 * m12 - d11 * m02)
+            > 0.0
+        ):
+            M = np.array([[m00, m01, m02], [m01, m11, m12], [m02, m12, m22]])
+            sig2 = max(float(np.linalg.eigvalsh(M)[0]), 0.0)
+            lam2 = cfg.damping * cfg.damping * (1.0 - sig2 / s0) if s0 > 0 else 0.0
+            if lam2 > 0.0:
+                t.damped = True
+                m00 += lam2
+                m11 += lam2
+                m22 += lam2
+        # y = M⁻¹ v by cofactors (M is SPD with smallest eigenvalue >= σ0² or damped).
+        k00 = m11 * m22 - m12 * m12
+        k01 = m02 * m12 - m01 * m22
+        k02 = m01 * m12 - m02 * m11
+        k11 = m00 * m22 - m02 * m02
+        k12 = m01 * m02 - m00 * m12
+        k22 = m00 * m11 - m01 * m01
+        det = m00 * k00 + m01 * k01 + m02 * k02
+        v0, v1, v2 = v
+        if det > 0.0:
+            y0 = (k00 * v0 + k01 * v1 + k02 * v2) / det
+            y1 = (k01 * v0 + k11 * v1 + k12 * v2) / det
+            y2 = (k02 * v0 + k12 * v1 + k22 * v2) / det
+        else:  # J == 0 (cannot happen with a sane URDF) or damping switched off at a singularity
+            y0 = y1 = y2 = 0.0
+        p = [aw0 * y0 + bw0 * y1 + cw0 * y2, aw1 * y0 + bw1 * y1 + cw1 * y2,
+             aw2 * y0 + bw2 * y1 + cw2 * y2, aw3 * y0 + bw3 * y1 + cw3 * y2]
+        t.p = p
+        # β: curvature of the objective along s (q̇ = s p); γ = κ β: the reward for speed.
+        t.beta = beta = (
+            p[0] * p[0] / w0 + p[1] * p[1] / w1 + p[2] * p[2] / w2 + p[3] * p[3] / w3 + cfg.scale_cost
+        )
+        t.gamma = cfg.scale_reward * beta
+        if t.damped:  # the tip velocity the damped pseudo-inverse gives
+            t.v = [
+                a0 * p[0] + a1 * p[1] + a2 * p[2] + a3 * p[3],
+                b0 * p[0] + b1 * p[1] + b2 * p[2] + b3 * p[3],
+                c0 * p[0] + c1 * p[1] + c2 * p[2] + c3 * p[3],
+            ]
+        # Tip constraints A J q̇ ≤ b reduce, with J q̇ = s v, to an interval on s.
+        t.s_lo, t.s_hi, t.infeasible = 0.0, 1.0, False
+        t.G = t.h = None
+        if A is not None or b is not None:
+            self._tip_constraints(t, A, b)
+        return t
+
+    def _tip_constraints(self, t: _Tick, A, b) -> None:
+        if A is None or b is None:
+            raise InvalidInput("give both A and b for tip constraints A v_tip <= b, or neither")
+        try:
+            A = np.asarray(A, dtype=float)
+            b = np.asarray(b, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise InvalidInput(f"A and b must be numeric arrays: {exc}") from exc
+        if A.ndim == 1 and A.shape == (3,):
+            A = A[None, :]
+        if A.ndim != 2 or A.shape[1] != 3:
+            raise InvalidInput(f"A must have shape (m, 3), got {A.shape}")
+        if b.ndim == 0:
+            b = b[None]
+        if b.shape != (A.shape[0],):
+            raise InvalidInput(f"b must have shape ({A.shape[0]},) to match A, got {b.shape}")
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
+            raise InvalidInput("A and b must be finite")
+        if A.shape[0] == 0:
+            return
+        Jn = np.array(t.J)
+        t.G = np.hstack([A @ Jn, np.zeros((A.shape[0], 1))])
+        t.h = b
+        av = A @ np.array(t.v)
+        s_lo, s_hi = 0.0, 1.0
+        for aj, bj in zip(av.tolist(), b.tolist()):
+            if aj > 1e-15:
+                s_hi = min(s_hi, bj / aj)
+            elif aj < -1e-15:
+                s_lo = max(s_lo, bj / aj)
+            elif bj < 0.0:
+                t.infeasible = True
+        if s_lo > s_hi:
+            t.infeasible = True
+        t.s_lo, t.s_hi = s_lo, s_hi
+
+    # -- public -------------------------------------------------------------------------
+    def build_qp(self, q, v_tip, A=None, b=None) -> ResolverQP:
+        """The QP :meth:`solve` solves for this (q, v_tip) (see the module docstring).
+
+        Args, Raises: as :meth:`solve`.
+        """
+        t = self._tick(q, v_tip, A, b)
+        return self._qp(t)
+
+    def _qp(self, t: _Tick) -> ResolverQP:
+        cfg = self.config
+        J = np.array(t.J)
+        w = np.array(t.w)
+        P_diag = np.concatenate([1.0 / w, [cfg.scale_cost]])
+        c = np.array([0.0, 0.0, 0.0, 0.0, -t.gamma])
+        A_eq = np.hstack([J, -np.array(t.v)[:, None]])
+        lb = np.array([*t.lo, 0.0])
+        ub = np.array([*t.hi, 1.0])
+        return ResolverQP(
+            P=np.diag(P_diag), q=c, G=t.G, h=t.h, A=A_eq, b=np.zeros(3), lb=lb, ub=ub,
+            J=J, weights=w, v_target=np.array(t.v), damped=t.damped,
+        )
+
+    def solve(self, q, v_tip, A=None, b=None) -> Resolution:
+        """Joint velocity targets that move the crane tip at ``v_tip``, or slower along it.
+
+        Args:
+            q: Joint positions (a)-(d) [rad, rad, rad, m], shape (4,); may lie up to
+                ``config.limit_tolerance`` past a limit (that joint then only moves inward).
+            v_tip: Desired tip velocity [m/s], world frame, shape (3,).
+            A, b: Optional tip-velocity constraints ``A @ v_tip <= b``, shapes (m, 3), (m,)
+                [-, m/s], e.g. from a geo-fence; the tip slows down along v to meet them.
+
+        Returns:
+            A :class:`Resolution`; ``qdot`` satisfies ``|qdot| <= max_joint_speed`` and
+            ``lower <= q + qdot * dt <= upper`` (a joint already past a limit: no further out).
+
+        Raises:
+            InvalidInput: a wrong shape or a non-finite value in q, v_tip, A or b.
+            NotWithinConfigurationLimits: q lies further than the tolerance outside a limit.
+        """
+        t = self._tick(q, v_tip, A, b)
+        cfg = self.config
+        if t.infeasible:
+            return self._stop(t, "infeasible")
+        v0, v1, v2 = t.v
+        if v0 == 0.0 and v1 == 0.0 and v2 == 0.0:
+            return self._finish(t, [0.0, 0.0, 0.0, 0.0], 1.0)
+        if self._backend is None:
+            return self._analytic(t, cfg)
+        qp_P = [1.0 / wi for wi in t.w]
+        qp_P.append(cfg.scale_cost)
+        z = self._backend.solve(
+            np.array(qp_P),
+            np.array([0.0, 0.0, 0.0, 0.0, -t.gamma]),
+            np.hstack([np.array(t.J), -np.array(t.v)[:, None]]),
+            t.G,
+            t.h,
+            np.array([*t.lo, 0.0]),
+            np.array([*t.hi, 1.0]),
+        )
+        if z is None or not np.all(np.isfinite(z)):
+            return self._stop(t, "failed")
+        zl = z.tolist()
+        s = min(max(zl[4], 0.0), 1.0)
+        return self._finish(t, zl[:4], s)
+
+    # -- the closed form --------------------------------------------------------------
+    def _analytic(self, t: _Tick, cfg: ResolverConfig) -> Resolution:
+        p, lo, hi = t.p, t.lo, t.hi
+        s = cfg.scale_reward  # = γ / β, the unconstrained optimum along s
+        s = t.s_hi if s > t.s_hi else (t.s_lo if s < t.s_lo else s)
+        for pk, lk, hk in zip(p, lo, hi):
+            x = s * pk
+            if x < lk or x > hk:
+                break
+        else:  # the unconstrained optimum (u = 0) is feasible: done
+            return self._finish(t, [s * pk for pk in p], s)
+        return self._analytic_2d(t, cfg)
+
+    def _analytic_2d(self, t: _Tick, cfg: ResolverConfig) -> Resolution:
+        """Exact optimum over (u, s), q̇ = u n + s p, by candidate enumeration."""
+        J = np.array(t.J)
+        # Null vector of J (3x4) by cofactors: n_k = (-1)^k det(J without column k).
+        n = np.array([(-1) ** k * np.linalg.det(np.delete(J, k, axis=1)) for k in range(4)])
+        nn = float(np.linalg.norm(n))
+        n = n / nn if nn > 1e-12 * max(1.0, float(np.abs(J).max()) ** 3) else np.zeros(4)
+        w = np.array(t.w)
+        p = np.array(t.p)
+        lo = np.array(t.lo)
+        hi = np.array(t.hi)
+        alpha = float(n @ (n / w)) or 1.0
+        beta, gamma = t.beta, t.gamma
+        # Half-planes a·(u, s) <= d.
+        Acon = np.concatenate([np.stack([n, p], 1), -np.stack([n, p], 1), [[0.0, 1.0], [0.0, -1.0]]])
+        d = np.concatenate([hi, -lo, [t.s_hi, -t.s_lo]])
+        keep = np.abs(Acon).sum(1) > 1e-14
+        if not np.all(d[~keep] >= 0.0):
+            return self._stop(t, "infeasible")
+        Acon, d = Acon[keep], d[keep]
+        Hinv = np.array([1.0 / alpha, 1.0 / beta])
+        t_star = np.array([0.0, cfg.scale_reward])
+        # Minimisers on each edge's line (metric H), and every pairwise vertex.
+        aH = Acon * Hinv
+        denom = (aH * Acon).sum(1)
+        r = Acon @ t_star - d
+        edges = t_star - aH * (r / denom)[:, None]
+        i, j = np.triu_indices(len(d), 1)
+        det = Acon[i, 0] * Acon[j, 1] - Acon[i, 1] * Acon[j, 0]
+        ok = np.abs(det) > 1e-12
+        i, j, det = i[ok], j[ok], det[ok]
+        vx = (d[i] * Acon[j, 1] - d[j] * Acon[i, 1]) / det
+        vy = (Acon[i, 0] * d[j] - Acon[j, 0] * d[i]) / det
+        cand = np.concatenate([edges, np.stack([vx, vy], 1)])
+        viol = cand @ Acon.T - d
+        feas = np.all(viol <= 1e-9 * (1.0 + np.abs(d)), axis=1)
+        if not feas.any():
+            return self._stop(t, "infeasible")
+        cand = cand[feas]
+        f = 0.5 * alpha * cand[:, 0] ** 2 + 0.5 * beta * cand[:, 1] ** 2 - gamma * cand[:, 1]
+        u, s = cand[int(np.argmin(f))].tolist()
+        s = min(max(s, 0.0), 1.0)
+        qdot = (u * n + s * p).tolist()
+        return self._finish(t, qdot, s)
+
+    # -- results ------------------------------------------------------------------------
+    def _stop(self, t: _Tick, status: str) -> Resolution:
+        return self._finish(t, [0.0, 0.0, 0.0, 0.0], 0.0, status)
+
+    def _finish(self, t: _Tick, qdot: list[float], s: float, status: str | None = None) -> Resolution:
+        lo, hi = t.lo, t.hi
+        sat = [x >= hk - 1e-9 or x <= lk + 1e-9 for x, lk, hk in zip(qdot, lo, hi)]
+        if True in sat:  # clip: removes solver tolerance (~1e-9) only; the bounds are the law
+            qdot = [lk if x < lk else (hk if x > hk else x) for x, lk, hk in zip(qdot, lo, hi)]
+        x0, x1, x2, x3 = qdot
+        vt = [r[0] * x0 + r[1] * x1 + r[2] * x2 + r[3] * x3 for r in t.J]
+        if status is None:
+            v0, v1, v2 = t.v
+            if s >= 1.0 - 1e-9 or (v0 == 0.0 and v1 == 0.0 and v2 == 0.0):
+                status = "tracked"
+            elif s <= 1e-9:
+                status = "blocked"
+            else:
+                status = "scaled"
+        return Resolution(
+            np.array(qdot), np.array(vt), np.array(t.w), np.array(sat), s, status, t.damped, self.solver
+        )
+
+    def __repr__(self) -> str:
+        return f"CartesianResolver({self.crane!r}, solver={self.solver!r})"
+
+
+__all__ = [
+    "CartesianResolver",
+    "DEFAULT_SOLVER",
+    "Resolution",
+    "ResolverConfig",
+    "ResolverQP",
+    "build_qp",
+    "known_solvers",
+]
+
+
+def build_qp(resolver: CartesianResolver, q, v_tip, A=None, b=None) -> ResolverQP:
+    """The QP ``resolver.solve(q, v_tip, A, b)`` solves; see :meth:`CartesianResolver.build_qp`."""
+    return resolver.build_qp(q, v_tip, A, b)
