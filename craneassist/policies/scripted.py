@@ -39,7 +39,7 @@ class ScriptedConfig:
     yaw_tolerance: float = 0.08  # ... and this yaw error [rad]
     open_fraction: float = 0.85  # ... with the grapple at least this open
     close_depth: float = 0.05  # stop descending this far above the target's centre [m]
-    stall_steps: int = 3  # jaws not moving for this many ticks: closed on the logs
+    stall_steps: int = 3  # jaws (or the descent) not moving for this many ticks: stalled
     lift_speed: float = 0.7  # [m/s]
 
 
@@ -58,6 +58,8 @@ class ScriptedExpert(Policy):
         self.phase = "approach"
         self._stalled = 0
         self._last_open = None
+        self._low = math.inf
+        self._stuck = 0
 
     def act(self, obs: Any, info: dict | None = None) -> TipCommand:
         if info is None or "target" not in info:
@@ -78,8 +80,12 @@ class ScriptedExpert(Policy):
                 self.phase = "descend"
             elif self.phase == "descend" and horiz > 3 * c.xy_tolerance:
                 self.phase = "approach"
-            if self.phase == "descend" and (gp[2] - target[2] < c.close_depth or info.get("head_contact")):
-                self.phase = "close"
+            if self.phase == "descend":
+                # resting on the logs: the grasp point stopped sinking
+                self._stuck = self._stuck + 1 if gp[2] > self._low - 0.01 else 0
+                self._low = min(self._low, gp[2])
+                if gp[2] - target[2] < c.close_depth or info.get("head_contact") or self._stuck >= c.stall_steps:
+                    self.phase = "close"
         if self.phase == "close":
             moving = self._last_open is None or abs(open_frac - self._last_open) > 0.004
             self._stalled = 0 if moving else self._stalled + 1
