@@ -148,8 +148,7 @@ class VirtualCamera:
             dtype=np.float32,
         )
         fg = m @ self._grid  # (2, N*N) float32: column, row
-        np.maximum(fg, 0.0, out=fg)
-        np.minimum(fg, prep.fgmax, out=fg)
+        np.clip(fg, 0.0, prep.fgmax, out=fg)
         cell = np.floor(fg)
         fg -= cell  # now the fractions (fx, fy)
         idx = (prep.strides @ cell).astype(np.intp)  # row * W + column, exact in float32
