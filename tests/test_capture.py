@@ -24,8 +24,9 @@ LOG_GREY = 0.5
 def _client_with_ground() -> int:
     c = p.connect(p.DIRECT)
     col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[4, 4, 0.05], physicsClientId=c)
-    vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[4, 4, 0.05],
-                              rgbaColor=[*GROUND_RGB, 1], physicsClientId=c)
+    vis = p.createVisualShape(
+        p.GEOM_BOX, halfExtents=[4, 4, 0.05], rgbaColor=[*GROUND_RGB, 1], physicsClientId=c
+    )
     p.createMultiBody(0, col, vis, [0, 0, -0.05], physicsClientId=c)  # top face at z = 0
     return c
 
@@ -66,8 +67,9 @@ AGREE = VirtualCamera(VcamConfig(s_near=2.0, s_far=2.0))
 
 
 @settings(max_examples=12, deadline=None)
-@given(st.floats(1.0, 2.0), st.floats(-math.pi, math.pi), st.floats(-0.4, 0.4),
-       st.floats(-0.4, 0.4))
+@given(
+    st.floats(1.0, 2.0), st.floats(-math.pi, math.pi), st.floats(-0.4, 0.4), st.floats(-0.4, 0.4)
+)
 def test_depth_agrees_with_pybullet_orthographic_camera(pile, z, yaw, x, y):
     """Depth within a few cm of PyBullet's own orthographic depth over the logs.
 
@@ -107,8 +109,9 @@ def test_capture_of_a_box_is_exact():
     try:
         rgb = (0.2, 0.4, 0.9)
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.6, 0.3, 0.25], physicsClientId=c)
-        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.6, 0.3, 0.25],
-                                  rgbaColor=[*rgb, 1], physicsClientId=c)
+        vis = p.createVisualShape(
+            p.GEOM_BOX, halfExtents=[0.6, 0.3, 0.25], rgbaColor=[*rgb, 1], physicsClientId=c
+        )
         p.createMultiBody(0, col, vis, [1.0, 0.5, 0.25], physicsClientId=c)  # top at z = 0.5
         yaw = 0.3
         recon = capture_reconstruction(p, c, (1.0, 0.5), 10.0, 200, z_ref=0.1, yaw=yaw)
@@ -132,8 +135,9 @@ def test_capture_of_a_box_is_exact():
         assert recon.ground == pytest.approx(-0.1, abs=1e-4)
         np.testing.assert_allclose(recon.height[beyond], recon.ground)
         np.testing.assert_allclose(recon.grey[beyond], rgb_to_grey(GROUND_RGB), atol=1e-6)
-        explicit = capture_reconstruction(p, c, (1.0, 0.5), 10.0, 40, ground=-2.0,
-                                          background_grey=0.9, yaw=yaw)
+        explicit = capture_reconstruction(
+            p, c, (1.0, 0.5), 10.0, 40, ground=-2.0, background_grey=0.9, yaw=yaw
+        )
         assert explicit.ground == -2.0 and explicit.background_grey == pytest.approx(0.9)
         corner = (0, 0)  # pile-frame (-4.9, 4.9) lies off the slab
         assert explicit.height[corner] == -2.0 and explicit.grey[corner] == pytest.approx(0.9)

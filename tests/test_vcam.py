@@ -91,7 +91,9 @@ def _smooth_recon():
     xs, ys = np.meshgrid(c, -c)
     h = 0.5 + 0.4 * np.sin(1.3 * xs) * np.cos(0.7 * ys) + 0.05 * xs
     g = 0.5 + 0.3 * np.sin(0.9 * xs + 0.4 * ys)
-    return Reconstruction(h.astype(np.float32), g.astype(np.float32), (-6.075, 6.075, -6.075, 6.075))
+    return Reconstruction(
+        h.astype(np.float32), g.astype(np.float32), (-6.075, 6.075, -6.075, 6.075)
+    )
 
 
 SMOOTH = _smooth_recon()
@@ -161,8 +163,12 @@ def test_depth_grows_by_rise(pose, rise):
 @given(st.floats(-3.0, 8.0), st.floats(-0.5, 0.5), st.floats(-math.pi, math.pi))
 def test_depth_is_distance_from_camera_plane(z, h, yaw):
     """On a flat map at height h every pixel reads clip((z - h) / depth_max, 0, 1)."""
-    recon = Reconstruction(np.full((8, 8), h, np.float32), np.full((8, 8), 0.4, np.float32),
-                           (-20, 20, -20, 20), ground=h)
+    recon = Reconstruction(
+        np.full((8, 8), h, np.float32),
+        np.full((8, 8), 0.4, np.float32),
+        (-20, 20, -20, 20),
+        ground=h,
+    )
     img = CAM.render(recon, (0.3, -0.2, z), yaw)
     np.testing.assert_allclose(img[0], np.clip((z - h) / DMAX, 0, 1), atol=2e-6)
     np.testing.assert_allclose(img[1], 0.4, atol=1e-6)
@@ -173,8 +179,9 @@ def test_outside_the_map_reads_ground_level_background():
     np.testing.assert_allclose(img[0], (2.0 - RECON.ground) / DMAX, atol=1e-6)
     np.testing.assert_allclose(img[1], RECON.background_grey, atol=1e-6)
     # background at a ground other than 0
-    r = Reconstruction(np.zeros((4, 4), np.float32), np.zeros((4, 4), np.float32), (0, 1, 0, 1),
-                       ground=-0.7)
+    r = Reconstruction(
+        np.zeros((4, 4), np.float32), np.zeros((4, 4), np.float32), (0, 1, 0, 1), ground=-0.7
+    )
     img = CAM.render(r, (10.0, 10.0, 1.0), 0.0)
     np.testing.assert_allclose(img[0], 1.7 / DMAX, atol=1e-6)
 
@@ -224,8 +231,14 @@ def test_bad_reconstruction_raises():
 
 @pytest.mark.parametrize(
     "kw",
-    [{"resolution": 1}, {"resolution": 6.5}, {"s_near": 0.0}, {"s_far": -1.0},
-     {"depth_max": float("nan")}, {"h_near": 5.0, "h_far": 5.0}],
+    [
+        {"resolution": 1},
+        {"resolution": 6.5},
+        {"s_near": 0.0},
+        {"s_far": -1.0},
+        {"depth_max": float("nan")},
+        {"h_near": 5.0, "h_far": 5.0},
+    ],
 )
 def test_bad_config_raises(kw):
     with pytest.raises(InvalidInput):
@@ -233,7 +246,13 @@ def test_bad_config_raises(kw):
 
 
 def test_config_defaults_are_the_papers():
-    assert (CFG.resolution, CFG.s_near, CFG.s_far, CFG.h_near, CFG.h_far) == (64, 3.0, 15.0, 0.0, 5.0)
+    assert (CFG.resolution, CFG.s_near, CFG.s_far, CFG.h_near, CFG.h_far) == (
+        64,
+        3.0,
+        15.0,
+        0.0,
+        5.0,
+    )
     other = VirtualCamera(VcamConfig(resolution=32))
     assert other.render(RECON, (0, 0, 1), 0).shape == (2, 32, 32)
 
@@ -248,8 +267,9 @@ def test_grey_of_grey_log_stays_in_its_band(g, rel):
     grey = float(rgb_to_grey(rgb))
     assert 0.9 * g - 1e-6 <= grey <= 1.1 * g + 1e-6
     # and the camera passes it through unchanged inside a patch of that grey
-    recon = Reconstruction(np.zeros((6, 6), np.float32), np.full((6, 6), grey, np.float32),
-                           (-10, 10, -10, 10))
+    recon = Reconstruction(
+        np.zeros((6, 6), np.float32), np.full((6, 6), grey, np.float32), (-10, 10, -10, 10)
+    )
     img = CAM.render(recon, (0, 0, 1.0), 0.2)
     assert np.all((img[1] >= 0.9 * g - 1e-5) & (img[1] <= 1.1 * g + 1e-5))
 
@@ -258,7 +278,9 @@ def test_rgb_to_grey_weights_and_inputs():
     assert sum(GREY_WEIGHTS) == pytest.approx(1.0)
     np.testing.assert_allclose(rgb_to_grey(np.eye(3)), GREY_WEIGHTS, rtol=1e-6)
     np.testing.assert_allclose(rgb_to_grey(np.array([255, 255, 255], np.uint8)), 1.0, rtol=1e-6)
-    assert rgb_to_grey([0.2, 0.4, 0.6, 0.5]) == pytest.approx(0.299 * 0.2 + 0.587 * 0.4 + 0.114 * 0.6)
+    assert rgb_to_grey([0.2, 0.4, 0.6, 0.5]) == pytest.approx(
+        0.299 * 0.2 + 0.587 * 0.4 + 0.114 * 0.6
+    )
     assert rgb_to_grey(np.zeros((5, 7, 3))).shape == (5, 7)
     with pytest.raises(InvalidInput):
         rgb_to_grey([0.1, 0.2])
@@ -277,8 +299,9 @@ def test_save_frames_png_round_trip(tmp_path):
     np.testing.assert_array_equal(back, frames_to_image(frames, 2, 3))
     # tile of frame 1, grey channel, is the frame itself (nearest upscaling)
     x, y = 3 + 1 * (128 + 3), 3 + 128 + 3
-    np.testing.assert_array_equal(back[y : y + 128 : 2, x : x + 128 : 2],
-                                  np.round(frames[1, 1] * 255).astype(np.uint8))
+    np.testing.assert_array_equal(
+        back[y : y + 128 : 2, x : x + 128 : 2], np.round(frames[1, 1] * 255).astype(np.uint8)
+    )
     one = save_frames_png(frames[0], tmp_path / "one.png", scale=1, gap=0)
     assert np.asarray(Image.open(one)).shape == (128, 64)
     with pytest.raises(InvalidInput):
@@ -299,16 +322,25 @@ def reference_render(recon: Reconstruction, cx, cy, z, yaw):
         gg = np.clip(g + 2, 0, H + 3 - 1e-9)
         j, i = np.floor(ff).astype(int), np.floor(gg).astype(int)
         a, b = ff - j, gg - i
-        return ((1 - a) * (1 - b) * pad[i, j] + a * (1 - b) * pad[i, j + 1]
-                + (1 - a) * b * pad[i + 1, j] + a * b * pad[i + 1, j + 1])
+        return (
+            (1 - a) * (1 - b) * pad[i, j]
+            + a * (1 - b) * pad[i, j + 1]
+            + (1 - a) * b * pad[i + 1, j]
+            + a * b * pad[i + 1, j + 1]
+        )
 
     depth = np.clip((z - sample(recon.height, recon.ground)) / DMAX, 0, 1)
     return np.stack([depth, sample(recon.grey, recon.background_grey)])
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.integers(0, 2**31 - 1), st.floats(-4, 4), st.floats(-4, 4), st.floats(-1, 7),
-       st.floats(-4, 4))
+@given(
+    st.integers(0, 2**31 - 1),
+    st.floats(-4, 4),
+    st.floats(-4, 4),
+    st.floats(-1, 7),
+    st.floats(-4, 4),
+)
 def test_matches_reference_bilinear_sampling(seed, cx, cy, z, yaw):
     """Exactly the bilinear value of the map at each pixel centre, inside and beyond the map."""
     rng = np.random.default_rng(seed)
@@ -320,5 +352,6 @@ def test_matches_reference_bilinear_sampling(seed, cx, cy, z, yaw):
         (x0, x0 + rng.uniform(0.5, 9), y0, y0 + rng.uniform(0.5, 9)),
         ground=float(rng.uniform(-1, 0)),
     )
-    np.testing.assert_allclose(CAM.render(recon, (cx, cy, z), yaw),
-                               reference_render(recon, cx, cy, z, yaw), atol=3e-5)
+    np.testing.assert_allclose(
+        CAM.render(recon, (cx, cy, z), yaw), reference_render(recon, cx, cy, z, yaw), atol=3e-5
+    )

@@ -4,8 +4,9 @@ Two scenes, each timed in the same run: the pile library's own pile (``generate_
 Perlin terrain patch, flat apron, logs, captured once as the library does) spawned in a
 fresh client, and a lighter one (logs settled on one flat box). For each: the median of
 single 64 x 64 renders of the virtual camera over random poses, and of PyBullet's
-TINY-renderer ``getCameraImage`` (64 x 64, orthographic, same poses) on that scene. ``--strip PATH`` also saves the frames of a descending
-approach over the pile as a PNG (docs/img/vcam_strip.png).
+TINY-renderer ``getCameraImage`` (64 x 64, orthographic, same poses) on that scene.
+``--strip PATH`` also saves the frames of a descending approach over the pile as a PNG
+(docs/img/vcam_strip.png).
 """
 
 from __future__ import annotations
@@ -26,8 +27,9 @@ def build_pile(p, n_logs: int = 5, seed: int = 0, settle_s: float = 2.0) -> int:
     c = p.connect(p.DIRECT)
     half = [cfg.terrain.size / 2, cfg.terrain.size / 2, 0.05]
     col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
-    vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half,
-                              rgbaColor=[*cfg.terrain.colour, 1.0], physicsClientId=c)
+    vis = p.createVisualShape(
+        p.GEOM_BOX, halfExtents=half, rgbaColor=[*cfg.terrain.colour, 1.0], physicsClientId=c
+    )
     p.createMultiBody(0, col, vis, [0, 0, -0.05], physicsClientId=c)
     p.setGravity(0, 0, -9.81, physicsClientId=c)
     p.setTimeStep(1 / cfg.machine.physics_hz, physicsClientId=c)
@@ -35,8 +37,11 @@ def build_pile(p, n_logs: int = 5, seed: int = 0, settle_s: float = 2.0) -> int:
     pc, lc = cfg.pile, cfg.log
     for k in range(n_logs):
         grey = lc.grey * (1 + lc.grey_variation * float(np.clip(rng.normal(), -2, 2)))
-        pos = [rng.normal(0, pc.offset_std), rng.normal(0, pc.offset_std),
-               0.15 + k * (lc.thickness + pc.drop_gap)]
+        pos = [
+            rng.normal(0, pc.offset_std),
+            rng.normal(0, pc.offset_std),
+            0.15 + k * (lc.thickness + pc.drop_gap),
+        ]
         q = p.getQuaternionFromEuler([0, 0, rng.normal(0, pc.yaw_std)])
         create_log(p, c, pos, q, grey, lc)
     for _ in range(int(settle_s * cfg.machine.physics_hz)):
@@ -58,10 +63,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--renders", type=int, default=5000, help="virtual-camera renders timed")
     ap.add_argument("--pybullet", type=int, default=300, help="getCameraImage calls timed")
     ap.add_argument("--logs", type=int, default=5, help="logs in the pile")
-    ap.add_argument("--resolution", type=int, default=None,
-                    help="capture pixels per side (default: PileConfig.capture_resolution)")
-    ap.add_argument("--size", type=float, default=None,
-                    help="capture side [m] (default: PileConfig.capture_size)")
+    ap.add_argument(
+        "--resolution",
+        type=int,
+        default=None,
+        help="capture pixels per side (default: PileConfig.capture_resolution)",
+    )
+    ap.add_argument(
+        "--size",
+        type=float,
+        default=None,
+        help="capture side [m] (default: PileConfig.capture_size)",
+    )
     ap.add_argument("--strip", default=None, help="also save an approach strip PNG here")
     args = ap.parse_args(argv)
 
@@ -69,9 +82,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from craneassist.sim.capture import capture_reconstruction, orthographic_projection
     from craneassist.sim.config import PileConfig
-    from craneassist.vcam import VirtualCamera, save_frames_png
-
     from craneassist.sim.piles import generate_pile, spawn_pile
+    from craneassist.vcam import VirtualCamera, save_frames_png
 
     pc = PileConfig()
     res = args.resolution or pc.capture_resolution
@@ -79,8 +91,10 @@ def main(argv: list[str] | None = None) -> int:
     cam = VirtualCamera()
     n = cam.config.resolution
     rng = np.random.default_rng(1)
-    poses = [((rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(0.5, 6)), rng.uniform(-3, 3))
-             for _ in range(args.renders)]
+    poses = [
+        ((rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(0.5, 6)), rng.uniform(-3, 3))
+        for _ in range(args.renders)
+    ]
 
     pile = generate_pile(0, n_logs=args.logs)
     paper = p.connect(p.DIRECT)
@@ -93,9 +107,11 @@ def main(argv: list[str] | None = None) -> int:
         ("pile library pile (terrain + apron + logs)", paper, pile.reconstruction),
         ("flat box + logs", flat, flat_recon),
     ]
-    print(f"{args.logs} logs; capture {res} x {res} px over {size} m "
-          f"({t_capture * 1e3:.0f} ms, once per pile); timings are medians of single calls "
-          "on a shared machine")
+    print(
+        f"{args.logs} logs; capture {res} x {res} px over {size} m "
+        f"({t_capture * 1e3:.0f} ms, once per pile); timings are medians of single calls "
+        "on a shared machine"
+    )
     ok = True
     for name, client, recon in scenes:
         cam.render(recon, *poses[0])  # first call builds the per-reconstruction tables
@@ -118,12 +134,16 @@ def main(argv: list[str] | None = None) -> int:
         ratio = m_theirs / m_ours
         ok &= ratio >= 30 and m_ours < 100e-6
         print(f"\n{name}:")
-        print(f"  virtual camera render {n}x{n}:      median {m_ours * 1e6:8.1f} us "
-              f"(p10 {np.percentile(ours, 10) * 1e6:.1f}, p90 {np.percentile(ours, 90) * 1e6:.1f}; "
-              f"{len(ours)} renders)")
-        print(f"  pybullet getCameraImage TINY {n}x{n}: median {m_theirs * 1e6:8.1f} us "
-              f"(p10 {np.percentile(theirs, 10) * 1e6:.1f}, "
-              f"p90 {np.percentile(theirs, 90) * 1e6:.1f}; {len(theirs)} calls)")
+        print(
+            f"  virtual camera render {n}x{n}:      median {m_ours * 1e6:8.1f} us "
+            f"(p10 {np.percentile(ours, 10) * 1e6:.1f}, p90 {np.percentile(ours, 90) * 1e6:.1f}; "
+            f"{len(ours)} renders)"
+        )
+        print(
+            f"  pybullet getCameraImage TINY {n}x{n}: median {m_theirs * 1e6:8.1f} us "
+            f"(p10 {np.percentile(theirs, 10) * 1e6:.1f}, "
+            f"p90 {np.percentile(theirs, 90) * 1e6:.1f}; {len(theirs)} calls)"
+        )
         print(f"  ratio: {ratio:.0f}x (targets: >= 30x and < 100 us per render)")
     p.disconnect(paper)
     p.disconnect(flat)

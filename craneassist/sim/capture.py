@@ -119,7 +119,7 @@ def capture_reconstruction(
 
     grey = np.empty(m)
     colours: dict[tuple[int, int], float] = {}
-    for b, ln in {(int(b), int(ln)) for b, ln in zip(body[hit], link[hit])}:
+    for b, ln in {(int(b), int(ln)) for b, ln in zip(body[hit], link[hit], strict=True)}:
         colours[(b, ln)] = _shape_grey(p, client, b, ln)
     for (b, ln), g in colours.items():
         grey[(body == b) & (link == ln)] = g
@@ -133,7 +133,9 @@ def capture_reconstruction(
     if background_grey is None:
         background_grey = float(np.median(grey[on_main]))
     if not (math.isfinite(ground) and math.isfinite(background_grey)):
-        raise InvalidInput(f"ground and background_grey must be finite, got {ground}, {background_grey}")
+        raise InvalidInput(
+            f"ground and background_grey must be finite, got {ground}, {background_grey}"
+        )
     height[~hit] = ground
     grey[~hit] = background_grey
     return Reconstruction(
@@ -159,13 +161,11 @@ def orthographic_projection(side: float, d_near: float = 0.25) -> list[float]:
     is not OpenGL's ``glOrtho``: the TINY renderer derives near/far planes from the matrix
     as if it were perspective (``near = m[14] / (m[10] - 1)``, ``far = m[14] / (m[10] + 1)``)
     and with ``glOrtho`` discards every fragment. Clip ``z = A z_eye + B`` with ``A = -0.9``
-    and ``B = d_near (1 - A)`` (``z_eye`` = minus the distance) passes fragments at distances ``d_near .. 19 d_near`` [m]
-    from the camera; :func:`orthographic_camera_image` inverts PyBullet's depth buffer.
+    and ``B = d_near (1 - A)`` (``z_eye`` = minus the distance) passes fragments at
+    distances ``d_near .. 19 d_near`` [m] from the camera; :func:`orthographic_camera_image` inverts PyBullet's depth buffer.
     """
     a, b = _DEPTH_A, d_near * (1 - _DEPTH_A)
-    m = np.array(
-        [[2 / side, 0, 0, 0], [0, 2 / side, 0, 0], [0, 0, a, b], [0, 0, 0, 1.0]]
-    )
+    m = np.array([[2 / side, 0, 0, 0], [0, 2 / side, 0, 0], [0, 0, a, b], [0, 0, 0, 1.0]])
     return m.T.ravel().tolist()
 
 

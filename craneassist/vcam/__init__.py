@@ -10,14 +10,12 @@ from craneassist.vcam.config import VcamConfig
 from craneassist.vcam.image import GREY_WEIGHTS, frames_to_image, rgb_to_grey, save_frames_png
 from craneassist.vcam.reconstruction import Reconstruction
 
-__all__ = sorted(
-    [
-        "GREY_WEIGHTS",
-        "Reconstruction",
-        "VcamConfig",
-        "VirtualCamera",
-        "frames_to_image",
-        "rgb_to_grey",
-        "save_frames_png",
-    ]
-)
+__all__ = [
+    "GREY_WEIGHTS",
+    "Reconstruction",
+    "VcamConfig",
+    "VirtualCamera",
+    "frames_to_image",
+    "rgb_to_grey",
+    "save_frames_png",
+]

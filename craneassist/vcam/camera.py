@@ -173,8 +173,6 @@ def _pose(r_rel, yaw_rel) -> tuple[float, float, float, float]:
         raise InvalidInput(
             f"r_rel must be 3 numbers [m] and yaw_rel one number [rad], got {r_rel!r}, {yaw_rel!r}"
         ) from exc
-    if not (
-        math.isfinite(x) and math.isfinite(y) and math.isfinite(z) and math.isfinite(yaw)
-    ):
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z) and math.isfinite(yaw)):
         raise InvalidInput(f"camera pose must be finite, got r_rel={r_rel!r}, yaw_rel={yaw_rel!r}")
     return x, y, z, yaw

@@ -33,7 +33,9 @@ class Reconstruction:
         h = np.asarray(self.height, dtype=np.float32)
         g = np.asarray(self.grey, dtype=np.float32)
         if h.ndim != 2 or h.shape[0] < 2 or h.shape[1] < 2:
-            raise InvalidInput(f"reconstruction height must be a 2-D map of at least 2x2, got {h.shape}")
+            raise InvalidInput(
+                f"reconstruction height must be a 2-D map of at least 2x2, got {h.shape}"
+            )
         if g.shape != h.shape:
             raise InvalidInput(f"reconstruction grey {g.shape} must match height {h.shape}")
         if not (np.all(np.isfinite(h)) and np.all(np.isfinite(g))):
