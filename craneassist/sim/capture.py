@@ -162,7 +162,8 @@ def orthographic_projection(side: float, d_near: float = 0.25) -> list[float]:
     as if it were perspective (``near = m[14] / (m[10] - 1)``, ``far = m[14] / (m[10] + 1)``)
     and with ``glOrtho`` discards every fragment. Clip ``z = A z_eye + B`` with ``A = -0.9``
     and ``B = d_near (1 - A)`` (``z_eye`` = minus the distance) passes fragments at
-    distances ``d_near .. 19 d_near`` [m] from the camera; :func:`orthographic_camera_image` inverts PyBullet's depth buffer.
+    distances ``d_near .. 19 d_near`` [m] from the camera;
+    :func:`orthographic_camera_image` inverts PyBullet's depth buffer.
     """
     a, b = _DEPTH_A, d_near * (1 - _DEPTH_A)
     m = np.array([[2 / side, 0, 0, 0], [0, 2 / side, 0, 0], [0, 0, a, b], [0, 0, 0, 1.0]])
