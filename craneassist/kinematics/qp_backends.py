@@ -5,7 +5,7 @@ returns, over z = (q̇_a, q̇_b, q̇_c, q̇_d, s)::
 
     minimise    ½ zᵀ P z + cᵀ z
     subject to  A_eq z = 0            (J q̇ = s v: the tip moves along v)
-                G z ≤ h               (optional tip-velocity constraints, A_tip J q̇ ≤ b)
+                G z ≤ h               (optional tip-velocity constraints, s A_tip v ≤ b)
                 lb ≤ z ≤ ub           (joint speed and position-step bounds, 0 ≤ s ≤ 1)
 
 and returns z, or ``None`` when the solver did not report an optimum.
@@ -28,7 +28,7 @@ class BackendSettings:
     """Solver tolerances, tight enough to agree with the exact answer to 1e-6."""
 
     osqp_eps: float = 1e-9
-    osqp_max_iter: int = 20000
+    osqp_max_iter: int = 4000
     daqp_primal_tol: float = 1e-10
     proxqp_eps: float = 1e-10
 
@@ -55,61 +55,65 @@ class OSQPBackend(Backend):
         self._settings = settings
         self._work: dict[int, tuple] = {}
 
-    def _workspace(self, m: int):
-        ws = self._work.get(m)
-        if ws is not None:
-            return ws
-        import osqp
-        import scipy.sparse as sp
-
+    def _pattern(self, m: int):
         n = 5
         rows = 3 + n + m
-        # Pattern: A_eq dense (3 x 5), identity bounds, G dense in the 4 joint columns.
+        # Pattern: A_eq dense (3 x 5), identity bounds, G in the s column.
         pattern = np.zeros((rows, n), dtype=bool)
         pattern[:3, :] = True
         pattern[3 : 3 + n, :] = np.eye(n, dtype=bool)
-        pattern[3 + n :, :4] = True
+        pattern[3 + n :, 4] = True
         cols, rws = np.nonzero(pattern.T)  # column-major order = CSC data order
-        flat = rws * n + cols  # index into a C-ordered dense (rows, n) matrix
         dense = np.zeros((rows, n))
         dense[3 : 3 + n, :] = np.eye(n)
-        A0 = sp.csc_matrix((np.ones(flat.size), (rws, cols)), shape=(rows, n))
-        A0.data[:] = dense.ravel()[flat] + 1.0  # placeholder values, no explicit zeros dropped
-        P0 = sp.csc_matrix(sp.diags(np.ones(n)))
-        s = self._settings
-        prob = osqp.OSQP()
-        prob.setup(
-            P0,
-            np.zeros(n),
-            A0,
-            -np.ones(rows),
-            np.ones(rows),
-            eps_abs=s.osqp_eps,
-            eps_rel=s.osqp_eps,
-            max_iter=s.osqp_max_iter,
-            polishing=True,
-            warm_starting=True,
-            verbose=False,
-        )
-        ws = (prob, dense, flat, np.empty(rows), np.empty(rows))
-        self._work[m] = ws
-        return ws
+        return dense, rws, cols, rws * n + cols
 
     def solve(self, P_diag, c, A_eq, G, h, lb, ub):
         m = 0 if G is None else G.shape[0]
-        prob, dense, flat, lo, up = self._workspace(m)
+        ws = self._work.get(m)
+        if ws is None:
+            dense, rws, cols, flat = self._pattern(m)
+            lo, up = np.empty(dense.shape[0]), np.empty(dense.shape[0])
+        else:
+            prob, dense, flat, lo, up = ws
         dense[:3] = A_eq
         lo[:3] = 0.0
         up[:3] = 0.0
         lo[3:8] = lb
         up[3:8] = ub
         if m:
-            dense[8:, :4] = G[:, :4]
+            dense[8:, 4] = G[:, 4]
             lo[8:] = -np.inf
             up[8:] = h
-        prob.update(Px=P_diag, q=c, Ax=dense.ravel()[flat], l=lo, u=up)
+        Ax = dense.ravel()[flat]
+        if ws is None:
+            # Set up on the first real problem: OSQP derives its scaling and which rows are
+            # equalities (stiffer rho) from the data it is set up with.
+            import osqp
+            import scipy.sparse as sp
+
+            s = self._settings
+            prob = osqp.OSQP()
+            prob.setup(
+                sp.csc_matrix(sp.diags(P_diag)),
+                c,
+                sp.csc_matrix((Ax, (rws, cols)), shape=dense.shape),
+                lo,
+                up,
+                eps_abs=s.osqp_eps,
+                eps_rel=s.osqp_eps,
+                max_iter=s.osqp_max_iter,
+                polishing=True,
+                warm_starting=True,
+                verbose=False,
+            )
+            self._work[m] = (prob, dense, flat, lo, up)
+        else:
+            prob.update(Px=P_diag, q=c, Ax=Ax, l=lo, u=up)
         res = prob.solve(raise_error=False)
-        if res.info.status_val not in (1, 2):  # solved, solved inaccurate
+        # Solved, or solved inaccurately / out of iterations but polished: polishing solves
+        # the KKT system of the identified active set exactly and checks the result.
+        if res.info.status_val not in (1, 2) and res.info.status_polish != 1:
             return None
         return np.asarray(res.x)
 

@@ -8,7 +8,7 @@ as a QP over z = (q̇, s), where s in [0, 1] is the fraction of the command achi
     subject to  J q̇ = s v                       tip moves along v, never elsewhere
                 lo ≤ q̇ ≤ hi                     lo = max(-q̇_max, (q_min - q)/dt), hi likewise
                 0 ≤ s ≤ 1
-                A_tip J q̇ ≤ b                   optional tip-velocity constraints
+                s A_tip v ≤ b                   optional tip-velocity constraints A_tip J q̇ ≤ b
 
 γ = κ (pᵀ W⁻¹ p + ε), with p the weighted pseudo-inverse of v and κ > 1, rewards speed
 relative to what the full command costs, so the unconstrained optimum is s = κ > 1 and
@@ -344,10 +344,11 @@ class CartesianResolver:
             raise InvalidInput("A and b must be finite")
         if A.shape[0] == 0:
             return
-        Jn = np.array(t.J)
-        t.G = np.hstack([A @ Jn, np.zeros((A.shape[0], 1))])
-        t.h = b
         av = A @ np.array(t.v)
+        # With J q̇ = s v the rows A J q̇ ≤ b are s (A v) ≤ b: posed on s, the same
+        # constraints without the degeneracy of rows that repeat the equality.
+        t.G = np.hstack([np.zeros((A.shape[0], 4)), av[:, None]])
+        t.h = b
         s_lo, s_hi = 0.0, 1.0
         for aj, bj in zip(av.tolist(), b.tolist()):
             if aj > 1e-15:
