@@ -47,7 +47,6 @@ from craneassist.kinematics.qp_backends import (
     make_backend,
 )
 from craneassist.kinematics.types import as_vector
-from craneassist.kinematics.weights import articulation_weight_list
 
 #: Default backend: the fastest one that meets exactness (see ``craneassist bench resolver``):
 #: the closed form is exact for every active set and ~3x faster than DAQP called directly.
@@ -220,7 +219,10 @@ class CartesianResolver:
             min(cfg.max_joint_speed, v) if (math.isfinite(v) and v > 0) else cfg.max_joint_speed
             for v in urdf_v
         ]
-        self._joints = tuple(zip(self._lower, self._upper, self._vmax))
+        self._joints = tuple(
+            (lo, up, vm, 1.0 / (cfg.weight_margin * (up - lo)))
+            for lo, up, vm in zip(self._lower, self._upper, self._vmax)
+        )
 
     # -- the per-tick problem -------------------------------------------------------------
     def _jacobian(self, qa: np.ndarray) -> list[list[float]]:
@@ -236,23 +238,26 @@ class CartesianResolver:
         qa, ql = _vector(q, 4, "q")
         _, v = _vector(v_tip, 3, "v_tip")
         tol = cfg.limit_tolerance
-        for qi, (lo_i, up_i, _) in zip(ql, self._joints):
-            if qi < lo_i - tol or qi > up_i + tol:
-                self.crane.check_configuration(qa, tol)  # raises, naming the joint
         t = _Tick()
         t.v = v
-        t.J = J = self._jacobian(qa)
         inv_dt = 1.0 / cfg.dt
         eps = cfg.limit_margin
-        floor, margin = cfg.weight_floor, cfg.weight_margin
-        w = articulation_weight_list(ql, self._lower, self._upper, floor, margin)
+        floor = cfg.weight_floor
+        w = []
         lo = []
         hi = []
-        for qi, (lo_i, up_i, vmax) in zip(ql, self._joints):
+        # One pass per joint: limit check, articulation weight (weights.articulation_weight,
+        # inlined: the hot path), and the step bounds.
+        for qi, (lo_i, up_i, vmax, inv_m) in zip(ql, self._joints):
+            if qi < lo_i - tol or qi > up_i + tol:
+                self.crane.check_configuration(qa, tol)  # raises, naming the joint
+            d = (qi - lo_i if qi - lo_i < up_i - qi else up_i - qi) * inv_m
+            w.append(1.0 if d >= 1.0 else (floor if d <= 0.0 else floor + (1.0 - floor) * d * d * (3.0 - 2.0 * d)))
             h_ = (up_i - qi - eps) * inv_dt
             lo_ = (lo_i - qi + eps) * inv_dt
             hi.append(vmax if h_ > vmax else (h_ if h_ > 0.0 else 0.0))
             lo.append(-vmax if lo_ < -vmax else (lo_ if lo_ < 0.0 else 0.0))
+        t.J = J = self._jacobian(qa)
         t.w, t.lo, t.hi = w, lo, hi
 
         # M = J W Jᵀ (symmetric 3x3), in plain floats: numpy's per-call cost dominates here.
@@ -442,49 +447,77 @@ class CartesianResolver:
         return self._analytic_2d(t, cfg)
 
     def _analytic_2d(self, t: _Tick, cfg: ResolverConfig) -> Resolution:
-        """Exact optimum over (u, s), q̇ = u n + s p, by candidate enumeration."""
-        J = np.array(t.J)
+        """Exact optimum over (u, s), q̇ = u n + s p, when the point (0, κ) is cut off.
+
+        The optimum is the H-metric projection of t* = (0, κ) onto the feasible polygon:
+        on the line of a constraint t* violates (if that projection is feasible, it is the
+        optimum), else at a vertex where such a line meets another. Plain floats: ~10 lines.
+        """
+        J = t.J
+        w, p, lo, hi = t.w, t.p, t.lo, t.hi
         # Null vector of J (3x4) by cofactors: n_k = (-1)^k det(J without column k).
-        n = np.array([(-1) ** k * np.linalg.det(np.delete(J, k, axis=1)) for k in range(4)])
-        nn = float(np.linalg.norm(n))
-        n = n / nn if nn > 1e-12 * max(1.0, float(np.abs(J).max()) ** 3) else np.zeros(4)
-        w = np.array(t.w)
-        p = np.array(t.p)
-        lo = np.array(t.lo)
-        hi = np.array(t.hi)
-        alpha = float(n @ (n / w)) or 1.0
+        (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3) = J
+
+        def det3(x0, x1, x2, y0, y1, y2, z0, z1, z2):
+            return x0 * (y1 * z2 - y2 * z1) - x1 * (y0 * z2 - y2 * z0) + x2 * (y0 * z1 - y1 * z0)
+
+        n = [
+            det3(a1, a2, a3, b1, b2, b3, c1, c2, c3),
+            -det3(a0, a2, a3, b0, b2, b3, c0, c2, c3),
+            det3(a0, a1, a3, b0, b1, b3, c0, c1, c3),
+            -det3(a0, a1, a2, b0, b1, b2, c0, c1, c2),
+        ]
+        nn = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2] + n[3] * n[3])
+        if nn > 1e-12:
+            n = [x / nn for x in n]
+            alpha = sum(x * x / wk for x, wk in zip(n, w))
+        else:  # rank(J) < 3 exactly: no null-space freedom beyond n = 0
+            n = [0.0, 0.0, 0.0, 0.0]
+            alpha = 1.0
         beta, gamma = t.beta, t.gamma
-        # Half-planes a·(u, s) <= d.
-        Acon = np.concatenate([np.stack([n, p], 1), -np.stack([n, p], 1), [[0.0, 1.0], [0.0, -1.0]]])
-        d = np.concatenate([hi, -lo, [t.s_hi, -t.s_lo]])
-        keep = np.abs(Acon).sum(1) > 1e-14
-        if not np.all(d[~keep] >= 0.0):
+        ia, ib = 1.0 / alpha, 1.0 / beta
+        # Half-planes a u + c s <= d.
+        cons = []
+        for nk, pk, lk, hk in zip(n, p, lo, hi):
+            if abs(nk) + abs(pk) > 1e-14:
+                cons.append((nk, pk, hk))
+                cons.append((-nk, -pk, -lk))
+        cons.append((0.0, 1.0, t.s_hi))
+        cons.append((0.0, -1.0, -t.s_lo))
+        s_star = cfg.scale_reward
+
+        def feasible(u, s):
+            for a, c, d in cons:
+                if a * u + c * s - d > 1e-10 * (1.0 + abs(d)):
+                    return False
+            return True
+
+        violated = [k for k, (a, c, d) in enumerate(cons) if c * s_star > d]
+        for k in violated:
+            a, c, d = cons[k]
+            lam = (c * s_star - d) / (a * a * ia + c * c * ib)
+            u, s = -lam * a * ia, s_star - lam * c * ib
+            if feasible(u, s):
+                return self._finish(t, [u * nk + s * pk for nk, pk in zip(n, p)], min(max(s, 0.0), 1.0))
+        best = None
+        for k in violated:
+            a, c, d = cons[k]
+            for m, (a2_, c2_, d2_) in enumerate(cons):
+                if m == k:
+                    continue
+                det = a * c2_ - c * a2_
+                if abs(det) < 1e-12:
+                    continue
+                u = (d * c2_ - d2_ * c) / det
+                s = (a * d2_ - a2_ * d) / det
+                if feasible(u, s):
+                    f = 0.5 * alpha * u * u + 0.5 * beta * s * s - gamma * s
+                    if best is None or f < best[0]:
+                        best = (f, u, s)
+        if best is None:
             return self._stop(t, "infeasible")
-        Acon, d = Acon[keep], d[keep]
-        Hinv = np.array([1.0 / alpha, 1.0 / beta])
-        t_star = np.array([0.0, cfg.scale_reward])
-        # Minimisers on each edge's line (metric H), and every pairwise vertex.
-        aH = Acon * Hinv
-        denom = (aH * Acon).sum(1)
-        r = Acon @ t_star - d
-        edges = t_star - aH * (r / denom)[:, None]
-        i, j = np.triu_indices(len(d), 1)
-        det = Acon[i, 0] * Acon[j, 1] - Acon[i, 1] * Acon[j, 0]
-        ok = np.abs(det) > 1e-12
-        i, j, det = i[ok], j[ok], det[ok]
-        vx = (d[i] * Acon[j, 1] - d[j] * Acon[i, 1]) / det
-        vy = (Acon[i, 0] * d[j] - Acon[j, 0] * d[i]) / det
-        cand = np.concatenate([edges, np.stack([vx, vy], 1)])
-        viol = cand @ Acon.T - d
-        feas = np.all(viol <= 1e-9 * (1.0 + np.abs(d)), axis=1)
-        if not feas.any():
-            return self._stop(t, "infeasible")
-        cand = cand[feas]
-        f = 0.5 * alpha * cand[:, 0] ** 2 + 0.5 * beta * cand[:, 1] ** 2 - gamma * cand[:, 1]
-        u, s = cand[int(np.argmin(f))].tolist()
-        s = min(max(s, 0.0), 1.0)
-        qdot = (u * n + s * p).tolist()
-        return self._finish(t, qdot, s)
+        _, u, s = best
+        return self._finish(t, [u * nk + s * pk for nk, pk in zip(n, p)], min(max(s, 0.0), 1.0))
 
     # -- results ------------------------------------------------------------------------
     def _stop(self, t: _Tick, status: str) -> Resolution:
