@@ -17,8 +17,14 @@ import craneassist as ca
 from craneassist.kinematics import JointRoles, bundled_urdf
 
 
-def drive_to(goal, urdf=None, roles: JointRoles | None = None, seconds: float = 30.0,
-             gain: float = 1.0, max_speed: float = 0.8) -> tuple[np.ndarray, np.ndarray, int]:
+def drive_to(
+    goal,
+    urdf=None,
+    roles: JointRoles | None = None,
+    seconds: float = 30.0,
+    gain: float = 1.0,
+    max_speed: float = 0.8,
+) -> tuple[np.ndarray, np.ndarray, int]:
     """Drive the tip to ``goal`` [m]; returns (final q, final tip position, ticks used)."""
     # 1. Your crane's URDF and which of its joints play slew, main/outer boom, telescope.
     crane = ca.CraneModel.from_urdf(urdf or bundled_urdf(), roles or JointRoles())

@@ -105,18 +105,29 @@ def test_boom_efforts_hold_9_7_kn_at_8_m_with_self_weight():
 
 def test_from_urdf_with_joint_roles_on_a_renamed_crane(tmp_path):
     text = bundled_urdf().read_text()
-    renames = {"slew": "j_swing_a", "main_boom": "j_lift_b", "outer_boom": "j_fold_c", "telescope": "j_ext_d"}
+    renames = {
+        "slew": "j_swing_a",
+        "main_boom": "j_lift_b",
+        "outer_boom": "j_fold_c",
+        "telescope": "j_ext_d",
+    }
     for old, new in renames.items():
         text = text.replace(f'<joint name="{old}"', f'<joint name="{new}"')
-    text = text.replace('<link name="crane_tip">', '<link name="boom_end">').replace(
-        '<child link="crane_tip"/>', '<child link="boom_end"/>'
-    ).replace('<parent link="crane_tip"/>', '<parent link="boom_end"/>')
+    text = (
+        text.replace('<link name="crane_tip">', '<link name="boom_end">')
+        .replace('<child link="crane_tip"/>', '<child link="boom_end"/>')
+        .replace('<parent link="crane_tip"/>', '<parent link="boom_end"/>')
+    )
     path = tmp_path / "renamed.urdf"
     path.write_text(text)
     with pytest.raises(InvalidInput, match="JointRoles"):
         ca.CraneModel.from_urdf(path)
     roles = JointRoles(
-        slew="j_swing_a", main_boom="j_lift_b", outer_boom="j_fold_c", telescope="j_ext_d", tip_frame="boom_end"
+        slew="j_swing_a",
+        main_boom="j_lift_b",
+        outer_boom="j_fold_c",
+        telescope="j_ext_d",
+        tip_frame="boom_end",
     )
     other = ca.CraneModel.from_urdf(path, roles)
     assert other.joint_names == ("j_swing_a", "j_lift_b", "j_fold_c", "j_ext_d")
@@ -127,7 +138,9 @@ def test_from_urdf_with_joint_roles_on_a_renamed_crane(tmp_path):
     # The resolver works on it unchanged.
     r1, r2 = ca.CartesianResolver(CRANE), ca.CartesianResolver(other)
     v = np.array([0.1, 0.2, -0.1])
-    np.testing.assert_allclose(r2.solve(CRANE.neutral(), v).qdot, r1.solve(CRANE.neutral(), v).qdot, atol=1e-12)
+    np.testing.assert_allclose(
+        r2.solve(CRANE.neutral(), v).qdot, r1.solve(CRANE.neutral(), v).qdot, atol=1e-12
+    )
 
 
 def test_configuration_checks():

@@ -16,7 +16,10 @@ EXAMPLE = ROOT / "examples" / "resolver_in_your_loop.py"
 def test_resolver_in_your_loop_reaches_its_goal():
     out = subprocess.run(
         [sys.executable, str(EXAMPLE), "--goal", "3.5", "-4.0", "0.5"],
-        capture_output=True, text=True, timeout=120, check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
     )
     assert out.returncode == 0, out.stderr + out.stdout
     tip = [float(x) for x in out.stdout.split("[", 1)[1].split("]", 1)[0].split(",")]
@@ -37,7 +40,9 @@ def test_resolver_in_your_loop_with_a_renamed_crane(tmp_path):
     path = tmp_path / "other.urdf"
     path.write_text(text)
     goal = np.array([-2.0, 5.0, 2.5])
-    q, tip, ticks = ex.drive_to(goal, path, JointRoles(slew="a", main_boom="b", outer_boom="c", telescope="d"))
+    q, tip, ticks = ex.drive_to(
+        goal, path, JointRoles(slew="a", main_boom="b", outer_boom="c", telescope="d")
+    )
     assert np.linalg.norm(tip - goal) < 1e-3
     assert ticks < 600
 
@@ -45,7 +50,10 @@ def test_resolver_in_your_loop_with_a_renamed_crane(tmp_path):
 def test_unreachable_goal_is_reported():
     out = subprocess.run(
         [sys.executable, str(EXAMPLE), "--goal", "20", "0", "0"],
-        capture_output=True, text=True, timeout=120, check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
     )
     assert out.returncode == 1
     assert "from the goal" in out.stdout

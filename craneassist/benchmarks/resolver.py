@@ -74,8 +74,13 @@ def _pink_solver(crane, dt: float):
     return make
 
 
-def run(n: int = 10_000, seed: int = 0, speed: float = 1.0, solvers: list[str] | None = None,
-        pink: bool = True) -> dict:
+def run(
+    n: int = 10_000,
+    seed: int = 0,
+    speed: float = 1.0,
+    solvers: list[str] | None = None,
+    pink: bool = True,
+) -> dict:
     """Run the benchmark; returns {name: {"p50", "p99", "err_all", "err_tracked"}} [us, -]."""
     import craneassist as ca
     from craneassist.kinematics.resolver import DEFAULT_SOLVER, known_solvers
@@ -94,8 +99,11 @@ def run(n: int = 10_000, seed: int = 0, speed: float = 1.0, solvers: list[str] |
         if tracked is None:
             tracked = np.array([x.status == "tracked" and not x.damped for x in res])
         results[name] = dict(
-            p50=float(np.median(t)), p99=float(np.percentile(t, 99)), err_all=float(e.mean()),
-            err_tracked=float(e[tracked].mean()), saturated=float(1 - np.mean([x.status == "tracked" for x in res])),
+            p50=float(np.median(t)),
+            p99=float(np.percentile(t, 99)),
+            err_all=float(e.mean()),
+            err_tracked=float(e[tracked].mean()),
+            saturated=float(1 - np.mean([x.status == "tracked" for x in res])),
             qdot=np.array(qd),
         )
     if pink:
@@ -113,15 +121,21 @@ def run(n: int = 10_000, seed: int = 0, speed: float = 1.0, solvers: list[str] |
         t, qd = _time_calls(make(best), qs, vs)
         e = _errors(crane, qs, vs, qd)
         results[f"pink[{best}]"] = dict(
-            p50=float(np.median(t)), p99=float(np.percentile(t, 99)), err_all=float(e.mean()),
-            err_tracked=float(e[tracked].mean()), saturated=float("nan"), qdot=np.array(qd),
+            p50=float(np.median(t)),
+            p99=float(np.percentile(t, 99)),
+            err_all=float(e.mean()),
+            err_tracked=float(e[tracked].mean()),
+            saturated=float("nan"),
+            qdot=np.array(qd),
             trial=trial,
         )
     return results
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="craneassist bench resolver", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(
+        prog="craneassist bench resolver", description=__doc__.splitlines()[0]
+    )
     ap.add_argument("--n", type=int, default=10_000, help="random (q, v_tip) pairs (default 10000)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--speed", type=float, default=1.0, help="largest commanded tip speed [m/s]")
@@ -134,26 +148,38 @@ def main(argv: list[str] | None = None) -> int:
 
     res = run(args.n, args.seed, args.speed, args.solver, pink=not args.no_pink)
     ref = res["analytic"]["qdot"] if "analytic" in res else None
-    print(f"resolver latency, whole solve() call, {args.n} random (q, v_tip), |v| <= {args.speed} m/s")
-    print(f"{'backend':<16} {'p50 [us]':>9} {'p99 [us]':>9} {'track err (all)':>16} "
-          f"{'track err (feasible)':>21} {'max |dq - analytic|':>20}")
+    print(
+        f"resolver latency, whole solve() call, {args.n} random (q, v_tip), |v| <= {args.speed} m/s"
+    )
+    print(
+        f"{'backend':<16} {'p50 [us]':>9} {'p99 [us]':>9} {'track err (all)':>16} "
+        f"{'track err (feasible)':>21} {'max |dq - analytic|':>20}"
+    )
     for name, r in res.items():
         dev = float(np.abs(r["qdot"] - ref).max()) if ref is not None else float("nan")
         tag = " (default)" if name == DEFAULT_SOLVER else ""
-        print(f"{name + tag:<16} {r['p50']:9.1f} {r['p99']:9.1f} {r['err_all']:16.3e} "
-              f"{r['err_tracked']:21.3e} {dev:20.2e}")
+        print(
+            f"{name + tag:<16} {r['p50']:9.1f} {r['p99']:9.1f} {r['err_all']:16.3e} "
+            f"{r['err_tracked']:21.3e} {dev:20.2e}"
+        )
     sat = res[DEFAULT_SOLVER]["saturated"]
     print(f"commands not fully feasible (scaled down along v): {100 * sat:.1f} %")
     pk = [k for k in res if k.startswith("pink")]
     if pk:
         p = res[pk[0]]
-        trial = ", ".join(f"{k} {v:.0f} us" for k, v in sorted(p["trial"].items(), key=lambda x: x[1]))
+        trial = ", ".join(
+            f"{k} {v:.0f} us" for k, v in sorted(p["trial"].items(), key=lambda x: x[1])
+        )
         print(f"pink solvers tried (p50 on 300 pairs): {trial}")
         d = res[DEFAULT_SOLVER]
         fastest = min((k for k in res if not k.startswith("pink")), key=lambda k: res[k]["p50"])
-        print(f"speed-up of default ({DEFAULT_SOLVER}) over {pk[0]}: {p['p50'] / d['p50']:.1f}x (p50), "
-              f"{p['p99'] / d['p99']:.1f}x (p99); fastest backend: {fastest}")
-        print(f"tracking error on feasible commands: ours {d['err_tracked']:.2e}, pink {p['err_tracked']:.2e}")
+        print(
+            f"speed-up of default ({DEFAULT_SOLVER}) over {pk[0]}: {p['p50'] / d['p50']:.1f}x (p50), "
+            f"{p['p99'] / d['p99']:.1f}x (p99); fastest backend: {fastest}"
+        )
+        print(
+            f"tracking error on feasible commands: ours {d['err_tracked']:.2e}, pink {p['err_tracked']:.2e}"
+        )
     print("(timings on a shared machine: medians over all pairs; rerun for noise)")
     return 0
 

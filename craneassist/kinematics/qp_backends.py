@@ -145,9 +145,7 @@ class DAQPBackend(Backend):
             A = A_eq
             bu = np.concatenate([ub, np.zeros(3)])
             bl = np.concatenate([lb, np.zeros(3)])
-        x, _, flag, _ = self._daqp.solve(
-            np.diag(P_diag), c, A, bu, bl, sense, primal_tol=self._tol
-        )
+        x, _, flag, _ = self._daqp.solve(np.diag(P_diag), c, A, bu, bl, sense, primal_tol=self._tol)
         if flag < 1:
             return None
         return np.asarray(x)
@@ -236,7 +234,10 @@ def make_backend(name: str, settings: BackendSettings | None = None) -> Backend 
     known = known_solvers()
     if name not in known:
         raise UnknownName(
-            "solver", name, known, hint="Install more with: pip install 'qpsolvers[open_source_solvers]'"
+            "solver",
+            name,
+            known,
+            hint="Install more with: pip install 'qpsolvers[open_source_solvers]'",
         )
     if name == "osqp":
         return OSQPBackend(settings)

@@ -48,8 +48,10 @@ from craneassist.kinematics.qp_backends import (
 )
 from craneassist.kinematics.types import as_vector
 
-#: Default backend: the fastest one that meets exactness (see ``craneassist bench resolver``):
-#: the closed form is exact for every active set and ~3x faster than DAQP called directly.
+#: Default backend: the fastest one that meets exactness (``craneassist bench resolver``).
+#: The closed form is exact for every active set (it matches DAQP to 1e-12 on saturated
+#: commands too) and, measured on the shared 2-core dev machine over 10,000 random pairs,
+#: p50 ~19 us against DAQP 61 us, OSQP 128 us, ProxQP 179 us (pink + DAQP: 159 us).
 DEFAULT_SOLVER = ANALYTIC
 
 _F64 = np.dtype(np.float64)
@@ -95,9 +97,13 @@ class ResolverConfig:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise InvalidInput(f"ResolverConfig.{name} must be a positive number, got {v!r}")
         if self.scale_reward <= 1.0:
-            raise InvalidInput(f"ResolverConfig.scale_reward must exceed 1, got {self.scale_reward!r}")
+            raise InvalidInput(
+                f"ResolverConfig.scale_reward must exceed 1, got {self.scale_reward!r}"
+            )
         if not 0.0 < self.weight_floor <= 1.0:
-            raise InvalidInput(f"ResolverConfig.weight_floor must be in (0, 1], got {self.weight_floor!r}")
+            raise InvalidInput(
+                f"ResolverConfig.weight_floor must be in (0, 1], got {self.weight_floor!r}"
+            )
         for name in ("singular_value", "damping", "limit_tolerance", "limit_margin"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -176,8 +182,22 @@ def _vector(x, n: int, name: str) -> tuple[np.ndarray, list[float]]:
 class _Tick:
     """Everything one solve derives from (q, v): kept in Python floats for speed."""
 
-    __slots__ = ("J", "w", "lo", "hi", "p", "v", "damped", "s_lo", "s_hi", "infeasible", "G", "h",
-                 "beta", "gamma")
+    __slots__ = (
+        "J",
+        "w",
+        "lo",
+        "hi",
+        "p",
+        "v",
+        "damped",
+        "s_lo",
+        "s_hi",
+        "infeasible",
+        "G",
+        "h",
+        "beta",
+        "gamma",
+    )
 
 
 class CartesianResolver:
@@ -194,7 +214,9 @@ class CartesianResolver:
         InvalidInput: ``crane`` is not a :class:`CraneModel`.
     """
 
-    def __init__(self, crane: CraneModel, solver: str = DEFAULT_SOLVER, config: ResolverConfig | None = None):
+    def __init__(
+        self, crane: CraneModel, solver: str = DEFAULT_SOLVER, config: ResolverConfig | None = None
+    ):
         if not isinstance(crane, CraneModel):
             raise InvalidInput(f"crane must be a CraneModel, got {type(crane).__name__}")
         import pinocchio as pin
@@ -252,7 +274,11 @@ class CartesianResolver:
             if qi < lo_i - tol or qi > up_i + tol:
                 self.crane.check_configuration(qa, tol)  # raises, naming the joint
             d = (qi - lo_i if qi - lo_i < up_i - qi else up_i - qi) * inv_m
-            w.append(1.0 if d >= 1.0 else (floor if d <= 0.0 else floor + (1.0 - floor) * d * d * (3.0 - 2.0 * d)))
+            w.append(
+                1.0
+                if d >= 1.0
+                else (floor if d <= 0.0 else floor + (1.0 - floor) * d * d * (3.0 - 2.0 * d))
+            )
             h_ = (up_i - qi - eps) * inv_dt
             lo_ = (lo_i - qi + eps) * inv_dt
             hi.append(vmax if h_ > vmax else (h_ if h_ > 0.0 else 0.0))
@@ -281,7 +307,8 @@ class CartesianResolver:
         if not (
             d00 > 0.0
             and d00 * d11 - m01 * m01 > 0.0
-            and d00 * (d11 * d22 - m12 * m12) - m01 * (m01 * d22 - m12 * m02)
+            and d00 * (d11 * d22 - m12 * m12)
+            - m01 * (m01 * d22 - m12 * m02)
             + m02 * (m01 * m12 - d11 * m02)
             > 0.0
         ):
@@ -308,12 +335,20 @@ class CartesianResolver:
             y2 = (k02 * v0 + k12 * v1 + k22 * v2) / det
         else:  # J == 0 (cannot happen with a sane URDF) or damping switched off at a singularity
             y0 = y1 = y2 = 0.0
-        p = [aw0 * y0 + bw0 * y1 + cw0 * y2, aw1 * y0 + bw1 * y1 + cw1 * y2,
-             aw2 * y0 + bw2 * y1 + cw2 * y2, aw3 * y0 + bw3 * y1 + cw3 * y2]
+        p = [
+            aw0 * y0 + bw0 * y1 + cw0 * y2,
+            aw1 * y0 + bw1 * y1 + cw1 * y2,
+            aw2 * y0 + bw2 * y1 + cw2 * y2,
+            aw3 * y0 + bw3 * y1 + cw3 * y2,
+        ]
         t.p = p
         # β: curvature of the objective along s (q̇ = s p); γ = κ β: the reward for speed.
         t.beta = beta = (
-            p[0] * p[0] / w0 + p[1] * p[1] / w1 + p[2] * p[2] / w2 + p[3] * p[3] / w3 + cfg.scale_cost
+            p[0] * p[0] / w0
+            + p[1] * p[1] / w1
+            + p[2] * p[2] / w2
+            + p[3] * p[3] / w3
+            + cfg.scale_cost
         )
         t.gamma = cfg.scale_reward * beta
         if t.damped:  # the tip velocity the damped pseudo-inverse gives
@@ -385,8 +420,18 @@ class CartesianResolver:
         lb = np.array([*t.lo, 0.0])
         ub = np.array([*t.hi, 1.0])
         return ResolverQP(
-            P=np.diag(P_diag), q=c, G=t.G, h=t.h, A=A_eq, b=np.zeros(3), lb=lb, ub=ub,
-            J=J, weights=w, v_target=np.array(t.v), damped=t.damped,
+            P=np.diag(P_diag),
+            q=c,
+            G=t.G,
+            h=t.h,
+            A=A_eq,
+            b=np.zeros(3),
+            lb=lb,
+            ub=ub,
+            J=J,
+            weights=w,
+            v_target=np.array(t.v),
+            damped=t.damped,
         )
 
     def solve(self, q, v_tip, A=None, b=None) -> Resolution:
@@ -498,7 +543,9 @@ class CartesianResolver:
             lam = (c * s_star - d) / (a * a * ia + c * c * ib)
             u, s = -lam * a * ia, s_star - lam * c * ib
             if feasible(u, s):
-                return self._finish(t, [u * nk + s * pk for nk, pk in zip(n, p)], min(max(s, 0.0), 1.0))
+                return self._finish(
+                    t, [u * nk + s * pk for nk, pk in zip(n, p)], min(max(s, 0.0), 1.0)
+                )
         best = None
         for k in violated:
             a, c, d = cons[k]
@@ -523,7 +570,9 @@ class CartesianResolver:
     def _stop(self, t: _Tick, status: str) -> Resolution:
         return self._finish(t, [0.0, 0.0, 0.0, 0.0], 0.0, status)
 
-    def _finish(self, t: _Tick, qdot: list[float], s: float, status: str | None = None) -> Resolution:
+    def _finish(
+        self, t: _Tick, qdot: list[float], s: float, status: str | None = None
+    ) -> Resolution:
         lo, hi = t.lo, t.hi
         sat = [x >= hk - 1e-9 or x <= lk + 1e-9 for x, lk, hk in zip(qdot, lo, hi)]
         if True in sat:  # clip: removes solver tolerance (~1e-9) only; the bounds are the law
@@ -539,7 +588,14 @@ class CartesianResolver:
             else:
                 status = "scaled"
         return Resolution(
-            np.array(qdot), np.array(vt), np.array(t.w), np.array(sat), s, status, t.damped, self.solver
+            np.array(qdot),
+            np.array(vt),
+            np.array(t.w),
+            np.array(sat),
+            s,
+            status,
+            t.damped,
+            self.solver,
         )
 
     def __repr__(self) -> str:

@@ -35,9 +35,7 @@ def articulation_weight(
     return floor + (1.0 - floor) * d * d * (3.0 - 2.0 * d)
 
 
-def articulation_weights(
-    q, lower, upper, floor: float = 0.1, margin: float = 0.15
-) -> np.ndarray:
+def articulation_weights(q, lower, upper, floor: float = 0.1, margin: float = 0.15) -> np.ndarray:
     """Weights of every joint, shape like ``q`` (vectorised :func:`articulation_weight`)."""
     q = np.asarray(q, dtype=float)
     lower = np.asarray(lower, dtype=float)
@@ -45,19 +43,3 @@ def articulation_weights(
     d = np.clip(np.minimum(q - lower, upper - q) / (margin * (upper - lower)), 0.0, 1.0)
     return floor + (1.0 - floor) * d * d * (3.0 - 2.0 * d)
 
-
-def articulation_weight_list(
-    q: list[float], lower: list[float], upper: list[float], floor: float = 0.1, margin: float = 0.15
-) -> list[float]:
-    """:func:`articulation_weight` of every joint, on plain float lists (the resolver's hot
-    path, where numpy's per-call cost would dominate)."""
-    out = []
-    for qi, lo, up in zip(q, lower, upper):
-        d = min(qi - lo, up - qi) / (margin * (up - lo))
-        if d >= 1.0:
-            out.append(1.0)
-        elif d <= 0.0:
-            out.append(floor)
-        else:
-            out.append(floor + (1.0 - floor) * d * d * (3.0 - 2.0 * d))
-    return out
