@@ -51,6 +51,11 @@ class PileConfig:
     settle_time: float = 10.0  # a pile must settle within this [s]
     settle_speed: float = 5e-3  # mean log speed below which a pile counts as settled [m/s]
     settle_hold: float = 0.5  # the mean speed must stay below settle_speed this long [s]
+    # After settling, the pile is spawned into a fresh client (as the world does) and must
+    # stay still there for verify_time: the mean log speed averaged over it below
+    # settle_speed and no log drifting more than verify_drift. 0 skips the check.
+    verify_time: float = 10.0  # [s]
+    verify_drift: float = 0.05  # [m]
     max_redraws: int = 20  # redraw a discarded pile at most this many times
     capture_resolution: int = 128  # pixels per side of the top-down RGB-D reconstruction
     capture_size: float = 15.0  # side of the reconstruction's square footprint [m]
@@ -78,6 +83,11 @@ class EpisodeConfig:
     lift_height_d1: float = 1.1  # lift needed for success at d = 1 [m]
     pile_z_min: float = -0.5  # pile height range at d = 1 [m]
     pile_z_max: float = 1.0
+    # d = 1 pile centres: on either side of the vehicle (along x, slew axis at the origin),
+    # at a horizontal radius in [min, max] from the slew axis, within +-sector of the +-y axis.
+    pile_radius_min: float = 3.5  # [m]
+    pile_radius_max: float = 7.5  # [m] (reach 8 m)
+    pile_sector_half: float = math.radians(60.0)  # [rad]
 
 
 @dataclass(frozen=True)

@@ -50,8 +50,19 @@ FORMAT_VERSION = 1
 SHIPPED = {"train": "piles_train.npz", "eval": "piles_eval.npz"}
 SHIPPED_SEEDS = {"train": 1, "eval": 2}
 _REQUIRED = (
-    "format", "version", "header", "seeds", "n_logs", "terrain_heights", "terrain_size",
-    "log_poses", "greys", "targets", "target_index", "settle_time", "discards",
+    "format",
+    "version",
+    "header",
+    "seeds",
+    "n_logs",
+    "terrain_heights",
+    "terrain_size",
+    "log_poses",
+    "greys",
+    "targets",
+    "target_index",
+    "settle_time",
+    "discards",
 )
 
 
@@ -148,11 +159,13 @@ class PileLibrary:
             "header": np.array(json.dumps(header)),
             "seeds": np.array([p.seed for p in piles], dtype=np.int64),
             "n_logs": np.array([p.n_logs for p in piles], dtype=np.int64),
-            "terrain_heights": np.array([p.terrain.heights for p in piles], dtype=np.float64).reshape(
-                len(piles), grid, grid
-            ),
+            "terrain_heights": np.array(
+                [p.terrain.heights for p in piles], dtype=np.float64
+            ).reshape(len(piles), grid, grid),
             "terrain_size": np.array([p.terrain.size for p in piles], dtype=np.float64),
-            "log_poses": np.concatenate([p.log_poses for p in piles]) if piles else np.zeros((0, 7)),
+            "log_poses": np.concatenate([p.log_poses for p in piles])
+            if piles
+            else np.zeros((0, 7)),
             "greys": np.concatenate([p.greys for p in piles]) if piles else np.zeros(0),
             "targets": np.array([p.target for p in piles], dtype=np.float64).reshape(len(piles), 4),
             "target_index": np.array([p.target_index for p in piles], dtype=np.int64),
@@ -162,7 +175,9 @@ class PileLibrary:
         if has_recon:
             shapes = {r.shape for r in recon}  # type: ignore[union-attr]
             if len(shapes) != 1:
-                raise InvalidInput(f"reconstructions of one library must share a shape, got {shapes}")
+                raise InvalidInput(
+                    f"reconstructions of one library must share a shape, got {shapes}"
+                )
             h = np.array([r.height for r in recon])  # type: ignore[union-attr]
             if np.abs(h).max(initial=0.0) > 32.0:
                 raise InvalidInput("reconstruction heights beyond +-32 m cannot be stored")
@@ -202,7 +217,9 @@ class PileLibrary:
                         f"reads version {FORMAT_VERSION} (regenerate it with 'craneassist piles generate')"
                     )
                 if missing:
-                    raise InvalidInput(f"{str(path)!r} is a damaged pile library: missing {missing}")
+                    raise InvalidInput(
+                        f"{str(path)!r} is a damaged pile library: missing {missing}"
+                    )
                 data = {k: z[k] for k in z.files}
         except InvalidInput:
             raise
@@ -221,9 +238,16 @@ class PileLibrary:
             n_logs = d["n_logs"].astype(int)
             n = len(n_logs)
             offsets = np.concatenate([[0], np.cumsum(n_logs)])
-            for key, shape in (("seeds", (n,)), ("terrain_size", (n,)), ("targets", (n, 4)),
-                               ("target_index", (n,)), ("settle_time", (n,)), ("discards", (n,)),
-                               ("log_poses", (int(offsets[-1]), 7)), ("greys", (int(offsets[-1]),))):
+            for key, shape in (
+                ("seeds", (n,)),
+                ("terrain_size", (n,)),
+                ("targets", (n, 4)),
+                ("target_index", (n,)),
+                ("settle_time", (n,)),
+                ("discards", (n,)),
+                ("log_poses", (int(offsets[-1]), 7)),
+                ("greys", (int(offsets[-1]),)),
+            ):
                 if d[key].shape != shape:
                     raise ValueError(f"{key} has shape {d[key].shape}, expected {shape}")
             if d["terrain_heights"].shape[0] != n:
@@ -259,7 +283,12 @@ class PileLibrary:
         except (ValueError, KeyError, IndexError, TypeError) as exc:
             raise InvalidInput(f"{where!r} is a damaged pile library: {exc}") from exc
         seed = header.get("seed")
-        return cls(tuple(piles), None if seed is None else int(seed), str(header.get("split", "custom")), header)
+        return cls(
+            tuple(piles),
+            None if seed is None else int(seed),
+            str(header.get("split", "custom")),
+            header,
+        )
 
 
 def generate_library(
@@ -291,7 +320,9 @@ def generate_library(
         raise InvalidInput(f"the library seed must be a non-negative integer, got {seed!r}")
     lo, hi = (int(v) for v in n_logs)
     if not 1 <= lo <= hi:
-        raise InvalidInput(f"n_logs must be a range (min, max) with 1 <= min <= max, got {n_logs!r}")
+        raise InvalidInput(
+            f"n_logs must be a range (min, max) with 1 <= min <= max, got {n_logs!r}"
+        )
     sim = cfg or SimConfig()
     sizes = hi - lo + 1
     it: Sequence[int] | object = range(n)
@@ -307,8 +338,13 @@ def generate_library(
     header = {
         "n_logs_range": [lo, hi],
         "generation_s": elapsed,
-        "config": {"terrain": asdict(sim.terrain), "log": asdict(sim.log), "pile": asdict(sim.pile),
-                   "physics_hz": sim.machine.physics_hz, "solver_iterations": sim.machine.solver_iterations},
+        "config": {
+            "terrain": asdict(sim.terrain),
+            "log": asdict(sim.log),
+            "pile": asdict(sim.pile),
+            "physics_hz": sim.machine.physics_hz,
+            "solver_iterations": sim.machine.solver_iterations,
+        },
     }
     return PileLibrary(tuple(piles), int(seed), str(split), header)
 
@@ -344,7 +380,7 @@ def _format_summary(lib: PileLibrary, where: str) -> str:
         f"seed          {s['seed']}",
         f"logs/pile     {hist}",
         f"pile seeds    {shown}",
-        f"discards      {s['discards']} ({100 * s['discard_rate']:.1f} % of draws did not settle in time)",
+        f"discards      {s['discards']} ({100 * s['discard_rate']:.1f} % of draws did not settle within the limit or crept when respawned)",
         f"settle time   median {s['settle_time_median']:.2f} s, max {s['settle_time_max']:.2f} s",
     ]
     if s["relief_range"] is not None:
@@ -359,7 +395,9 @@ def _format_summary(lib: PileLibrary, where: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """``craneassist piles generate|info|render``."""
-    ap = argparse.ArgumentParser(prog="craneassist piles", description="generate or summarise a pile library")
+    ap = argparse.ArgumentParser(
+        prog="craneassist piles", description="generate or summarise a pile library"
+    )
     sub = ap.add_subparsers(dest="cmd", required=True)
     g = sub.add_parser("generate", help="generate N piles from a seed into an .npz library")
     g.add_argument("--n", type=int, required=True, help="number of piles")
@@ -367,7 +405,9 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--out", required=True, help="output file (.npz)")
     g.add_argument("--min-logs", type=int, default=2)
     g.add_argument("--max-logs", type=int, default=5)
-    g.add_argument("--split", default="custom", help="name stored in the library (train, eval, ...)")
+    g.add_argument(
+        "--split", default="custom", help="name stored in the library (train, eval, ...)"
+    )
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     i = sub.add_parser("info", help="summarise a library")
     i.add_argument("file", help="library file, or 'train' / 'eval' for the shipped ones")
@@ -380,7 +420,11 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.cmd == "generate":
         lib = generate_library(
-            args.n, args.seed, (args.min_logs, args.max_logs), args.split, progress=not args.no_progress
+            args.n,
+            args.seed,
+            (args.min_logs, args.max_logs),
+            args.split,
+            progress=not args.no_progress,
         )
         out = lib.save(args.out)
         print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB)")

@@ -6,7 +6,10 @@ DIRECT client: terrain, 2-5 logs stacked vertically with horizontal offsets
 ~ N(0, ``offset_std``) and yaw ~ N(0, ``yaw_std``), dropped and stepped at the world's
 physics rate until the mean log speed stays below ``settle_speed`` for ``settle_hold``
 seconds; a pile not settled within ``settle_time`` is discarded and redrawn from the same
-random stream (the count is kept in ``Pile.discards``). The top-down reconstruction is
+random stream (the count is kept in ``Pile.discards``). A settled pile is then spawned
+into a fresh client, as the world will do, and must stay still there for
+``verify_time`` (:func:`verify_pile`), or it is discarded too: PyBullet's contacts
+re-forming without their warm start make some settled piles creep. The top-down reconstruction is
 captured once in that client, before any crane exists.
 
 :func:`spawn_pile` puts a stored pile rigidly into any client at a world pose, with no
@@ -30,7 +33,12 @@ import numpy as np
 from craneassist.errors import CraneAssistError, InvalidInput
 from craneassist.sim.config import LogConfig, MachineConfig, PileConfig, SimConfig, TerrainConfig
 from craneassist.sim.logs import create_log
-from craneassist.sim.terrain import Terrain, create_apron_body, create_terrain_body, generate_terrain
+from craneassist.sim.terrain import (
+    Terrain,
+    create_apron_body,
+    create_terrain_body,
+    generate_terrain,
+)
 from craneassist.vcam.reconstruction import Reconstruction
 
 OVERLAP_TOL = 0.05  # footprints must overlap by more than this to count as occlusion [m]
@@ -54,7 +62,8 @@ class Pile:
         target_index: index of the target log in ``log_poses``.
         reconstruction: the top-down RGB-D map captured once, or None.
         settle_time: time the accepted draw took to settle [s] (start of the still window).
-        discards: draws discarded (did not settle) before this one.
+        discards: draws discarded (not settled in time, or not still when respawned)
+            before this one.
     """
 
     seed: int
@@ -76,12 +85,18 @@ class Pile:
         if n < 1:
             raise InvalidInput(f"a pile needs at least one log, got n_logs={n}")
         if poses.shape != (n, 7):
-            raise InvalidInput(f"log_poses must be ({n}, 7) (xyz + quaternion xyzw), got {poses.shape}")
+            raise InvalidInput(
+                f"log_poses must be ({n}, 7) (xyz + quaternion xyzw), got {poses.shape}"
+            )
         if greys.shape != (n,):
             raise InvalidInput(f"greys must be ({n},), got {greys.shape}")
         if target.shape != (4,):
             raise InvalidInput(f"target must be (x, y, z, yaw), got shape {target.shape}")
-        if not (np.all(np.isfinite(poses)) and np.all(np.isfinite(greys)) and np.all(np.isfinite(target))):
+        if not (
+            np.all(np.isfinite(poses))
+            and np.all(np.isfinite(greys))
+            and np.all(np.isfinite(target))
+        ):
             raise InvalidInput("pile poses, greys and target must be finite")
         if not 0 <= int(self.target_index) < n:
             raise InvalidInput(f"target_index {self.target_index} is not a log index of {n} logs")
@@ -167,7 +182,10 @@ def log_yaws(poses: np.ndarray) -> np.ndarray:
 
 
 def occlusion_matrix(
-    poses: np.ndarray, cfg: LogConfig | None = None, overlap_tol: float = OVERLAP_TOL, step: float = 0.05
+    poses: np.ndarray,
+    cfg: LogConfig | None = None,
+    overlap_tol: float = OVERLAP_TOL,
+    step: float = 0.05,
 ) -> np.ndarray:
     """``occ[j, i]`` is True when log ``j`` occludes log ``i`` from above.
 
@@ -274,6 +292,51 @@ def settle(
     return None
 
 
+def stillness(
+    p, client: int, log_ids, duration: float, physics_hz: float, window: float = 0.5
+) -> tuple[np.ndarray, float]:
+    """Step ``duration`` [s]; return the mean log speed averaged over each ``window`` [s]
+    ((k,) [m/s]) and the largest displacement of any log centre [m]."""
+    n = int(round(duration * physics_hz))
+    w = max(1, int(round(window * physics_hz)))
+    start = np.array(
+        [p.getBasePositionAndOrientation(i, physicsClientId=client)[0] for i in log_ids]
+    )
+    speeds = np.empty(n)
+    for k in range(n):
+        p.stepSimulation(physicsClientId=client)
+        speeds[k] = mean_log_speed(p, client, log_ids)
+    end = np.array([p.getBasePositionAndOrientation(i, physicsClientId=client)[0] for i in log_ids])
+    k = n // w
+    windows = speeds[: k * w].reshape(k, w).mean(axis=1) if k else speeds[:1]
+    return windows, float(np.linalg.norm(end - start, axis=1).max())
+
+
+def is_still(windows: np.ndarray, drift: float, cfg: PileConfig) -> bool:
+    """The verification rule: the mean log speed averaged over the whole run below
+    ``settle_speed`` and no log drifting ``verify_drift`` or more. (Single 0.5 s windows
+    can exceed it: PyBullet's contacts re-form and jitter without their warm start.)"""
+    return bool(np.mean(windows) < cfg.settle_speed and drift < cfg.verify_drift)
+
+
+def verify_pile(pile: Pile, cfg: SimConfig | None = None) -> bool:
+    """Spawn ``pile`` into a fresh client at the origin and check :func:`is_still` over
+    ``verify_time``."""
+    import pybullet as p
+
+    sim = cfg or SimConfig()
+    client = p.connect(p.DIRECT)
+    try:
+        configure_physics(p, client, sim.machine)
+        sp = spawn_pile(p, client, pile, cfg=sim)
+        windows, drift = stillness(
+            p, client, sp.log_ids, sim.pile.verify_time, sim.machine.physics_hz
+        )
+        return is_still(windows, drift, sim.pile)
+    finally:
+        p.disconnect(physicsClientId=client)
+
+
 def _draw_logs(rng: np.random.Generator, n: int, terrain: Terrain, sim: SimConfig):
     pc, lc = sim.pile, sim.log
     offsets = rng.normal(0.0, pc.offset_std, size=(n, 2))
@@ -333,11 +396,20 @@ def generate_pile(
             if t_settle is None:
                 continue
             poses = np.array(
-                [np.concatenate(p.getBasePositionAndOrientation(i, physicsClientId=client)) for i in ids]
+                [
+                    np.concatenate(p.getBasePositionAndOrientation(i, physicsClientId=client))
+                    for i in ids
+                ]
             )
             index = select_target(poses, sim.log)
             if index < 0:  # every log occluded (a woven pile): redraw too
                 continue
+            if pc.verify_time > 0:
+                trial = Pile(
+                    int(seed), n_logs, terrain, poses, greys, target_pose(poses, index), index
+                )
+                if not verify_pile(trial, sim):
+                    continue
             recon = None
             if capture:
                 from craneassist.sim.capture import capture_reconstruction
@@ -377,15 +449,21 @@ def _build_ground(
     aid = None
     if apron:
         aid = create_apron_body(
-            p, client, terrain.size, tc.apron_half, tc.colour, tc.lateral_friction,
-            tc.rolling_friction, tc.apron_thickness, origin, yaw,
+            p,
+            client,
+            terrain.size,
+            tc.apron_half,
+            tc.colour,
+            tc.lateral_friction,
+            tc.rolling_friction,
+            tc.apron_thickness,
+            origin,
+            yaw,
         )
     return tid, aid
 
 
-def pile_to_world(
-    poses: np.ndarray, origin: tuple[float, float, float], yaw: float
-) -> np.ndarray:
+def pile_to_world(poses: np.ndarray, origin: tuple[float, float, float], yaw: float) -> np.ndarray:
     """(n, 7) poses in the pile frame -> world, for a pile frame at ``origin`` turned ``yaw``."""
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 7)
     c, s = np.cos(yaw), np.sin(yaw)
@@ -403,9 +481,7 @@ def pile_to_world(
     return out
 
 
-def world_to_pile(
-    poses: np.ndarray, origin: tuple[float, float, float], yaw: float
-) -> np.ndarray:
+def world_to_pile(poses: np.ndarray, origin: tuple[float, float, float], yaw: float) -> np.ndarray:
     """Inverse of :func:`pile_to_world`."""
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 7)
     shifted = poses.copy()
@@ -418,9 +494,13 @@ def _check_pose(origin, yaw) -> tuple[tuple[float, float, float], float]:
         o = tuple(float(v) for v in origin)
         yw = float(yaw)
     except (TypeError, ValueError) as exc:
-        raise InvalidInput(f"origin must be 3 numbers and yaw a number, got {origin!r}, {yaw!r}") from exc
+        raise InvalidInput(
+            f"origin must be 3 numbers and yaw a number, got {origin!r}, {yaw!r}"
+        ) from exc
     if len(o) != 3 or not (np.all(np.isfinite(o)) and np.isfinite(yw)):
-        raise InvalidInput(f"origin must be 3 finite numbers [m] and yaw finite [rad], got {origin!r}, {yaw!r}")
+        raise InvalidInput(
+            f"origin must be 3 finite numbers [m] and yaw finite [rad], got {origin!r}, {yaw!r}"
+        )
     return o, yw  # type: ignore[return-value]
 
 
@@ -460,7 +540,12 @@ def spawn_pile(
     t = pile.target
     c, s = np.cos(yw), np.sin(yw)
     target = np.array(
-        [o[0] + c * t[0] - s * t[1], o[1] + s * t[0] + c * t[1], o[2] + t[2], wrap_log_yaw(t[3] + yw)]
+        [
+            o[0] + c * t[0] - s * t[1],
+            o[1] + s * t[0] + c * t[1],
+            o[2] + t[2],
+            wrap_log_yaw(t[3] + yw),
+        ]
     )
     zmin = o[2] + min(0.0, float(pile.terrain.heights.min()))
     return SpawnedPile(tid, ids, aid, o, yw, target, ids[pile.target_index], zmin)
@@ -476,7 +561,7 @@ def render_pile(
     pile: Pile,
     width: int = 640,
     height: int = 480,
-    eye: tuple[float, float, float] = (5.5, -6.5, 4.5),
+    eye: tuple[float, float, float] = (4.0, -4.5, 3.2),
     target: tuple[float, float, float] = (0.0, 0.0, 0.0),
     cfg: SimConfig | None = None,
 ) -> np.ndarray:
@@ -489,12 +574,20 @@ def render_pile(
     client = p.connect(p.DIRECT)
     try:
         sp = spawn_pile(p, client, pile, cfg=cfg)
-        p.changeVisualShape(sp.target_id, -1, rgbaColor=[0.8, 0.25, 0.2, 1.0], physicsClientId=client)
+        p.changeVisualShape(
+            sp.target_id, -1, rgbaColor=[0.8, 0.25, 0.2, 1.0], physicsClientId=client
+        )
         view = p.computeViewMatrix(list(eye), list(target), [0, 0, 1], physicsClientId=client)
         proj = p.computeProjectionMatrixFOV(50.0, width / height, 0.1, 60.0, physicsClientId=client)
         img = p.getCameraImage(
-            width, height, view, proj, renderer=p.ER_TINY_RENDERER,
-            lightDirection=[2, -1, 4], shadow=1, physicsClientId=client,
+            width,
+            height,
+            view,
+            proj,
+            renderer=p.ER_TINY_RENDERER,
+            lightDirection=[2, -1, 4],
+            shadow=1,
+            physicsClientId=client,
         )
         rgba = np.asarray(img[2], dtype=np.uint8).reshape(height, width, 4)
         return rgba[:, :, :3].copy()

@@ -257,7 +257,10 @@ def create_terrain_body(
         body, -1, rgbaColor=[*colour, 1.0], textureUniqueId=-1, physicsClientId=client
     )
     p.changeDynamics(
-        body, -1, lateralFriction=lateral_friction, rollingFriction=rolling_friction,
+        body,
+        -1,
+        lateralFriction=lateral_friction,
+        rollingFriction=rolling_friction,
         physicsClientId=client,
     )
     return body
@@ -325,7 +328,10 @@ def create_apron_body(
         physicsClientId=client,
     )
     p.changeDynamics(
-        body, -1, lateralFriction=lateral_friction, rollingFriction=rolling_friction,
+        body,
+        -1,
+        lateralFriction=lateral_friction,
+        rollingFriction=rolling_friction,
         physicsClientId=client,
     )
     return body
