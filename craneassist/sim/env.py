@@ -144,7 +144,8 @@ class MultiLogGraspEnv(gym.Env):
         if not (0.0 <= d <= 1.0):
             raise InvalidInput(f"difficulty must lie in [0, 1], got {d}")
         pile = self._draw_pile(options)
-        pose = pile_pose(d, self.np_random, self.world.start_tip_xy, self.config.sim)
+        pose = pile_pose(d, self.np_random, self.world.start_tip_xy, self.config.sim,
+                         target_xy=pile.target[:2])
         self.world.reset(pile=pile, pile_pose=pose)
         self._pile = pile
         self._pile_pose = np.asarray(pose, dtype=float)

@@ -198,7 +198,12 @@ class World:
             p.GEOM_BOX, halfExtents=[40, 40, 0.001], rgbaColor=colour, physicsClientId=c
         )
         # The plane lies under everything: at z = 0, or at a pile's rim if that is lower.
-        plane_z = 0.0 if pile_pose is None else min(0.0, float(as_vector(pile_pose, 4, "pile_pose")[2]))
+        # With a pile, its apron is the ground out to 16 m; the plane only catches what falls
+        # off, below the deepest dip of the patch (relief <= relief_max under the rim).
+        plane_z = 0.0
+        if pile_pose is not None:
+            rim = float(as_vector(pile_pose, 4, "pile_pose")[2])
+            plane_z = min(0.0, rim - self.config.terrain.relief_max - 0.1)
         plane = p.createMultiBody(0, plane_col, plane_vis, [0, 0, plane_z], physicsClientId=c)
         p.changeDynamics(
             plane, -1, lateralFriction=self.config.terrain.lateral_friction, physicsClientId=c
