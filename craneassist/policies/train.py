@@ -69,6 +69,7 @@ class TrainConfig:
     post_bc_log_std: float = -1.5  # action noise PPO starts with after cloning
     post_bc_learning_rate: float = 5e-5  # PPO learning rate after cloning (paper's from scratch)
     eval_episodes: int = 60  # evaluation episodes after each stage (at `difficulty`)
+    ppo_evals: int = 4  # evaluations (and last.zip checkpoints) spread over the PPO steps
     eval_seed: int = 900_000  # evaluation pile seeds start here (disjoint from training)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
@@ -275,7 +276,7 @@ def behaviour_clone(model, data: dict, epochs: int, batch: int, lr: float, value
             loss.backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
             opt.step()
-            tot += float(imit) * len(idx)
+            tot += float(imit.detach()) * len(idx)
             cnt += len(idx)
         losses.append(tot / cnt)
         if log:
@@ -347,8 +348,9 @@ def build_model(cfg: TrainConfig, env, log_std: float | None = None):
     p = cfg.ppo
     kw = policy_kwargs(cfg.net)
     kw["log_std_init"] = p.log_std_init if log_std is None else log_std
+    batch = min(p.batch_size, p.n_steps * env.num_envs)  # one env when only cloning
     return PPO(
-        "MultiInputPolicy", env, n_steps=p.n_steps, batch_size=p.batch_size,
+        "MultiInputPolicy", env, n_steps=p.n_steps, batch_size=batch,
         learning_rate=p.learning_rate, gamma=p.gamma, n_epochs=p.n_epochs, ent_coef=p.ent_coef,
         vf_coef=p.vf_coef, max_grad_norm=p.max_grad_norm, gae_lambda=p.gae_lambda,
         clip_range=p.clip_range, policy_kwargs=kw, seed=cfg.seed, device="cpu", verbose=0,
@@ -377,15 +379,21 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             best["success"] = s["success_rate"]
             save_checkpoint(model, best["path"], cfg, {"stage": stage, "success": s["success_rate"]})
 
+    if resume is not None and not Path(resume).is_file():
+        raise InvalidInput(f"--resume checkpoint not found: {resume}")
+    venv = None
+    if cfg.ppo_steps > 0:
+        n = cfg.ppo.n_envs
+        fns = [_make_env_fn(ecfg, i, cfg.seed * 1000) for i in range(n)]
+        venv = SubprocVecEnv(fns, start_method="forkserver") if n > 1 else DummyVecEnv(fns)
+    env = venv if venv is not None else DummyVecEnv([lambda: make_env(ecfg)])
     if resume is not None:
         from stable_baselines3 import PPO
 
-        if not Path(resume).is_file():
-            raise InvalidInput(f"--resume checkpoint not found: {resume}")
-        model = PPO.load(resume, device="cpu")
+        model = PPO.load(resume, env=env, device="cpu")
         run.log(f"resumed from {resume} at {model.num_timesteps} PPO steps")
     else:
-        model = build_model(cfg, DummyVecEnv([lambda: make_env(ecfg)]))
+        model = build_model(cfg, env)
     # 1-2: cloning and DAgger
     if cfg.bc_demos > 0 and resume is None:
         rng = np.random.default_rng(cfg.seed)
@@ -420,10 +428,6 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
 
         from craneassist.policies.curriculum import CurriculumCallback
 
-        n = cfg.ppo.n_envs
-        fns = [_make_env_fn(ecfg, i, cfg.seed * 1000) for i in range(n)]
-        venv = SubprocVecEnv(fns, start_method="forkserver") if n > 1 else DummyVecEnv(fns)
-        model.set_env(venv)
         fmt = ["csv"]
         try:
             import tensorboard  # noqa: F401
@@ -445,12 +449,13 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
         cur = CurriculumCallback(eval_env, cur_cfg, on_lesson=on_lesson)
         stage_cb = _StageEval(lambda: consider(f"ppo {model.num_timesteps}",
                                                save_checkpoint(model, out / "last.zip", cfg)),
-                              every=max(cfg.ppo_steps // 4, 1), run=run, steps0=steps0)
+                              every=max(cfg.ppo_steps // max(cfg.ppo_evals, 1), 1), run=run, steps0=steps0)
         model.learn(cfg.ppo_steps, callback=CallbackList([cur, stage_cb]), progress_bar=True,
                     reset_num_timesteps=resume is None)
         (out / "curriculum.json").write_text(json.dumps(cur.log, indent=1))
-        venv.close()
         eval_env.close()
+    if venv is not None:
+        venv.close()
     last = save_checkpoint(model, out / "last.zip", cfg)
     if cfg.ppo_steps > 0 or not best["path"].exists():
         consider("final", last)

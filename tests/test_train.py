@@ -1,0 +1,130 @@
+"""The learned agent's network, cloning, training, resuming and checkpoint checks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from craneassist.policies import load  # noqa: E402
+from craneassist.policies.network import NetworkConfig  # noqa: E402
+from craneassist.policies.ppo import PPOPolicy, read_layout, shipped_checkpoint  # noqa: E402
+from craneassist.policies.train import (  # noqa: E402
+    TrainConfig,
+    apply_overrides,
+    behaviour_clone,
+    build_model,
+    env_config,
+    main,
+    rollouts,
+    save_checkpoint,
+    stack,
+)
+from craneassist.sim.env import make_env  # noqa: E402
+
+TINY = [
+    "bc_epochs=3", "eval_episodes=1", "dagger_episodes=1", "ppo.n_envs=2", "ppo.n_steps=250",
+    "ppo.batch_size=250", "curriculum.eval_every=500", "curriculum.eval_episodes=1",
+    "difficulty=0.0", "ppo_evals=1", "workers=1", "pile_library=eval",
+]
+
+
+def _model(cfg=None):
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    cfg = cfg or TrainConfig(pile_library="eval")
+    return build_model(cfg, DummyVecEnv([lambda: make_env(env_config(cfg))])), cfg
+
+
+def test_network_matches_the_paper():
+    import torch
+
+    model, _ = _model()
+    ex = model.policy.features_extractor
+    convs = [m for m in ex.cnn if isinstance(m, torch.nn.Conv2d)]
+    assert [(c.in_channels, c.out_channels, c.kernel_size, c.stride) for c in convs] == [
+        (2, 8, (8, 8), (4, 4)), (8, 8, (4, 4), (2, 2)), (8, 8, (3, 3), (1, 1))]
+    # 64 x 64 -> 15 -> 6 -> 4: 8 * 4 * 4 = 128 flat features -> 64
+    lin = ex.linear[0]
+    assert (lin.in_features, lin.out_features) == (128, 64)
+    assert ex.features_dim == 64 + 16
+    pi = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    vf = [m for m in model.policy.mlp_extractor.value_net if isinstance(m, torch.nn.Linear)]
+    assert [(m.in_features, m.out_features) for m in pi] == [(80, 64), (64, 64)]
+    assert [(m.in_features, m.out_features) for m in vf] == [(80, 64), (64, 64)]
+    assert all(isinstance(m, torch.nn.Tanh) for m in model.policy.mlp_extractor.policy_net[1::2])
+    n = sum(p.numel() for p in model.policy.parameters())
+    conv = (2 * 64 + 1) * 8 + (8 * 16 + 1) * 8 + (8 * 9 + 1) * 8
+    expected = conv + 129 * 64 + 2 * (81 * 64 + 65 * 64) + 65 * 5 + 65 + 5
+    assert n == expected and 25_000 < n < 35_000
+    assert NetworkConfig().conv_strides == (4, 2, 1)
+
+
+def test_behaviour_cloning_lowers_the_imitation_loss():
+    model, cfg = _model()
+    eps = rollouts(env_config(cfg), [1, 2], 0.0, 0.99, workers=1)
+    data = stack(eps)
+    assert data["camera"].dtype == np.uint8 and len(data["state"]) == len(data["action"]) > 50
+    losses = behaviour_clone(model, data, epochs=6, batch=64, lr=1e-3, value_weight=0.5, seed=0)
+    assert losses[-1] < 0.7 * losses[0]
+
+
+def test_overrides_are_typed_and_checked():
+    cfg = apply_overrides(TrainConfig(), ["ppo.learning_rate=1e-4", "bc_demos=5", "obs_variant=-depth"])
+    assert cfg.ppo.learning_rate == 1e-4 and cfg.bc_demos == 5 and cfg.obs_variant == "-depth"
+    with pytest.raises(ValueError, match="unknown setting"):
+        apply_overrides(TrainConfig(), ["ppo.learnig_rate=1"])
+    with pytest.raises(ValueError, match="bad value"):
+        apply_overrides(TrainConfig(), ["bc_demos=many"])
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        apply_overrides(TrainConfig(), ["bc_demos"])
+
+
+def test_short_training_run_and_resume(tmp_path):
+    out = tmp_path / "run"
+    args = ["--out", str(out), "--bc-demos", "2", "--ppo-steps", "500"]
+    for kv in TINY:
+        args += ["--set", kv]
+    assert main(args) == 0
+    for name in ("bc.zip", "best.zip", "last.zip", "evals.jsonl", "training.png", "config.json"):
+        assert (out / name).exists(), name
+    lay = read_layout(out / "last.zip")
+    assert lay["channels"] == ["depth", "grey"] and lay["state"] == 16
+    from stable_baselines3 import PPO
+
+    steps = PPO.load(out / "last.zip").num_timesteps
+    assert steps >= 500
+    args2 = ["--out", str(out), "--ppo-steps", "500", "--resume", str(out / "last.zip")]
+    for kv in TINY:
+        args2 += ["--set", kv]
+    assert main(args2) == 0
+    assert PPO.load(out / "last.zip").num_timesteps >= steps + 500
+    pol = load(out / "best.zip")
+    env = make_env(env_config(TrainConfig(pile_library="eval")))
+    obs, info = env.reset(seed=0)
+    a1, a2 = pol.act(obs), pol.act(obs)
+    assert a1 == a2
+    env.close()
+
+
+def test_checkpoint_of_another_layout_is_refused(tmp_path):
+    model, cfg = _model(TrainConfig(pile_library="eval", obs_variant="-depth"))
+    path = save_checkpoint(model, tmp_path / "nodepth.zip", cfg)
+    with pytest.raises(ValueError, match="trained on observations"):
+        PPOPolicy.from_checkpoint(path)
+    (tmp_path / "junk.zip").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not a craneassist"):
+        load(tmp_path / "junk.zip")
+
+
+def test_shipped_agent_loads_and_is_deterministic():
+    assert shipped_checkpoint().is_file(), "the package must ship the trained agent"
+    pol = load("ppo")
+    env = make_env(env_config(TrainConfig(pile_library="eval")))
+    obs, info = env.reset(seed=4, options={"difficulty": 1.0})
+    cmds = [pol.act(obs) for _ in range(3)]
+    assert cmds[0] == cmds[1] == cmds[2]
+    a, _ = pol.predict(obs)
+    assert a.shape == (5,) and np.all(np.abs(a) <= 1)
+    env.close()
