@@ -296,7 +296,7 @@ def evaluate(
     path = out / "episodes.jsonl"
     meta_path = out / "run.json"
     meta = {"policy": policy, "episodes": episodes, "seed": seed, "difficulty": difficulty,
-            "logs": list(logs), "env_kwargs": env_kwargs or {}}
+            "logs": list(logs), "env_kwargs": {k: repr(v) for k, v in (env_kwargs or {}).items()}}
     if path.exists() and not resume:
         if read_records(path):
             raise InvalidInput(f"{path} already has episodes; pass --resume to continue it or pick another --out")

@@ -1,0 +1,84 @@
+"""``craneassist eval``: records, summary, figures, resume, workers."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from craneassist.policies.evaluate import (
+    EPISODE_KEYS,
+    episode_specs,
+    evaluate,
+    main,
+    parse_logs,
+    read_records,
+    summarize,
+    wilson_interval,
+)
+from craneassist.sim.config import EnvConfig
+
+FAST = {"config": EnvConfig(pile_library="eval")}
+
+
+def test_episode_specs_depend_on_seed_and_index_only():
+    a = episode_specs(10, 3, (2, 5), 1.0)
+    b = episode_specs(4, 3, (2, 5), 1.0)
+    assert a[:4] == b
+    assert {s.n_logs for s in a} <= {2, 3, 4, 5}
+    assert episode_specs(4, 4, (2, 5), 1.0) != b
+
+
+@pytest.mark.parametrize("bad", ["1-3", "2-6", "5-2", "x", "2-3-4"])
+def test_bad_logs_ranges_are_refused(bad):
+    with pytest.raises(ValueError):
+        parse_logs(bad)
+
+
+def test_wilson_interval_brackets_the_rate():
+    lo, hi = wilson_interval(95, 100)
+    assert lo < 0.95 < hi and 0.88 < lo and hi < 0.98
+
+
+def test_eval_writes_records_summary_figures_and_resumes(tmp_path):
+    out = tmp_path / "ev"
+    s = evaluate("scripted", 3, 5, out, difficulty=0.0, progress=False, env_kwargs=FAST)
+    recs = read_records(out / "episodes.jsonl")
+    assert [r["episode"] for r in recs] == [0, 1, 2]
+    assert all(set(EPISODE_KEYS) <= set(r) for r in recs)
+    assert s["episodes"] == 3 and s == {**summarize(recs), **{k: s[k] for k in ("policy", "seed", "difficulty")}}
+    for f in ("summary.json", "success.png", "targets.png"):
+        assert (out / f).stat().st_size > 0
+    # an interrupted run: two finished episodes and a torn line; resume finishes it identically
+    out2 = tmp_path / "ev2"
+    out2.mkdir()
+    lines = (out / "episodes.jsonl").read_text().splitlines()
+    (out2 / "episodes.jsonl").write_text(lines[0] + "\n" + lines[2] + "\n" + lines[1][:20])
+    (out2 / "run.json").write_text((out / "run.json").read_text())
+    with pytest.raises(ValueError, match="--resume"):
+        evaluate("scripted", 3, 5, out2, difficulty=0.0, progress=False, env_kwargs=FAST)
+    evaluate("scripted", 3, 5, out2, difficulty=0.0, resume=True, progress=False, env_kwargs=FAST)
+    assert read_records(out2 / "episodes.jsonl") == recs or sorted(
+        read_records(out2 / "episodes.jsonl"), key=lambda r: r["episode"]) == recs
+    with pytest.raises(ValueError, match="other settings"):
+        evaluate("scripted", 3, 6, out2, difficulty=0.0, resume=True, progress=False, env_kwargs=FAST)
+
+
+def test_two_workers_give_the_same_records_as_one(tmp_path):
+    one = evaluate("scripted", 2, 9, tmp_path / "a", difficulty=0.0, workers=1, progress=False, env_kwargs=FAST)
+    two = evaluate("scripted", 2, 9, tmp_path / "b", difficulty=0.0, workers=2, progress=False, env_kwargs=FAST)
+    ra = read_records(tmp_path / "a" / "episodes.jsonl")
+    rb = sorted(read_records(tmp_path / "b" / "episodes.jsonl"), key=lambda r: r["episode"])
+    assert ra == rb and one["success_rate"] == two["success_rate"]
+
+
+def test_cli_reports_bad_input_without_a_traceback(tmp_path, capsys):
+    from craneassist.cli import main as cli
+
+    assert cli(["eval", "--logs", "1-9", "--out", str(tmp_path)]) == 2
+    assert "logs" in capsys.readouterr().err
+    bad = tmp_path / "x"
+    bad.mkdir()
+    (bad / "episodes.jsonl").write_text(json.dumps({"foo": 1}) + "\n")
+    with pytest.raises(ValueError, match="not a craneassist episode"):
+        main(["--out", str(bad), "--resume", "--episodes", "1", "--no-progress"])
