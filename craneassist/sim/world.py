@@ -40,6 +40,8 @@ GRASP_DEPTH = 0.8
 END_STOP_BAND = 0.005
 #: ... which holds this many times the cylinder's force limit.
 END_STOP_GAIN = 20.0
+#: Rows of the driven joints (a-d, e, f, f) in MachineIndex.state_joints (a-d, g, h, e, f, f).
+_DRIVEN_OF_STATE = [0, 1, 2, 3, 6, 7, 8]
 #: Position-hold gain of joints (a)-(e) [1/s] and the largest reference lead [rad or m].
 HOLD_GAIN = 4.0
 HOLD_BAND = 0.05
@@ -228,6 +230,13 @@ class World:
             p.resetJointState(self.crane_id, j, a, physicsClientId=c)
         self._efforts = np.array(mach.drive_forces(p, c, self.crane_id, idx, m))
         self._forces = self._efforts.tolist()
+        # what every control step reuses: index lists, end-stop bands, held forces
+        self._state_joints = list(idx.state_joints)
+        self._driven = list(idx.driven)
+        self._link_pair = [idx.tip, idx.rotator]
+        self._stop_lo = self._lower + END_STOP_BAND
+        self._stop_hi = self._upper - END_STOP_BAND
+        self._stop_efforts = self._efforts * END_STOP_GAIN
         self._targets = [0.0] * len(idx.driven)
         self._cmd = np.zeros(len(idx.driven))
         self._ref = np.array([*q0, 0.0])  # (a)-(e)
@@ -298,11 +307,12 @@ class World:
         if self.crane_id < 0:
             raise InvalidInput("call reset() before apply()")
         m = self.config.machine
-        q = np.clip(self.state().q, self.crane.lower, self.crane.upper)
+        vmax = m.max_joint_speed
+        q = np.minimum(np.maximum(self.state().q, self.crane.lower), self.crane.upper)
         res = self.resolver.solve(q, cmd.v_tip)
-        qdot = np.clip(np.asarray(res.qdot, dtype=float), -m.max_joint_speed, m.max_joint_speed)
-        rot = float(np.clip(cmd.rotate * m.rotator_speed, -m.max_joint_speed, m.max_joint_speed))
-        jaw = float(np.clip(-cmd.grip * m.jaw_speed, -m.max_joint_speed, m.max_joint_speed))
+        qdot = np.minimum(np.maximum(np.asarray(res.qdot, dtype=float), -vmax), vmax)
+        rot = float(min(max(cmd.rotate * m.rotator_speed, -vmax), vmax))
+        jaw = float(min(max(-cmd.grip * m.jaw_speed, -vmax), vmax))
         self._cmd = np.array([*qdot.tolist(), rot, jaw, jaw])
         return res
 
@@ -320,7 +330,7 @@ class World:
         }
 
     def _driven_positions(self, st: WorldState) -> np.ndarray:
-        return np.array([*st.q, st.rotator_angle, *self._jaw_pos])
+        return self._driven_pos  # a-d, e, f, f as state() last read them
 
     def _set_targets(self, pos: np.ndarray) -> None:
         """Velocity targets and force limits for the next physics steps."""
@@ -331,19 +341,22 @@ class World:
         targets[:k] += HOLD_GAIN * (self._ref - pos[:k])
         # Cylinder end stops: PyBullet's limit constraints give way to strong motors (their
         # impulse is capped), so no target may carry a joint past its limit within a step.
-        targets = np.clip(targets, (self._lower - pos) / self.dt, (self._upper - pos) / self.dt)
+        # (np.clip's semantics, without its per-call overhead)
+        targets = np.minimum(
+            np.maximum(targets, (self._lower - pos) / self.dt), (self._upper - pos) / self.dt
+        )
         self._targets = targets.tolist()
         # At an end stop the stop itself holds: a stiff constraint instead of the cylinder's
         # force limit, so an external load (the grapple pressed on the ground) cannot push a
         # joint through its limit.
-        at_stop = (pos <= self._lower + END_STOP_BAND) | (pos >= self._upper - END_STOP_BAND)
-        self._forces = np.where(at_stop, self._efforts * END_STOP_GAIN, self._efforts).tolist()
+        at_stop = (pos <= self._stop_lo) | (pos >= self._stop_hi)
+        self._forces = np.where(at_stop, self._stop_efforts, self._efforts).tolist()
         self._drive()
 
     def _drive(self) -> None:
         self._p.setJointMotorControlArray(
             self.crane_id,
-            self._idx.driven,
+            self._driven,
             self._p.VELOCITY_CONTROL,
             targetVelocities=self._targets,
             forces=self._forces,
@@ -363,8 +376,8 @@ class World:
         # never more than HOLD_BAND from where the joint really is (no wind-up when stalled).
         ref = self._ref + self._cmd[: len(self._ref)] * self.dt
         k = len(self._ref)
-        ref = np.clip(ref, pos[:k] - HOLD_BAND, pos[:k] + HOLD_BAND)
-        self._ref = np.clip(ref, self._lower[:k], self._upper[:k])
+        ref = np.minimum(np.maximum(ref, pos[:k] - HOLD_BAND), pos[:k] + HOLD_BAND)
+        self._ref = np.minimum(np.maximum(ref, self._lower[:k]), self._upper[:k])
         self.t += self.dt
         self._state = None
         return self.state()
@@ -376,41 +389,55 @@ class World:
             return self._state
         if self.crane_id < 0:
             raise InvalidInput("call reset() before state()")
-        p, c, b, idx = self._p, self.client, self.crane_id, self._idx
-        js = p.getJointStates(b, idx.state_joints, physicsClientId=c)
+        p, c, b = self._p, self.client, self.crane_id
+        js = p.getJointStates(b, self._state_joints, physicsClientId=c)
         pos = np.array([s[0] for s in js])
         vel = np.array([s[1] for s in js])
-        self._jaw_pos = pos[7:9]
-        links = p.getLinkStates(b, [idx.tip, idx.rotator], computeLinkVelocity=1, physicsClientId=c)
-        tip = np.array(links[0][4])
-        tip_vel = np.array(links[0][6])
-        head_pos = np.array(links[1][4])
-        R = mach.rotation_matrix(p, links[1][5])
-        gp = head_pos + R @ np.asarray(GRAPPLE_POINT)
-        com = np.array(links[1][0])
-        omega = np.array(links[1][7])
-        gv = np.array(links[1][6]) + np.cross(omega, gp - com)
-        force = np.linalg.norm(js[4][2][:3])
-        drv = (0, 1, 2, 3, 6, 7, 8)
-        power = float(sum(abs(js[i][3] * js[i][1]) for i in drv))
+        self._driven_pos = pos[_DRIVEN_OF_STATE]
+        tip_ls, head_ls = p.getLinkStates(
+            b, self._link_pair, computeLinkVelocity=1, physicsClientId=c
+        )
+        m9 = p.getMatrixFromQuaternion(head_ls[5])  # row-major, as mach.rotation_matrix
+        R = np.array(m9).reshape(3, 3)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = m9
+        hx, hy, hz = head_ls[4]
+        gx, gy, gz = GRAPPLE_POINT
+        gp = np.array(
+            [
+                hx + (r00 * gx + r01 * gy + r02 * gz),
+                hy + (r10 * gx + r11 * gy + r12 * gz),
+                hz + (r20 * gx + r21 * gy + r22 * gz),
+            ]
+        )
+        # velocity of the grapple point: v_com + omega x (gp - com)
+        cx, cy, cz = head_ls[0]
+        rx, ry, rz = gp[0] - cx, gp[1] - cy, gp[2] - cz
+        wx, wy, wz = head_ls[7]
+        vx, vy, vz = head_ls[6]
+        gv = np.array([vx + wy * rz - wz * ry, vy + wz * rx - wx * rz, vz + wx * ry - wy * rx])
+        fx, fy, fz = js[4][2][:3]
+        force = math.sqrt(fx * fx + fy * fy + fz * fz)
+        power = float(sum(abs(js[i][3] * js[i][1]) for i in _DRIVEN_OF_STATE))
         load = (force - self._w_empty) / self._w_empty
         n = len(self.log_ids)
-        log_poses = np.empty((n, 7))
-        for i, lb in enumerate(self.log_ids):
-            lp, lq = p.getBasePositionAndOrientation(lb, physicsClientId=c)
-            log_poses[i, :3] = lp
-            log_poses[i, 3:] = lq
+        if n:
+            log_poses = np.array(
+                [sum(p.getBasePositionAndOrientation(lb, physicsClientId=c), ()) for lb in self.log_ids],
+                dtype=float,
+            )
+        else:
+            log_poses = np.empty((0, 7))
         held, head_contact, jaw_contact = self._contacts(log_poses, gp, R)
         self._state = WorldState(
             t=self.t,
             q=pos[:4],
             qdot=vel[:4],
-            tip=tip,
-            tip_vel=tip_vel,
+            tip=np.array(tip_ls[4]),
+            tip_vel=np.array(tip_ls[6]),
             grapple_pos=gp,
             grapple_vel=gv,
-            grapple_yaw=math.atan2(R[1, 0], R[0, 0]),
-            grapple_tilt=math.acos(max(-1.0, min(1.0, R[2, 2]))),
+            grapple_yaw=math.atan2(r10, r00),
+            grapple_tilt=math.acos(max(-1.0, min(1.0, r22))),
             grasp_point=gp - GRASP_DEPTH * R[:, 2],
             rotator_angle=float(pos[6]),
             rotator_speed=float(vel[6]),
@@ -444,21 +471,32 @@ class World:
         neighbours: dict[int, set[int]] = {}
         head_contact = False
         jaw_l = jaw_r = False
+        # The crane's own contacts first: they decide head and jaw contact and which logs
+        # touch the grapple. Only if some log does is the whole contact graph needed
+        # (log-log chains, logs on the ground); most steps skip it.
+        crane_contacts = p.getContactPoints(bodyA=b, physicsClientId=c)
+        for cp in crane_contacts:
+            a, bb, la = cp[1], cp[2], cp[3]
+            lb_ = cp[4]
+            if bb == b and a != b:
+                a, bb, la, lb_ = bb, a, lb_, la
+            if la == head:
+                head_contact = True
+            elif la == jl:
+                jaw_l = True
+            elif la == jr:
+                jaw_r = True
+            if la in (head, jl, jr) and bb in index:
+                touching.add(index[bb])
+        if not touching:
+            return (), head_contact, (jaw_l, jaw_r)
         for cp in p.getContactPoints(physicsClientId=c):
             a, bb, la = cp[1], cp[2], cp[3]
             lb_ = cp[4]
             if bb == b and a != b:
                 a, bb, la, lb_ = bb, a, lb_, la
             if a == b:
-                if la == head:
-                    head_contact = True
-                elif la == jl:
-                    jaw_l = True
-                elif la == jr:
-                    jaw_r = True
-                if la in (head, jl, jr) and bb in index:
-                    touching.add(index[bb])
-                continue
+                continue  # counted above
             ia, ib = index.get(a), index.get(bb)
             if ia is not None and ib is not None:
                 neighbours.setdefault(ia, set()).add(ib)

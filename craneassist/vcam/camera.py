@@ -33,12 +33,16 @@ from craneassist.vcam.config import VcamConfig
 from craneassist.vcam.reconstruction import Reconstruction
 
 _PAD = 2  # background ring around the map [map pixels]
+try:  # np.clip's ufunc, without np.clip's Python-level argument handling (~10 us a call)
+    _clip = np._core.umath.clip  # numpy >= 2
+except AttributeError:  # pragma: no cover - numpy 1.x
+    _clip = np.core.umath.clip
 
 
 class _Prepared:
     """Per-reconstruction data of a render: cell coefficients and the map's geometry."""
 
-    __slots__ = ("coef", "wp", "hp", "x0", "y1", "inv_dx", "inv_dy", "fgmax", "strides")
+    __slots__ = ("coef", "wp", "hp", "x0", "y1", "inv_dx", "inv_dy", "fmax", "gmax")
 
     def __init__(self, recon: Reconstruction, depth_max: float) -> None:
         h, w = recon.shape
@@ -65,8 +69,8 @@ class _Prepared:
         self.inv_dx = w / (x_max - x_min)
         self.inv_dy = h / (y_max - y_min)
         # clamp so that floor() stays a valid cell and the fraction reaches (almost) 1
-        self.fgmax = np.array([[wp - 1 - 1e-3], [hp - 1 - 1e-3]], dtype=np.float32)
-        self.strides = np.array([1.0, wp], dtype=np.float32)
+        self.fmax = float(np.float32(wp - 1 - 1e-3))
+        self.gmax = float(np.float32(hp - 1 - 1e-3))
 
 
 class VirtualCamera:
@@ -148,20 +152,26 @@ class VirtualCamera:
             dtype=np.float32,
         )
         fg = m @ self._grid  # (2, N*N) float32: column, row
-        np.clip(fg, 0.0, prep.fgmax, out=fg)
-        cell = np.floor(fg)
+        f, g = fg
+        # scalar bounds per row: the ufunc is several times cheaper than np.clip with an
+        # array of bounds
+        _clip(f, 0.0, prep.fmax, out=f)
+        _clip(g, 0.0, prep.gmax, out=g)
+        cell = fg.astype(np.int32)  # floor, as fg >= 0 after the clip
         fg -= cell  # now the fractions (fx, fy)
-        idx = (prep.strides @ cell).astype(np.intp)  # row * W + column, exact in float32
-        g = prep.coef.take(idx, axis=0).T.copy()  # (8, N*N), channel pairs a, b, c, d
-        fx, fy = fg[0], fg[1]
-        out = g[2:4] * fx
-        out += g[0:2]
-        cd = g[6:8] * fx
-        cd += g[4:6]
+        idx = cell[1] * prep.wp  # row * W + column
+        idx += cell[0]
+        g8 = prep.coef.take(idx, axis=0).T.copy()  # (8, N*N), channel pairs a, b, c, d
+        fx, fy = fg
+        out = g8[2:4] * fx
+        out += g8[0:2]
+        cd = g8[6:8] * fx
+        cd += g8[4:6]
         cd *= fy
         out += cd
-        out[0] += z / self.config.depth_max
-        np.clip(out[0], 0.0, 1.0, out=out[0])
+        depth = out[0]
+        depth += z / self.config.depth_max
+        _clip(depth, 0.0, 1.0, out=depth)
         return out.reshape(2, self._n, self._n)
 
 
