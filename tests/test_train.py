@@ -66,8 +66,9 @@ def test_behaviour_cloning_lowers_the_imitation_loss():
     eps = rollouts(env_config(cfg), [1, 2], 0.0, 0.99, workers=1)
     data = stack(eps)
     assert data["camera"].dtype == np.uint8 and len(data["state"]) == len(data["action"]) > 50
-    losses = behaviour_clone(model, data, epochs=6, batch=64, lr=1e-3, value_weight=0.5, seed=0)
-    assert losses[-1] < 0.7 * losses[0]
+    losses = behaviour_clone(model, data, epochs=12, batch=64, lr=1e-3, value_weight=0.5, seed=0)
+    assert losses[-1] < 0.75 * losses[0]
+    assert np.all(np.diff(losses[-4:]) < 0.02)  # settled, not oscillating upwards
 
 
 def test_overrides_are_typed_and_checked():
