@@ -34,7 +34,7 @@ def _camera_panel(obs: dict, height: int) -> np.ndarray:
     tiles = []
     for ch in cam:
         g = (np.clip(ch, 0, 1) * 255).astype(np.uint8)
-        k = max(1, height // g.shape[0])
+        k = max(1, height // (g.shape[0] * len(cam)))
         tiles.append(np.kron(g, np.ones((k, k), np.uint8)))
     panel = np.concatenate(tiles, axis=0)
     rgb = np.repeat(panel[:, :, None], 3, axis=2)
