@@ -68,7 +68,7 @@ class MachineConfig:
     max_joint_speed: float = 1.0  # joint velocity targets clipped to +-1 m/s or rad/s
     solver_iterations: int = 50
     swing_friction: float = 50.0  # Coulomb friction torque of each passive swing hinge [N m]
-    jaw_speed: float = 0.6  # jaw angular speed at grip = +-1 [rad/s]
+    jaw_speed: float = 1.0  # jaw angular speed at grip = +-1 [rad/s]
     rotator_speed: float = 1.0  # rotator speed at rotate = +-1 [rad/s]
     jaw_friction: float = 0.8  # lateral friction of the jaws and head
     jaw_force: float = 20000.0  # torque limit of each jaw's cylinder [N m] (20 kNm holds 5 logs)
@@ -151,6 +151,6 @@ class EnvConfig:
     sim: SimConfig = field(default_factory=SimConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     obs: ObservationConfig = field(default_factory=ObservationConfig)
-    tip_speed: float = 1.0  # crane-tip speed of a full-scale action [m/s]
+    tip_speed: float = 4.0  # crane-tip speed of a full-scale action [m/s]
     pile_library: str | None = None  # None: a fresh pile per reset; "train"/"eval"/path: sample it
     difficulty: float = 1.0  # used when reset() gets no difficulty option
