@@ -123,11 +123,21 @@ def _worker_init(policy_name: str, env_kwargs: dict) -> None:
         torch.set_num_threads(1)
     except ImportError:
         pass
-    from craneassist.policies import load
     from craneassist.sim.env import make_env
 
     _W["env"] = make_env(**env_kwargs)
-    _W["policy"] = load(policy_name)
+    _W["policy"] = load_for_env(policy_name, _W["env"])
+
+
+def load_for_env(policy_name: str, env):
+    """``load(policy_name)``; a checkpoint is checked against ``env``'s observation layout
+    (so an ablation variant's checkpoint loads into that variant's env)."""
+    from craneassist.policies import load
+    from craneassist.policies.registry import CHECKPOINT_SUFFIXES
+
+    if Path(str(policy_name)).suffix in CHECKPOINT_SUFFIXES:
+        return load(policy_name, expect_layout=env.unwrapped.layout)
+    return load(policy_name)
 
 
 def _worker_run(spec: EpisodeSpec) -> dict:

@@ -137,9 +137,18 @@ class MultiLogGraspEnv(gym.Env):
 
         super().reset(seed=seed)
         options = dict(options or {})
-        unknown = set(options) - {"difficulty", "pile", "n_logs"}
+        unknown = set(options) - {"difficulty", "pile", "n_logs", "target_offset"}
         if unknown:
-            raise InvalidInput(f"unknown reset options {sorted(unknown)}; known: difficulty, pile, n_logs")
+            raise InvalidInput(f"unknown reset options {sorted(unknown)}; "
+                               "known: difficulty, pile, n_logs, target_offset")
+        offset = np.zeros(2)
+        if options.get("target_offset") is not None:
+            # shift the given target grasp position (world frame, metres): the observation's
+            # relative position, the guide reward and info["target"] all use the shifted one
+            offset = np.asarray(options["target_offset"], dtype=float)
+            if offset.shape != (2,) or not np.all(np.isfinite(offset)):
+                raise InvalidInput(f"target_offset must be 2 finite numbers (dx, dy) [m], "
+                                   f"got {options['target_offset']!r}")
         d = float(options.get("difficulty", self.config.difficulty))
         if not (0.0 <= d <= 1.0):
             raise InvalidInput(f"difficulty must lie in [0, 1], got {d}")
@@ -153,8 +162,8 @@ class MultiLogGraspEnv(gym.Env):
         self.lift_required = lift_height(d, self.config.sim)
         c, s = math.cos(pose[3]), math.sin(pose[3])
         tx, ty, tz, tyaw = (float(v) for v in pile.target)
-        self.target = np.array([pose[0] + c * tx - s * ty, pose[1] + s * tx + c * ty, pose[2] + tz,
-                                tyaw + pose[3]])
+        self.target = np.array([pose[0] + c * tx - s * ty + offset[0],
+                                pose[1] + s * tx + c * ty + offset[1], pose[2] + tz, tyaw + pose[3]])
         self._rot = np.array([[c, s], [-s, c]])  # world -> pile frame
         self.steps = 0
         self.grasp_pose = None

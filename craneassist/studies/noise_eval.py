@@ -1,0 +1,385 @@
+"""``craneassist study noise-eval``: Gaussian noise on one observation at a time during evaluation.
+
+The paper (sec. 3, fig. "obs_noise_eval"): sigma_i of each observation from an evaluation
+(1000 grasps), then noise N(0, (k sigma_i)^2) on that observation alone at 8 levels
+k = 2^-4 ... 2^3, 100 evaluations per level, mean reward.
+
+Here: phase 1 records ``--sigma-episodes`` noise-free episodes (the shared recording format,
+in ``OUT/sigma/``) and takes sigma_i over all their steps (a camera channel's sigma over all
+its pixels); phase 2 runs the same ``--episodes`` episode specs for every (observation,
+level) pair, plus a noise-free baseline, and writes ``results.jsonl`` (resumable),
+``noise_eval.json`` and ``noise_eval.png``.
+
+The noise is on what the policy perceives, not on the simulation: :class:`NoisyPolicy` wraps
+the policy. A privileged policy (the scripted expert) reads the env's ``info`` rather than the
+observation, so the same noise is mirrored onto the info fields that carry the same quantity
+(relative position -> ``target``, velocity -> ``grapple_vel``, rotator angle ->
+``grapple_yaw``, jaw opening -> ``jaw_open_fraction``); observations without such a field
+do not reach it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from craneassist.errors import InvalidInput
+from craneassist.kinematics.types import TipCommand
+from craneassist.policies.base import Policy
+from craneassist.studies import recording
+from craneassist.studies.runner import ResultLog, add_common_args, check_settings, run_logged
+
+#: named groups of scalars besides the single ones (noised together)
+ALIASES: dict[str, tuple[str, ...]] = {
+    "rel_pos": ("rel_x", "rel_y", "rel_z"),
+    "velocity": ("vel_x", "vel_y", "vel_z"),
+}
+DEFAULT_LEVELS: tuple[int, ...] = tuple(range(-4, 4))  # exponents: 2^-4 ... 2^3
+
+
+def default_groups(n_state: int, channels: list[str]) -> list[str]:
+    """Each scalar of the layout, then each camera channel."""
+    return recording.state_names(n_state) + list(channels)
+
+
+def resolve_group(name: str, n_state: int, channels: list[str]) -> tuple[list[int], list[int]]:
+    """(state indices, camera channel indices) that group ``name`` noises."""
+    names = recording.state_names(n_state)
+    if name in channels:
+        return [], [channels.index(name)]
+    members = ALIASES.get(name, (name,))
+    if all(m in names for m in members):
+        return [names.index(m) for m in members], []
+    from craneassist.errors import UnknownName
+
+    raise UnknownName("observation group", name, names + list(channels) + list(ALIASES))
+
+
+class NoisyPolicy(Policy):
+    """``policy`` acting on observations with Gaussian noise on some scalars / channels.
+
+    ``state_sigma[i]`` and ``camera_sigma[c]`` are the noise's standard deviations (same units
+    as the observation); ``rng`` draws them, fresh every tick. ``limits`` (the world's) scale
+    the mirror onto the info fields of privileged policies (see the module docstring).
+    """
+
+    def __init__(
+        self,
+        policy: Policy,
+        state_sigma: dict[int, float],
+        camera_sigma: dict[int, float],
+        rng: np.random.Generator,
+        limits: dict[str, float] | None = None,
+    ):
+        self.policy = policy
+        self.state_sigma = dict(state_sigma)
+        self.camera_sigma = dict(camera_sigma)
+        self.rng = rng
+        self.limits = limits or {}
+        self.tip_speed = policy.tip_speed
+        self.name = f"noisy-{policy.name}"
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def act(self, obs: Any, info: dict | None = None) -> TipCommand:
+        obs = dict(obs)
+        state = np.array(obs["state"], dtype=np.float32)
+        noise = {i: float(self.rng.normal(0.0, s)) for i, s in self.state_sigma.items()}
+        for i, n in noise.items():
+            state[i] += n
+        obs["state"] = state
+        if self.camera_sigma:
+            cam = np.array(obs["camera"], dtype=np.float32)
+            for c, s in self.camera_sigma.items():
+                cam[c] += self.rng.normal(0.0, s, cam[c].shape).astype(np.float32)
+            obs["camera"] = cam
+        if info is not None and noise:
+            info = self._mirror(dict(info), noise)
+        return self.policy.act(obs, info)
+
+    def _mirror(self, info: dict, noise: dict[int, float]) -> dict:
+        if any(i in noise for i in (0, 1, 2)) and "target" in info:
+            t = np.array(info["target"], dtype=float)
+            for i in (0, 1, 2):
+                t[i] -= noise.get(i, 0.0)  # rel = grapple - target
+            info["target"] = t
+        if any(i in noise for i in (3, 4, 5)) and "grapple_vel" in info:
+            info["grapple_vel"] = np.asarray(info["grapple_vel"], float) + [
+                noise.get(i, 0.0) for i in (3, 4, 5)
+            ]
+        if 7 in noise and "grapple_yaw" in info:
+            info["grapple_yaw"] = float(info["grapple_yaw"]) + noise[7] * self.limits.get(
+                "rotator_angle", 1.0
+            )
+        if 13 in noise and "jaw_open_fraction" in info:
+            info["jaw_open_fraction"] = float(info["jaw_open_fraction"]) + noise[13]
+        return info
+
+
+def measure_sigma(folder: Path) -> dict:
+    """sigma_i of each scalar over all recorded steps and of each camera channel over all
+    its pixels (streamed over the episodes, float64 sums)."""
+    n, s1, s2 = 0, None, None
+    cn, c1, c2 = 0, None, None
+    channels: list[str] = []
+    for _, ep in recording.iter_episodes(folder):
+        x = ep["state"].astype(np.float64)
+        n += len(x)
+        s1 = x.sum(0) if s1 is None else s1 + x.sum(0)
+        s2 = (x**2).sum(0) if s2 is None else s2 + (x**2).sum(0)
+        if "camera" in ep:
+            channels = [str(c) for c in ep["channels"]]
+            c = ep["camera"].astype(np.float64)
+            cn += c.shape[0] * c.shape[2] * c.shape[3]
+            a, b = c.sum(axis=(0, 2, 3)), (c**2).sum(axis=(0, 2, 3))
+            c1 = a if c1 is None else c1 + a
+            c2 = b if c2 is None else c2 + b
+    if n == 0:
+        raise InvalidInput(f"no recorded episodes in {folder} to measure sigma from")
+    state = np.sqrt(np.maximum(s2 / n - (s1 / n) ** 2, 0.0))
+    cam = np.sqrt(np.maximum(c2 / cn - (c1 / cn) ** 2, 0.0)) if cn else np.zeros(0)
+    return {"state": state.tolist(), "camera": cam.tolist(), "channels": channels, "steps": n}
+
+
+class _NoisyEpisode:
+    """Task function: one episode of the noisy policy. task = (key, group, level, spec)."""
+
+    def __init__(self, sigma: dict, n_state: int, channels: list[str], seed: int):
+        self.sigma, self.n_state, self.channels, self.seed = sigma, n_state, channels, seed
+
+    def __call__(self, env, policy, task) -> dict:
+        from craneassist.policies.evaluate import run_episode
+
+        key, gi, group, level, spec = task
+        pol = policy
+        if group is not None:
+            si, ci = resolve_group(group, self.n_state, self.channels)
+            k = 2.0**level
+            rng = np.random.default_rng([self.seed, gi, level + 100, spec.episode])
+            pol = NoisyPolicy(
+                policy,
+                {i: k * self.sigma["state"][i] for i in si},
+                {c: k * self.sigma["camera"][c] for c in ci},
+                rng,
+                env.unwrapped.world.limits,
+            )
+        r = run_episode(env, pol, spec)
+        return {
+            "key": key,
+            "group": group,
+            "level": level,
+            "episode": spec.episode,
+            "return": r["return"],
+            "success": r["success"],
+            "n_grasped": r["n_grasped"],
+        }
+
+
+def run(
+    policy: str,
+    out: Path,
+    episodes: int = 100,
+    sigma_episodes: int = 100,
+    levels: tuple[int, ...] = DEFAULT_LEVELS,
+    groups: list[str] | None = None,
+    seed: int = 0,
+    difficulty: float = 1.0,
+    logs: tuple[int, int] = (2, 5),
+    library: str | None = None,
+    workers: int = 1,
+    ray_address: str | None = None,
+    resume: bool = False,
+    progress: bool = True,
+) -> dict:
+    """Run (or finish) the study; returns the summary written to ``out/noise_eval.json``."""
+    from craneassist.policies.evaluate import episode_specs
+    from craneassist.sim.config import EnvConfig
+    from craneassist.sim.env import observation_layout
+
+    if not levels:
+        raise InvalidInput("--levels needs at least one exponent")
+    out = Path(out)
+    layout = observation_layout(EnvConfig().obs)
+    n_state, channels = layout["state"], layout["channels"]
+    groups = list(groups) if groups else default_groups(n_state, channels)
+    for g in groups:
+        resolve_group(g, n_state, channels)
+    settings = {
+        "study": "noise-eval",
+        "policy": policy,
+        "episodes": episodes,
+        "sigma_episodes": sigma_episodes,
+        "levels": list(levels),
+        "groups": groups,
+        "seed": seed,
+        "difficulty": difficulty,
+        "logs": list(logs),
+        "library": library,
+    }
+    check_settings(out, settings, resume)
+    env_kwargs = {"pile_library": library} if library else {}
+    sig_specs = episode_specs(sigma_episodes, seed + 1, logs, difficulty)
+    recording.record(
+        policy,
+        out / "sigma",
+        sig_specs,
+        env_kwargs,
+        workers,
+        ray_address,
+        resume,
+        progress,
+        "noise-eval sigma",
+    )
+    sigma = measure_sigma(out / "sigma")
+    (out / "sigma.json").write_text(
+        json.dumps({**sigma, "names": recording.state_names(n_state)}, indent=1)
+    )
+    specs = episode_specs(episodes, seed, logs, difficulty)
+    tasks = [(f"baseline/{s.episode}", -1, None, 0, s) for s in specs]
+    for gi, g in enumerate(groups):
+        for lv in levels:
+            tasks += [(f"{g}/{lv}/{s.episode}", gi, g, int(lv), s) for s in specs]
+    log = ResultLog(out / "results.jsonl")
+    done = log.start(resume)
+    fn = _NoisyEpisode(sigma, n_state, channels, seed)
+    done = run_logged(
+        log,
+        done,
+        fn,
+        tasks,
+        lambda t: t[0],
+        policy,
+        env_kwargs,
+        workers,
+        ray_address,
+        "noise-eval",
+        progress,
+    )
+    results = [done[t[0]] for t in tasks]
+    summary = summarize(results, groups, list(levels))
+    summary.update({"sigma": sigma, "settings": settings})
+    (out / "noise_eval.json").write_text(json.dumps(summary, indent=1))
+    plot(summary, out / "noise_eval.png", f"{Path(policy).stem}: {episodes} episodes per level")
+    return summary
+
+
+def summarize(results: list[dict], groups: list[str], levels: list[int]) -> dict:
+    """mean_return[g][l] and success[g][l] (lists in the order of groups and levels)."""
+    base = [r for r in results if r["group"] is None]
+    mr = np.full((len(groups), len(levels)), np.nan)
+    sr = np.full_like(mr, np.nan)
+    for gi, g in enumerate(groups):
+        for li, lv in enumerate(levels):
+            rs = [r for r in results if r["group"] == g and r["level"] == lv]
+            mr[gi, li] = np.mean([r["return"] for r in rs])
+            sr[gi, li] = np.mean([r["success"] for r in rs])
+    return {
+        "groups": groups,
+        "levels": levels,
+        "mean_return": mr.round(4).tolist(),
+        "success_rate": sr.round(4).tolist(),
+        "baseline": {
+            "mean_return": float(np.mean([r["return"] for r in base])),
+            "success_rate": float(np.mean([r["success"] for r in base])),
+        },
+    }
+
+
+def plot(summary: dict, path: Path, title: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups, levels = summary["groups"], summary["levels"]
+    m = np.array(summary["mean_return"])
+    fig, axes = plt.subplots(1, 2, figsize=(13, max(4.0, 0.3 * len(groups) + 1.5)))
+    ax = axes[0]
+    cmap = plt.get_cmap("tab20")
+    for gi, g in enumerate(groups):
+        ax.plot(levels, m[gi], "o-", ms=3, color=cmap(gi % 20), label=g)
+    ax.axhline(summary["baseline"]["mean_return"], color="k", ls="--", lw=1, label="no noise")
+    ax.set_xticks(levels)
+    ax.set_xticklabels([f"$2^{{{lv}}}$" for lv in levels])
+    ax.set_xlabel(r"noise level [$\times \sigma_i$]")
+    ax.set_ylabel("mean return")
+    ax.legend(fontsize=7, ncol=2)
+    ax.set_title("mean return vs noise on one observation")
+    ax = axes[1]
+    im = ax.imshow(m, aspect="auto", cmap="viridis")
+    ax.set_yticks(range(len(groups)))
+    ax.set_yticklabels(groups, fontsize=8)
+    ax.set_xticks(range(len(levels)))
+    ax.set_xticklabels([f"$2^{{{lv}}}$" for lv in levels])
+    fig.colorbar(im, ax=ax, label="mean return")
+    ax.set_title("observation x noise level")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def parse_levels(text: str) -> tuple[int, ...]:
+    """``"-4..3"`` or ``"-4,3"`` -> exponents of 2."""
+    try:
+        if ".." in text:
+            lo, hi = (int(p) for p in text.split(".."))
+            return tuple(range(lo, hi + 1))
+        return tuple(int(p) for p in text.split(","))
+    except ValueError as exc:
+        raise InvalidInput(f"--levels must look like -4..3 or -4,3, got {text!r}") from exc
+
+
+def main(argv: list[str] | None = None) -> int:
+    from craneassist.policies.evaluate import parse_logs
+
+    ap = argparse.ArgumentParser(
+        prog="craneassist study noise-eval", description=__doc__.splitlines()[0]
+    )
+    add_common_args(ap)
+    ap.add_argument("--episodes", type=int, default=100, help="evaluations per level (paper 100)")
+    ap.add_argument(
+        "--sigma-episodes", type=int, default=100, help="episodes for sigma_i (paper 1000)"
+    )
+    ap.add_argument("--levels", default="-4..3", help="exponents k of 2^k sigma_i (default -4..3)")
+    ap.add_argument(
+        "--groups",
+        default=None,
+        help="comma-separated observations (default: each scalar and camera channel; "
+        "aliases rel_pos, velocity)",
+    )
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--difficulty", type=float, default=1.0)
+    ap.add_argument("--logs", default="2-5")
+    ap.add_argument("--library", default=None, help="draw piles from this library (default: fresh)")
+    a = ap.parse_args(argv)
+    out = a.out or Path("runs") / f"noise-eval-{Path(a.policy).stem}"
+    groups = a.groups.split(",") if a.groups else None
+    s = run(
+        a.policy,
+        out,
+        a.episodes,
+        a.sigma_episodes,
+        parse_levels(a.levels),
+        groups,
+        a.seed,
+        a.difficulty,
+        parse_logs(a.logs),
+        a.library,
+        a.workers,
+        a.ray,
+        a.resume,
+        not a.no_progress,
+    )
+    print(f"baseline mean return {s['baseline']['mean_return']:.2f}")
+    print("observation | " + " | ".join(f"2^{lv}" for lv in s["levels"]))
+    for g, row in zip(s["groups"], s["mean_return"]):
+        print(f"{g:>13} | " + " | ".join(f"{v:.2f}" for v in row))
+    print(f"wrote {out}/results.jsonl, noise_eval.json, noise_eval.png, sigma.json")
+    return 0

@@ -1,0 +1,259 @@
+"""Running study tasks in worker processes (or on a Ray cluster) and keeping them resumable.
+
+Every study is a list of *tasks* (small picklable tuples, each fully fixed by its contents:
+the episode's seed, the noise level, ...) and a module-level function
+``fn(env, policy, task) -> dict``. :func:`map_tasks` runs them on ``workers`` processes
+(forkserver, one env and one policy per process, built once) or on Ray actors; results come
+back in any order and the caller sorts them by key, so they are identical to one worker's.
+
+:class:`ResultLog` is the resumable side: one JSON line per finished task, flushed at once;
+``--resume`` re-runs only the tasks without a line.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+from craneassist.errors import InvalidInput
+
+TaskFn = Callable[[Any, Any, Any], dict]
+
+_W: dict = {}
+
+
+def _init(fn: TaskFn, policy: str | None, env_kwargs: dict | None) -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+    _W["fn"] = fn
+    _W["env"] = None
+    _W["policy"] = None
+    if env_kwargs is not None:
+        from craneassist.sim.env import make_env
+
+        _W["env"] = make_env(**env_kwargs)
+    if policy is not None:
+        from craneassist.policies import load
+        from craneassist.policies.evaluate import load_for_env
+
+        _W["policy"] = load(policy) if _W["env"] is None else load_for_env(policy, _W["env"])
+
+
+def _run(task: Any) -> dict:
+    return _W["fn"](_W["env"], _W["policy"], task)
+
+
+def _close() -> None:
+    env = _W.pop("env", None)
+    if env is not None:
+        env.close()
+
+
+class _RayWorker:
+    """One env and one policy on a Ray worker (a Ray actor; the class is wrapped on use)."""
+
+    def __init__(self, fn: TaskFn, policy: str | None, env_kwargs: dict | None):
+        _init(fn, policy, env_kwargs)
+
+    def run(self, task: Any) -> dict:
+        return _run(task)
+
+
+def _ray_map(
+    fn: TaskFn, tasks: list, policy: str | None, env_kwargs: dict | None, workers: int, address: str
+) -> Iterator[dict]:
+    from craneassist.errors import require
+
+    ray = require("ray", "ray")
+    from ray.util import ActorPool
+
+    if not ray.is_initialized():
+        ray.init(address=address, log_to_driver=False)
+    n = workers if workers > 0 else max(1, int(ray.cluster_resources().get("CPU", 1)))
+    actor = ray.remote(num_cpus=1)(_RayWorker)
+    actors = [actor.remote(fn, policy, env_kwargs) for _ in range(min(n, len(tasks)))]
+    pool = ActorPool(actors)
+    try:
+        yield from pool.map_unordered(lambda a, t: a.run.remote(t), tasks)
+    finally:
+        for a in actors:
+            ray.kill(a)
+
+
+def map_tasks(
+    fn: TaskFn,
+    tasks: Iterable,
+    policy: str | None,
+    env_kwargs: dict | None,
+    workers: int = 1,
+    ray_address: str | None = None,
+) -> Iterator[dict]:
+    """Yield ``fn(env, policy, task)`` for every task as each finishes (any order).
+
+    ``policy``: registry name or checkpoint path loaded once per worker (None: no policy);
+    ``env_kwargs``: :func:`craneassist.sim.env.make_env` arguments (None: no env);
+    ``workers``: processes (1: this process); ``ray_address``: run on Ray actors instead
+    (``"auto"``, ``"ray://host:10001"``, or any address ``ray.init`` takes; an already
+    initialised Ray is used as it is), ``workers`` actors (0: one per cluster CPU).
+    """
+    tasks = list(tasks)
+    if not tasks:
+        return
+    if ray_address:
+        yield from _ray_map(fn, tasks, policy, env_kwargs, workers, ray_address)
+        return
+    if workers <= 1:
+        _init(fn, policy, env_kwargs)
+        try:
+            for t in tasks:
+                yield _run(t)
+        finally:
+            _close()
+        return
+    import multiprocessing as mp
+
+    ctx = mp.get_context("forkserver")
+    with ctx.Pool(
+        min(workers, len(tasks)), initializer=_init, initargs=(fn, policy, env_kwargs)
+    ) as pool:
+        yield from pool.imap_unordered(_run, tasks, chunksize=1)
+
+
+def progress(total: int, initial: int, desc: str, enabled: bool):
+    """A tqdm bar (or a do-nothing stand-in when ``enabled`` is False)."""
+    if enabled:
+        from tqdm import tqdm
+
+        return tqdm(total=total, initial=initial, desc=desc, unit="ep")
+
+    class _Quiet:
+        def update(self, n: int = 1) -> None:
+            pass
+
+        def set_postfix(self, **kw) -> None:
+            pass
+
+        def close(self) -> None:
+            pass
+
+    return _Quiet()
+
+
+class ResultLog:
+    """``DIR/NAME.jsonl``: one result per line, keyed by ``key_field``, flushed per line."""
+
+    def __init__(self, path: Path, key_field: str = "key"):
+        self.path = Path(path)
+        self.key_field = key_field
+
+    def read(self) -> dict:
+        out = {}
+        if not self.path.exists():
+            return out
+        for line in self.path.read_text().splitlines():
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a line cut by an interruption: that task runs again
+            if isinstance(rec, dict) and self.key_field in rec:
+                out[_hashable(rec[self.key_field])] = rec
+        return out
+
+    def start(self, resume: bool) -> dict:
+        """The finished results (empty unless ``resume``); rewrites the file without a torn
+        line so that appends start on a fresh line."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        done = self.read() if resume else {}
+        if not resume and self.read():
+            raise InvalidInput(
+                f"{self.path} already has results; pass --resume to continue it "
+                "or pick another --out"
+            )
+        self.path.write_text("".join(json.dumps(r) + "\n" for r in done.values()))
+        return done
+
+    def append(self, rec: dict) -> None:
+        with self.path.open("a") as f:
+            f.write(json.dumps(rec) + "\n")
+            f.flush()
+
+
+def _hashable(v: Any) -> Any:
+    return tuple(_hashable(x) for x in v) if isinstance(v, list) else v
+
+
+def check_settings(out: Path, settings: dict, resume: bool) -> None:
+    """Write ``out/run.json``; on ``resume`` refuse settings other than the recorded ones."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "run.json"
+    settings = json.loads(json.dumps(settings))
+    if resume and path.exists():
+        old = json.loads(path.read_text())
+        if old != settings:
+            diff = {
+                k: (old.get(k), settings.get(k))
+                for k in set(old) | set(settings)
+                if old.get(k) != settings.get(k)
+            }
+            raise InvalidInput(
+                f"--resume with other settings than {path} records (recorded, given): {diff}"
+            )
+    path.write_text(json.dumps(settings, indent=1))
+
+
+def run_logged(
+    log: ResultLog,
+    done: dict,
+    fn: TaskFn,
+    tasks: list,
+    keyfn: Callable[[Any], Any],
+    policy: str | None,
+    env_kwargs: dict | None,
+    workers: int,
+    ray_address: str | None,
+    desc: str,
+    show: bool,
+) -> dict:
+    """Run the tasks whose key is not in ``done``, appending each result to ``log``; returns
+    all results by key."""
+    todo = [t for t in tasks if keyfn(t) not in done]
+    bar = progress(len(tasks), len(tasks) - len(todo), desc, show)
+    try:
+        for rec in map_tasks(fn, todo, policy, env_kwargs, workers, ray_address):
+            log.append(rec)
+            done[_hashable(rec[log.key_field])] = rec
+            bar.update(1)
+    finally:
+        bar.close()
+    return done
+
+
+def add_common_args(ap) -> None:
+    """--policy, --out, --workers, --resume, --ray, --no-progress (every study has them)."""
+    ap.add_argument(
+        "--policy", default="ppo", help="registry name or checkpoint path (default ppo)"
+    )
+    ap.add_argument("--out", type=Path, default=None, help="output folder")
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="worker processes (default: all cores); Ray actors with --ray (0: all CPUs)",
+    )
+    ap.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    ap.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="run the episodes on a Ray cluster (pip install 'craneassist[ray]')",
+    )
+    ap.add_argument("--no-progress", action="store_true")
