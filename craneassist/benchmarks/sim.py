@@ -1,5 +1,19 @@
 """``craneassist bench sim``: control steps per second of the World with a 5-log load,
-against the same number of bare ``stepSimulation`` calls on the same scene, same run."""
+against the same number of bare ``stepSimulation`` calls on the same scene, same run.
+
+Two scenes, each timed in the same run:
+
+* ``pile``: a 5-log pile of the shipped evaluation library (``load_library("eval")``:
+  Perlin heightfield patch at the library's terrain grid, apron, settled logs) spawned by
+  ``World.reset(pile=..., pile_pose=...)`` just under the grapple (difficulty 0), as the
+  issue asks; the heightfield and the log contacts make the physics dearer.
+* ``plane``: crane and 5 logs laid on the ground plane near the grapple (cheap physics,
+  so the world's own Python shows the most).
+
+The crane follows a slow circle of tip velocities (0.2 m/s) with the rotator turning; the
+bare run steps the same scene from the same settled start with the crane holding still.
+Each figure is the median of ``--repeats`` runs on a shared machine.
+"""
 
 from __future__ import annotations
 
@@ -8,50 +22,108 @@ import time
 
 import numpy as np
 
+#: Targets of the issue: overhead over bare physics and cost of one control step.
+TARGET_OVERHEAD = 0.25
+TARGET_STEP_S = 2e-3
 
-def _scene(world):
-    from craneassist.kinematics.types import TipCommand
 
+def _plane_scene(world) -> None:
     s = world.reset()
     x, y = s.grapple_pos[:2]
     ident = [0.0, 0.0, 0.0, 1.0]
-    poses = [[x + 0.5 * k, y + 0.25 * (k - 2), 0.1, *ident] for k in range(5)]
-    world.add_logs(poses)
+    world.add_logs([[x + 0.5 * k, y + 0.25 * (k - 2), 0.1, *ident] for k in range(5)])
+
+
+def _settle(world) -> None:
+    from craneassist.kinematics.types import TipCommand
+
     for _ in range(20):
         world.apply(TipCommand.zero())
         world.step()
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="craneassist bench sim", description=__doc__)
-    ap.add_argument("--steps", type=int, default=1000, help="control steps per repeat")
-    ap.add_argument("--repeats", type=int, default=5)
-    args = ap.parse_args(argv)
-    from craneassist.kinematics.types import TipCommand
-    from craneassist.sim.world import World
-
-    world = World()
+def _time_scene(world, setup, cmds, repeats: int) -> tuple[float, float]:
+    """Median seconds of len(cmds) control steps and of as many bare physics steps."""
     p, c = world._p, world.client
-    cmds = [TipCommand(v_tip=(0.2 * np.sin(0.05 * k), 0.2 * np.cos(0.05 * k), 0.0), rotate=0.1)
-            for k in range(args.steps)]
     world_t, bare_t = [], []
-    for _ in range(args.repeats):
-        _scene(world)
+    for _ in range(repeats):
+        setup()
+        _settle(world)
         t0 = time.perf_counter()
         for cmd in cmds:
             world.apply(cmd)
             world.step()
         world_t.append(time.perf_counter() - t0)
-        _scene(world)
-        n = args.steps * world.substeps
+        setup()
+        _settle(world)
+        n = len(cmds) * world.substeps
         t0 = time.perf_counter()
         for _ in range(n):
             p.stepSimulation(physicsClientId=c)
         bare_t.append(time.perf_counter() - t0)
+    return float(np.median(world_t)), float(np.median(bare_t))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="craneassist bench sim", description=__doc__.split("\n")[0])
+    ap.add_argument("--steps", type=int, default=1000, help="control steps per repeat")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--library", default="eval", help="pile library of the pile scene")
+    args = ap.parse_args(argv)
+    if args.steps < 1 or args.repeats < 1:
+        ap.error("--steps and --repeats must be >= 1")
+    from craneassist.kinematics.types import TipCommand
+    from craneassist.sim.library import load_library
+    from craneassist.sim.placement import pile_pose
+    from craneassist.sim.world import World
+
+    lib = load_library(args.library)
+    five = [k for k, pl in enumerate(lib) if pl.n_logs == 5]
+    if not five:
+        ap.error(f"library {args.library!r} has no 5-log pile")
+    pile = lib[five[0]]
+    world = World()
+    pose = pile_pose(
+        0.0, np.random.default_rng(0), world.start_tip_xy, world.config, target_xy=pile.target[:2]
+    )
+    cmds = [
+        TipCommand(v_tip=(0.2 * np.sin(0.05 * k), 0.2 * np.cos(0.05 * k), 0.0), rotate=0.1)
+        for k in range(args.steps)
+    ]
+    scenes = [
+        (
+            f"pile: library {args.library!r} pile {five[0]} (5 logs, seed {pile.seed}), "
+            f"{pile.terrain.grid} x {pile.terrain.grid} heightfield over "
+            f"{world.config.terrain.size:g} m, under the grapple",
+            lambda: world.reset(pile=pile, pile_pose=pose),
+        ),
+        ("plane: crane + 5 logs on the ground plane", lambda: _plane_scene(world)),
+    ]
+    ok = True
+    print(
+        f"{world.substeps} physics steps per control step ({world.config.machine.physics_hz:g} Hz "
+        f"physics, {world.config.machine.control_hz:g} Hz control); medians of {args.repeats} "
+        f"x {args.steps} control steps on a shared machine"
+    )
+    for name, setup in scenes:
+        w, b = _time_scene(world, setup, cmds, args.repeats)
+        over = w / b - 1
+        step = w / args.steps
+        ok &= over < TARGET_OVERHEAD and step < TARGET_STEP_S
+        print(f"\n{name}")
+        print(f"  world: {args.steps / w:8.0f} control steps/s  ({1e3 * step:.3f} ms per step)")
+        print(
+            f"  bare : {args.steps / b:8.0f} control steps/s  ({1e3 * b / args.steps:.3f} ms per "
+            f"{world.substeps} stepSimulation)"
+        )
+        print(
+            f"  overhead of the world over bare physics: {100 * over:.1f} %, "
+            f"{1e6 * (w - b) / args.steps:.0f} us per control step "
+            f"(targets: < {100 * TARGET_OVERHEAD:.0f} %, step < {1e3 * TARGET_STEP_S:g} ms)"
+        )
     world.close()
-    w, b = float(np.median(world_t)), float(np.median(bare_t))
-    print(f"scene: crane + 5 logs on the plane; {world.substeps} physics steps per control step")
-    print(f"world: {args.steps / w:8.0f} control steps/s  ({1e3 * w / args.steps:.3f} ms per step)")
-    print(f"bare : {args.steps / b:8.0f} control steps/s  ({1e3 * b / args.steps:.3f} ms per 3 stepSimulation)")
-    print(f"overhead of the world over bare physics: {100 * (w / b - 1):.1f} %  (median of {args.repeats})")
-    return 0
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -234,6 +234,7 @@ class World:
         self._state_joints = list(idx.state_joints)
         self._driven = list(idx.driven)
         self._link_pair = [idx.tip, idx.rotator]
+        self._bounds = np.stack([self._lower, self._upper])  # (2, 7)
         self._stop_lo = self._lower + END_STOP_BAND
         self._stop_hi = self._upper - END_STOP_BAND
         self._stop_efforts = self._efforts * END_STOP_GAIN
@@ -342,9 +343,8 @@ class World:
         # Cylinder end stops: PyBullet's limit constraints give way to strong motors (their
         # impulse is capped), so no target may carry a joint past its limit within a step.
         # (np.clip's semantics, without its per-call overhead)
-        targets = np.minimum(
-            np.maximum(targets, (self._lower - pos) / self.dt), (self._upper - pos) / self.dt
-        )
+        lo, hi = (self._bounds - pos) / self.dt
+        targets = np.minimum(np.maximum(targets, lo), hi)
         self._targets = targets.tolist()
         # At an end stop the stop itself holds: a stiff constraint instead of the cylinder's
         # force limit, so an external load (the grapple pressed on the ground) cannot push a
@@ -419,12 +419,12 @@ class World:
         force = math.sqrt(fx * fx + fy * fy + fz * fz)
         power = float(sum(abs(js[i][3] * js[i][1]) for i in _DRIVEN_OF_STATE))
         load = (force - self._w_empty) / self._w_empty
-        n = len(self.log_ids)
-        if n:
-            log_poses = np.array(
-                [sum(p.getBasePositionAndOrientation(lb, physicsClientId=c), ()) for lb in self.log_ids],
-                dtype=float,
-            )
+        if self.log_ids:
+            rows = []
+            for lb in self.log_ids:
+                lp, lq = p.getBasePositionAndOrientation(lb, physicsClientId=c)
+                rows.append(lp + lq)
+            log_poses = np.array(rows, dtype=float)
         else:
             log_poses = np.empty((0, 7))
         held, head_contact, jaw_contact = self._contacts(log_poses, gp, R)

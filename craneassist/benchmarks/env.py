@@ -1,0 +1,187 @@
+"""``craneassist bench env``: grasping-env steps per second and where a step's time goes.
+
+The env is ``make_env(EnvConfig(pile_library="eval"))`` (camera included), driven by
+uniform random actions (``--policy random``, seeded) or the scripted expert
+(``--policy scripted``). Resets (every 200 steps, or on success) count in the throughput,
+as they do in training; their mean cost is printed too.
+
+1. One core: one env in this process, ``--steps`` steps per repeat, median of ``--repeats``.
+2. ``--workers`` subprocess envs (SB3 ``SubprocVecEnv``, ``forkserver``): env steps per
+   second summed over the workers (the machine's other load shares those cores).
+3. A profiling run: the calls of interest are timed by wrapping them on this env's
+   instances (not in library code): PyBullet ``stepSimulation`` (through a copy of the
+   module the world calls), the camera's ``render`` and the resolver's ``solve``; the rest
+   is the env's and the world's own Python per step (state reads, contacts, observation,
+   reward, info). Reset time is kept apart.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import types
+
+import numpy as np
+
+TARGET_STEPS_PER_S = 500.0
+
+
+def _make_env():
+    """Factory of the benchmarked env (module level, so subprocess workers can pickle it)."""
+    from craneassist.sim.config import EnvConfig
+    from craneassist.sim.env import make_env
+
+    return make_env(EnvConfig(pile_library="eval"))
+
+
+class _Driver:
+    """Produces actions: uniform random, or the scripted expert reading the env's info."""
+
+    def __init__(self, env, policy: str, seed: int) -> None:
+        self.env = env
+        self.rng = np.random.default_rng(seed)
+        self.policy = None
+        if policy == "scripted":
+            from craneassist.policies import registry
+
+            self.policy = registry.load("scripted")
+
+    def reset(self) -> None:
+        if self.policy is not None:
+            self.policy.reset()
+
+    def action(self, obs, info) -> np.ndarray:
+        if self.policy is None:
+            return self.rng.uniform(-1.0, 1.0, 5).astype(np.float32)
+        return self.env.action_from_command(self.policy.act(obs, info))
+
+
+def _run(env, driver: _Driver, steps: int, seed: int) -> tuple[float, int, float]:
+    """``steps`` env steps with resets as needed: (seconds, resets, seconds in reset)."""
+    t_reset = 0.0
+    resets = 0
+    t0 = time.perf_counter()
+    obs, info = env.reset(seed=seed)
+    t_reset += time.perf_counter() - t0
+    driver.reset()
+    for _ in range(steps):
+        obs, _, term, trunc, info = env.step(driver.action(obs, info))
+        if term or trunc:
+            t = time.perf_counter()
+            obs, info = env.reset()
+            t_reset += time.perf_counter() - t
+            resets += 1
+            driver.reset()
+    return time.perf_counter() - t0, resets, t_reset
+
+
+def _timed(fn, acc: list[float]):
+    pc = time.perf_counter
+
+    def wrapper(*a, **kw):
+        t = pc()
+        try:
+            return fn(*a, **kw)
+        finally:
+            acc[0] += pc() - t
+
+    return wrapper
+
+
+def _profile(env, driver: _Driver, steps: int, seed: int) -> dict[str, float]:
+    """Seconds per step in physics, camera, resolver and the rest (resets excluded)."""
+    import pybullet
+
+    world = env.world
+    acc = {k: [0.0] for k in ("physics", "camera", "resolver", "policy")}
+    proxy = types.ModuleType("pybullet_timed")
+    proxy.__dict__.update(pybullet.__dict__)
+    proxy.stepSimulation = _timed(pybullet.stepSimulation, acc["physics"])
+    saved = (world._p, env.camera.render, world.resolver.solve)
+    world._p = proxy
+    env.camera.render = _timed(env.camera.render, acc["camera"])
+    world.resolver.solve = _timed(world.resolver.solve, acc["resolver"])
+    driver.action = _timed(driver.action, acc["policy"])  # the action draw is not the env's
+    try:
+        total, _, t_reset = _run(env, driver, steps, seed)
+    finally:
+        world._p = saved[0]
+        del env.camera.render
+        del world.resolver.solve
+        del driver.action
+    stepping = total - t_reset - acc.pop("policy")[0]
+    shares = {k: v[0] / steps for k, v in acc.items()}
+    shares["rest"] = stepping / steps - sum(shares.values())
+    shares["total"] = stepping / steps
+    return shares
+
+
+def _vec_rate(workers: int, steps: int, seed: int) -> float:
+    """Env steps per second of ``workers`` SubprocVecEnv workers (random actions)."""
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    vec = SubprocVecEnv([_make_env] * workers, start_method="forkserver")
+    try:
+        vec.seed(seed)
+        vec.reset()
+        rng = np.random.default_rng(seed)
+        for _ in range(20):  # warm up the pipes
+            vec.step(rng.uniform(-1, 1, (workers, 5)).astype(np.float32))
+        n = max(1, steps // workers)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            vec.step(rng.uniform(-1, 1, (workers, 5)).astype(np.float32))
+        return n * workers / (time.perf_counter() - t0)
+    finally:
+        vec.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="craneassist bench env", description=__doc__.split("\n")[0])
+    ap.add_argument("--steps", type=int, default=2000, help="env steps per repeat")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--policy", choices=("random", "scripted"), default="random")
+    ap.add_argument("--workers", type=int, default=2, help="subprocess envs (0: skip)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    if args.steps < 1 or args.repeats < 1 or args.workers < 0:
+        ap.error("--steps and --repeats must be >= 1, --workers >= 0")
+
+    env = _make_env()
+    driver = _Driver(env, args.policy, args.seed)
+    _run(env, driver, 50, args.seed)  # warm-up: library load, caches
+    rates, reset_costs = [], []
+    for r in range(args.repeats):
+        total, resets, t_reset = _run(env, driver, args.steps, args.seed + 1 + r)
+        rates.append(args.steps / total)
+        reset_costs.append(t_reset / (resets + 1))
+    prof = _profile(env, driver, args.steps, args.seed + 100)
+    env.close()
+    rate = float(np.median(rates))
+    print(
+        f"env: craneassist/MultiLogGrasp-v0, pile library 'eval', {args.policy} actions, "
+        f"camera on; medians of {args.repeats} x {args.steps} steps on a shared machine"
+    )
+    print(
+        f"one core:  {rate:7.0f} env steps/s  ({1e3 / rate:.3f} ms per step, resets included; "
+        f"a reset costs {1e3 * float(np.median(reset_costs)):.1f} ms)"
+    )
+    print(
+        f"target >= {TARGET_STEPS_PER_S:.0f} env steps/s on one core: "
+        f"{'met' if rate >= TARGET_STEPS_PER_S else 'NOT met'}"
+    )
+    if args.workers:
+        vrate = _vec_rate(args.workers, args.steps, args.seed)
+        print(
+            f"{args.workers} subprocess envs (SubprocVecEnv, forkserver): {vrate:7.0f} env steps/s "
+            f"in all ({vrate / rate:.2f}x one core)"
+        )
+    tot = prof["total"]
+    print(f"time per step (profiling run, resets excluded): {1e3 * tot:.3f} ms")
+    for k in ("physics", "camera", "resolver", "rest"):
+        print(f"  {k:9s} {1e6 * prof[k]:8.1f} us  {100 * prof[k] / tot:5.1f} %")
+    return 0 if rate >= TARGET_STEPS_PER_S else 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
