@@ -5,7 +5,9 @@ Perlin terrain patch, flat apron, logs, captured once as the library does) spawn
 fresh client, and a lighter one (logs settled on one flat box). For each: the median of
 single 64 x 64 renders of the virtual camera over random poses, and of PyBullet's
 TINY-renderer ``getCameraImage`` (64 x 64, orthographic, same poses) on that scene.
-``--strip PATH`` also saves the frames of a descending approach over the pile as a PNG
+If OpenCV is installed, the same render through ``cv2.warpAffine`` is timed interleaved with
+the numpy one, with its largest deviation from the exact bilinear image (OpenCV's
+fixed-point 1/32-pixel weights). ``--strip PATH`` also saves the frames of a descending approach over the pile as a PNG
 (docs/img/vcam_strip.png).
 """
 
@@ -58,6 +60,57 @@ def approach_frames(cam, recon, n: int = 8) -> np.ndarray:
     return np.stack(frames)
 
 
+def cv2_renderer(cam):
+    """The same render through OpenCV's ``warpAffine`` (INTER_LINEAR, constant border at the
+    ground height and background grey), or None when OpenCV is not installed.
+
+    Kept here as the measured alternative the issue allows: OpenCV interpolates with
+    fixed-point weights (1/32 of a pixel), so it is not the exact bilinear value the camera
+    promises, and at 64 x 64 it is not faster either (see the printed figures).
+    """
+    try:
+        import cv2
+    except ImportError:
+        return None
+    maps: dict[int, tuple] = {}
+    n = cam.config.resolution
+    a = 0.5 / n - 0.5  # offset of pixel 0's centre from the image centre, in image sides
+
+    def render(recon, r_rel, yaw):
+        x, y, z = (float(v) for v in r_rel)
+        key = id(recon)
+        if key not in maps:
+            hg = np.ascontiguousarray(np.dstack([recon.height, recon.grey]), dtype=np.float32)
+            maps[key] = (recon, hg, (recon.ground, recon.background_grey, 0.0, 0.0))
+        _, hg, border = maps[key]
+        h, w = recon.shape
+        x0, x1, y0, y1 = recon.extent
+        ix, iy = w / (x1 - x0), h / (y1 - y0)
+        s = cam.config.side(z)
+        c, sn = math.cos(yaw) * s, math.sin(yaw) * s
+        # map column of output pixel (k, i): (X - x0) ix - 0.5 with X = x + c u - sn v,
+        # u = (k + 0.5) / n - 0.5, v = 0.5 - (i + 0.5) / n (the camera's pixel centres)
+        m = np.array(
+            [
+                [c * ix / n, sn * ix / n, (x - x0) * ix - 0.5 + (c + sn) * ix * a],
+                [-sn * iy / n, c * iy / n, (y1 - y) * iy - 0.5 + (c - sn) * iy * a],
+            ]
+        )
+        out = cv2.warpAffine(
+            hg,
+            m,
+            (n, n),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=border,
+        )
+        img = out.transpose(2, 0, 1).copy()
+        np.clip((z - img[0]) / cam.config.depth_max, 0.0, 1.0, out=img[0])
+        return img
+
+    return render
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="craneassist bench vcam", description=__doc__.split("\n")[0])
     ap.add_argument("--renders", type=int, default=5000, help="virtual-camera renders timed")
@@ -89,6 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     res = args.resolution or pc.capture_resolution
     size = args.size or pc.capture_size
     cam = VirtualCamera()
+    cv_render = cv2_renderer(cam)
     n = cam.config.resolution
     rng = np.random.default_rng(1)
     poses = [
@@ -116,10 +170,17 @@ def main(argv: list[str] | None = None) -> int:
     for name, client, recon in scenes:
         cam.render(recon, *poses[0])  # first call builds the per-reconstruction tables
         ours = np.empty(len(poses))
-        for i, (r, yaw) in enumerate(poses):
+        cv_t = np.empty(len(poses))
+        if cv_render is not None:
+            cv_render(recon, *poses[0])
+        for i, (r, yaw) in enumerate(poses):  # interleaved, so both see the same load
             t = time.perf_counter()
             cam.render(recon, r, yaw)
             ours[i] = time.perf_counter() - t
+            if cv_render is not None:
+                t = time.perf_counter()
+                cv_render(recon, r, yaw)
+                cv_t[i] = time.perf_counter() - t
         theirs = np.empty(args.pybullet)
         for i in range(args.pybullet):
             (x, y, z), yaw = poses[i % len(poses)]
@@ -131,6 +192,21 @@ def main(argv: list[str] | None = None) -> int:
             p.getCameraImage(n, n, view, proj, renderer=p.ER_TINY_RENDERER, physicsClientId=client)
             theirs[i] = time.perf_counter() - t
         m_ours, m_theirs = float(np.median(ours)), float(np.median(theirs))
+        cv_line = "  opencv warpAffine render: not installed (pip install opencv-python-headless)"
+        if cv_render is not None:
+            devs = np.array(
+                [
+                    np.max(
+                        np.abs(cv_render(recon, r, yaw) - cam.render(recon, r, yaw)), axis=(1, 2)
+                    )
+                    for r, yaw in poses[:200]
+                ]
+            ).max(axis=0)
+            cv_line = (
+                f"  opencv warpAffine render {n}x{n}:   median {np.median(cv_t) * 1e6:8.1f} us "
+                f"({np.median(cv_t) / m_ours:.2f}x the numpy render's time); largest deviation "
+                f"from the exact bilinear render: depth {devs[0]:.1e}, grey {devs[1]:.1e}"
+            )
         ratio = m_theirs / m_ours
         ok &= ratio >= 30 and m_ours < 100e-6
         print(f"\n{name}:")
@@ -145,6 +221,7 @@ def main(argv: list[str] | None = None) -> int:
             f"p90 {np.percentile(theirs, 90) * 1e6:.1f}; {len(theirs)} calls)"
         )
         print(f"  ratio: {ratio:.0f}x (targets: >= 30x and < 100 us per render)")
+        print(cv_line)
     p.disconnect(paper)
     p.disconnect(flat)
     recon = pile.reconstruction
