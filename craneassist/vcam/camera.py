@@ -157,10 +157,11 @@ class VirtualCamera:
         # array of bounds
         _clip(f, 0.0, prep.fmax, out=f)
         _clip(g, 0.0, prep.gmax, out=g)
-        cell = fg.astype(np.int32)  # floor, as fg >= 0 after the clip
+        cell = np.floor(fg)  # float32 throughout: a mixed int/float op would run in float64
         fg -= cell  # now the fractions (fx, fy)
-        idx = cell[1] * prep.wp  # row * W + column
+        idx = cell[1] * prep.wp  # row * W + column, exact in float32 (< 2**24)
         idx += cell[0]
+        idx = idx.astype(np.intp)
         g8 = prep.coef.take(idx, axis=0).T.copy()  # (8, N*N), channel pairs a, b, c, d
         fx, fy = fg
         out = g8[2:4] * fx
