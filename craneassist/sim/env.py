@@ -145,7 +145,10 @@ class MultiLogGraspEnv(gym.Env):
         if options.get("target_offset") is not None:
             # shift the given target grasp position (world frame, metres): the observation's
             # relative position, the guide reward and info["target"] all use the shifted one
-            offset = np.asarray(options["target_offset"], dtype=float)
+            try:
+                offset = np.asarray(options["target_offset"], dtype=float)
+            except (TypeError, ValueError):
+                offset = np.full(1, np.nan)
             if offset.shape != (2,) or not np.all(np.isfinite(offset)):
                 raise InvalidInput(f"target_offset must be 2 finite numbers (dx, dy) [m], "
                                    f"got {options['target_offset']!r}")
