@@ -72,6 +72,7 @@ TELE_MAX = 1.7         # full extension: 4.0 + 2.3 + 1.7 = 8.0 m reach
 M_PILLAR, M_MAIN, M_OUTER, M_TELE, M_TIP = 400.0, 600.0, 380.0, 249.0, 1.0  # sum 1630
 M_SWING, M_ROTATOR, M_HEAD, M_JAW = 4.0, 45.0, 120.0, 40.0                  # sum 249
 
+SWING_Y_LIMIT = 1.75   # [rad]
 JAW_HINGE_Y = 0.18     # jaw hinges at +-y from the grapple axis, under the head
 JAW_HINGE_Z = -0.30
 JAW_WIDTH = 0.6        # along the log (grapple x)
@@ -123,8 +124,10 @@ def main():
     s += joint("swing_x", "revolute", "crane_tip", "swing_link", (0, 0, 0), (1, 0, 0),
                -1.2, 1.2, 0, 10.0, 0.0, 0.0)
     s += link("swing_link", inertial(M_SWING, (0, 0, 0), (0.1, 0.1, 0.1)))
+    # swing_y also takes up the boom tip's pitch: with the outer boom steep (short reach, tip
+    # high: pitch down to ~-1.35 rad) the grapple must still hang plumb, so it spans +-1.75.
     s += joint("swing_y", "revolute", "swing_link", "rotator_link", (0, 0, -0.05), (0, 1, 0),
-               -1.2, 1.2, 0, 10.0, 0.0, 0.0)
+               -SWING_Y_LIMIT, SWING_Y_LIMIT, 0, 10.0, 0.0, 0.0)
     s += link("rotator_link", inertial(M_ROTATOR, (0, 0, -0.2), (0.25, 0.25, 0.3))
               + box((0, 0, -0.2), (0.25, 0.25, 0.3), colour="dark", collision=False))
     # (e) rotator

@@ -64,6 +64,7 @@ class ScriptedConfig:
     open_fraction: float = 0.85  # ... with the grapple at least this open
     abort_xy: float = 0.35  # back to the approach when the descent drifts this far [m]
     close_depth: float = 0.05  # stop descending this far above the target's centre [m]
+    close_push: float = 0.3  # descent speed while closing, until at the target depth [m/s]
     sink_steps: int = 3  # grasp point not sinking for this many ticks: resting on logs
     stall_steps: int = 2  # jaws not moving for this many ticks: stalled on the logs
     stall_open: float = 0.6  # ... which counts only below this open fraction
@@ -243,6 +244,10 @@ class ScriptedExpert(Policy):
             grip = -1.0
         elif self.phase == "close":
             v[:2] = steer(np.zeros(2))
+            # jaws resting on neighbouring logs: press on as they close, so that the tips slide
+            # off them and down beside the target (until the head touches or it is deep enough)
+            if gp[2] - target[2] > c.close_depth and not info.get("head_contact"):
+                v[2] = -c.close_push
             grip = 1.0
         else:
             v[:2] = steer(np.zeros(2))

@@ -76,7 +76,7 @@
     <parent link="swing_link"/><child link="rotator_link"/>
     <origin xyz="0 0 -0.05" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-1.2" upper="1.2" effort="0" velocity="10"/>
+    <limit lower="-1.75" upper="1.75" effort="0" velocity="10"/>
     <dynamics damping="0" friction="0"/>
   </joint>
   <link name="rotator_link">
