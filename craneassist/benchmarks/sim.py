@@ -12,13 +12,17 @@ Two scenes, each timed in the same run:
 
 The crane follows a slow circle of tip velocities (0.2 m/s) with the rotator turning; the
 bare run steps the same scene from the same settled start with the crane holding still.
-Each figure is the median of ``--repeats`` runs on a shared machine.
+Because the bare run and the world's run do not follow the same trajectory, the world's
+own time is also measured directly: the same commanded run again, with the world's
+``stepSimulation`` calls timed (through a copy of the pybullet module), and their time taken
+out. Each figure is the median of ``--repeats`` runs on a shared machine.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+import types
 
 import numpy as np
 
@@ -42,10 +46,30 @@ def _settle(world) -> None:
         world.step()
 
 
-def _time_scene(world, setup, cmds, repeats: int) -> tuple[float, float]:
-    """Median seconds of len(cmds) control steps and of as many bare physics steps."""
+def _timed_pybullet(p, acc: list[float]):
+    """A copy of the pybullet module whose stepSimulation adds its seconds to ``acc[0]``."""
+    proxy = types.ModuleType("pybullet_timed")
+    proxy.__dict__.update(p.__dict__)
+    step, pc = p.stepSimulation, time.perf_counter
+
+    def stepSimulation(*a, **kw):
+        t = pc()
+        try:
+            return step(*a, **kw)
+        finally:
+            acc[0] += pc() - t
+
+    proxy.stepSimulation = stepSimulation
+    return proxy
+
+
+def _time_scene(world, setup, cmds, repeats: int) -> tuple[float, float, float]:
+    """Median seconds of len(cmds) control steps, of as many bare physics steps, and of the
+    world's own time in those control steps (total minus its timed stepSimulation calls)."""
     p, c = world._p, world.client
-    world_t, bare_t = [], []
+    world_t, bare_t, own_t = [], [], []
+    timed = [0.0]
+    proxy = _timed_pybullet(p, timed)
     for _ in range(repeats):
         setup()
         _settle(world)
@@ -54,6 +78,19 @@ def _time_scene(world, setup, cmds, repeats: int) -> tuple[float, float]:
             world.apply(cmd)
             world.step()
         world_t.append(time.perf_counter() - t0)
+        # the same run again with the physics calls timed: the world's own share
+        setup()
+        _settle(world)
+        timed[0] = 0.0
+        world._p = proxy
+        try:
+            t0 = time.perf_counter()
+            for cmd in cmds:
+                world.apply(cmd)
+                world.step()
+            own_t.append(time.perf_counter() - t0 - timed[0])
+        finally:
+            world._p = p
         setup()
         _settle(world)
         n = len(cmds) * world.substeps
@@ -61,7 +98,7 @@ def _time_scene(world, setup, cmds, repeats: int) -> tuple[float, float]:
         for _ in range(n):
             p.stepSimulation(physicsClientId=c)
         bare_t.append(time.perf_counter() - t0)
-    return float(np.median(world_t)), float(np.median(bare_t))
+    return float(np.median(world_t)), float(np.median(bare_t)), float(np.median(own_t))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -106,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
         f"x {args.steps} control steps on a shared machine"
     )
     for name, setup in scenes:
-        w, b = _time_scene(world, setup, cmds, args.repeats)
+        w, b, own = _time_scene(world, setup, cmds, args.repeats)
         over = w / b - 1
         step = w / args.steps
         ok &= over < TARGET_OVERHEAD and step < TARGET_STEP_S
@@ -120,6 +157,11 @@ def main(argv: list[str] | None = None) -> int:
             f"  overhead of the world over bare physics: {100 * over:.1f} %, "
             f"{1e6 * (w - b) / args.steps:.0f} us per control step "
             f"(targets: < {100 * TARGET_OVERHEAD:.0f} %, step < {1e3 * TARGET_STEP_S:g} ms)"
+        )
+        print(
+            f"  the world's own time (resolver + bookkeeping; its stepSimulation calls timed "
+            f"out, same trajectory): {1e6 * own / args.steps:.0f} us per control step, "
+            f"{100 * own / (w - own):.1f} % of its physics"
         )
     world.close()
     return 0 if ok else 1
