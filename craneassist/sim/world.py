@@ -235,6 +235,13 @@ class World:
         self._driven = list(idx.driven)
         self._link_pair = [idx.tip, idx.rotator]
         self._bounds = np.stack([self._lower, self._upper])  # (2, 7)
+        self._limits = {
+            "rotator_angle": float(self._upper[4]),
+            "rotator_speed": float(m.rotator_speed),
+            "swing_angle": float(self._swing_limit),
+            "jaw_opening": float(self._upper[5]),
+            "jaw_speed": float(m.jaw_speed),
+        }
         self._stop_lo = self._lower + END_STOP_BAND
         self._stop_hi = self._upper - END_STOP_BAND
         self._stop_efforts = self._efforts * END_STOP_GAIN
@@ -321,14 +328,7 @@ class World:
     def limits(self) -> dict[str, float]:
         """Scales of the grapple's observations: rotator angle [rad] and speed [rad/s], swing
         angle [rad], jaw opening [rad] and jaw speed [rad/s] (the joints' limits)."""
-        m = self.config.machine
-        return {
-            "rotator_angle": float(self._upper[4]),
-            "rotator_speed": float(m.rotator_speed),
-            "swing_angle": float(self._swing_limit),
-            "jaw_opening": float(self._upper[5]),
-            "jaw_speed": float(m.jaw_speed),
-        }
+        return dict(self._limits)  # a copy: the env reads it several times a step
 
     def _driven_positions(self, st: WorldState) -> np.ndarray:
         return self._driven_pos  # a-d, e, f, f as state() last read them
