@@ -157,7 +157,8 @@ class World:
         ratio = m.physics_hz / m.control_hz
         if not (m.physics_hz > 0 and m.control_hz > 0 and abs(ratio - round(ratio)) < 1e-9):
             raise InvalidInput(
-                f"physics_hz ({m.physics_hz}) must be a positive multiple of control_hz ({m.control_hz})"
+                f"physics_hz ({m.physics_hz}) must be a positive multiple of "
+                f"control_hz ({m.control_hz})"
             )
         self.substeps = int(round(ratio))
         self.dt = 1.0 / m.control_hz
@@ -170,7 +171,9 @@ class World:
         self.ground_ids: list[int] = []
         self.log_ids: list[int] = []
         self.joint_index: dict[str, int] = {}
-        q0 = self.crane.neutral() if m.start_q is None else self.crane.check_configuration(m.start_q)
+        q0 = (
+            self.crane.neutral() if m.start_q is None else self.crane.check_configuration(m.start_q)
+        )
         self.start_q = q0
         self.start_tip_xy = self.crane.tip_position(q0)[:2].copy()
         self._state: WorldState | None = None
@@ -214,7 +217,7 @@ class World:
         self.crane_id, self._idx = mach.load_crane(p, c, self.crane, m)
         self.joint_index = dict(self._idx.names)
         idx = self._idx
-        for j, v in zip(idx.crane, q0):
+        for j, v in zip(idx.crane, q0, strict=True):
             p.resetJointState(self.crane_id, j, float(v), physicsClientId=c)
         lim = [p.getJointInfo(self.crane_id, j, physicsClientId=c)[8:10] for j in idx.driven]
         self._lower = np.array([a for a, _ in lim])
@@ -226,7 +229,7 @@ class World:
         tip_q = p.getLinkState(self.crane_id, idx.tip, physicsClientId=c)[5]
         v = mach.rotation_matrix(p, tip_q).T @ np.array([0.0, 0.0, 1.0])
         swing = (math.atan2(-v[1], v[2]), math.asin(max(-1.0, min(1.0, v[0]))))
-        for j, a in zip(idx.swing, swing):
+        for j, a in zip(idx.swing, swing, strict=True):
             p.resetJointState(self.crane_id, j, a, physicsClientId=c)
         self._efforts = np.array(mach.drive_forces(p, c, self.crane_id, idx, m))
         self._forces = self._efforts.tolist()
@@ -265,7 +268,9 @@ class World:
     def _spawn_pile(self, pile, pile_pose) -> None:
         from craneassist.sim import piles
 
-        pose = (0.0, 0.0, 0.0, 0.0) if pile_pose is None else tuple(as_vector(pile_pose, 4, "pile_pose"))
+        pose = (0.0, 0.0, 0.0, 0.0)
+        if pile_pose is not None:
+            pose = tuple(as_vector(pile_pose, 4, "pile_pose"))
         x, y, z, yaw = pose
         spawned = piles.spawn_pile(self._p, self.client, pile, (x, y, z), yaw, cfg=self.config)
         self.pile = spawned
@@ -285,12 +290,13 @@ class World:
             raise InvalidInput(f"poses must be a finite (n, 7) array, got shape {poses.shape}")
         lc = self.config.log
         if greys is None:
-            greys = np.clip(lc.grey * (1 + lc.grey_variation * self.rng.standard_normal(len(poses))), 0, 1)
+            noise = self.rng.standard_normal(len(poses))
+            greys = np.clip(lc.grey * (1 + lc.grey_variation * noise), 0, 1)
         greys = np.asarray(greys, dtype=float)
         if greys.shape != (len(poses),):
             raise InvalidInput(f"greys must have shape ({len(poses)},), got {greys.shape}")
         ids = []
-        for pose, g in zip(poses, greys):
+        for pose, g in zip(poses, greys, strict=True):
             b = create_log(self._p, self.client, pose[:3], pose[3:], float(g), lc)
             self._register_log(b)
             ids.append(b)
@@ -581,7 +587,9 @@ class World:
         self.close()
 
 
-def _line_distance(c1: np.ndarray, u1: np.ndarray, c2: np.ndarray, u2: np.ndarray, half: float) -> float:
+def _line_distance(
+    c1: np.ndarray, u1: np.ndarray, c2: np.ndarray, u2: np.ndarray, half: float
+) -> float:
     """Distance between the segment c1 + s u1 (|s| <= half) and the line c2 + t u2 [m]."""
     w = c1 - c2
     b = float(u1 @ u2)
