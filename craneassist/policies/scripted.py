@@ -46,6 +46,7 @@ class ScriptedConfig:
     # at most max_accel; the tip must then lead the bob by a / omega^2, and it tracks that
     # lead with tip_gain (this also damps the swing).
     pendulum_length: float = 1.2  # [m]
+    near_distance: float = 0.6  # within this, servo the grasp point rather than the bob [m]
     velocity_gain: float = 4.0  # [1/s]
     max_accel: float = 4.0  # [m/s^2]
     tip_gain: float = 6.0  # [1/s]
@@ -62,6 +63,7 @@ class ScriptedConfig:
     xy_tolerance: float = 0.15  # start descending within this horizontal error [m]
     yaw_tolerance: float = 0.08  # ... and this yaw error [rad]
     open_fraction: float = 0.85  # ... with the grapple at least this open
+    calm_offset: float = 0.2  # ... and the grasp point this close to plumb (swing calm) [m]
     abort_xy: float = 0.35  # back to the approach when the descent drifts this far [m]
     close_depth: float = 0.05  # stop descending this far above the target's centre [m]
     close_push: float = 0.3  # descent speed while closing, until at the target depth [m/s]
@@ -184,8 +186,10 @@ class ScriptedExpert(Policy):
         horiz = float(np.hypot(*(gp[:2] - target[:2])))
 
         # -- phase transitions, from the state (memory only where the state is ambiguous) --
+        swing_off = float(np.hypot(*(gp[:2] - tip[:2])))  # grasp point off plumb [m]
         if self.phase == "approach":
-            if horiz < c.xy_tolerance and yaw_err < c.yaw_tolerance and open_frac > c.open_fraction:
+            if (horiz < c.xy_tolerance and yaw_err < c.yaw_tolerance and open_frac > c.open_fraction
+                    and swing_off < c.calm_offset):
                 self._to("descend")
         elif self.phase == "descend":
             if horiz > c.abort_xy:
@@ -228,7 +232,11 @@ class ScriptedExpert(Policy):
         v = np.zeros(3)
         rotate = 0.0
         if self.phase in ("approach", "descend"):
-            want = cylindrical_velocity(bob, target[:2], c.speed, c.accel, c.gain, c.slew_rate)
+            # near the target, servo the grasp point itself: the swing hinges' friction can
+            # hold the grapple at rest a little off plumb, where the bob is not the jaws' centre
+            near = float(np.clip(1.0 - horiz / c.near_distance, 0.0, 1.0))
+            point = bob + near * (gp[:2] - bob)
+            want = cylindrical_velocity(point, target[:2], c.speed, c.accel, c.gain, c.slew_rate)
             v[:2] = steer(want)
             if self.phase == "approach":
                 dz = target[2] + c.hover + c.hover_far * min(1.0, horiz / 2.0) - gp[2]
