@@ -86,7 +86,10 @@ def round_trip(n: int, hz: float | None, zones: Path) -> tuple[list[float], int]
 
     try:
         with zenoh.open(conf) as session:
-            sub = session.declare_subscriber("craneassist/crane1/cmd/out", on_out)
+            # indirect=False: stamp the arrival on zenoh's network thread, not after a hop to
+            # a Python thread (the default), which would add a wake-up to every measurement
+            sub = session.declare_subscriber("craneassist/crane1/cmd/out",
+                                             zenoh.handlers.Callback(on_out, indirect=False))
             pub = session.declare_publisher("craneassist/crane1/cmd/operator", express=True)
             state = session.declare_publisher("craneassist/crane1/state")
             st = schema.StateMsg(0.0, np.zeros(4), np.zeros(4), np.array([5.0, 0.0, 2.0]))

@@ -13,23 +13,23 @@ publishes ``mixer/stats`` (JSON: dropped and accepted message counts per key) tw
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import json
 import math
-import queue
 import signal
 import subprocess
 import sys
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from craneassist.bridge import schema
 from craneassist.bridge.arbiter import Arbiter
-from craneassist.bridge.config import ArbiterConfig, TransportConfig
+from craneassist.bridge.config import CONTROL_HZ, ArbiterConfig, TransportConfig
 from craneassist.bridge.geofence import GeoFence
 from craneassist.bridge.mixer import Mixer
 from craneassist.bridge.profile import OperatorProfile
@@ -67,14 +67,6 @@ class _Stop:
         return self.event.is_set()
 
 
-def _rx(q: queue.SimpleQueue, key: str):
-    # Callbacks run on zenoh's threads: only copy the bytes and hand them over.
-    def cb(sample) -> None:
-        q.put((key, sample.payload.to_bytes(), time.monotonic()))
-
-    return cb
-
-
 # -- mixer ----------------------------------------------------------------------------------
 def run_mixer(
     tc: TransportConfig,
@@ -87,70 +79,98 @@ def run_mixer(
 
     Publishes ``cmd/out`` on every accepted command and at every tick (stale -> explicit
     zero, source "none"). Returns the final drop/accept counts.
+
+    A command is answered in the subscriber's callback itself: decode, Arbiter + GeoFence
+    (~0.1 ms), and one ``put``. Handing it to the main loop through a queue cost a thread
+    wake-up per command (p50 1.03 ms paced at 50 Hz, against 0.6 ms in the callback). The
+    zenoh rule is no *blocking* in callbacks: the ``cmd/out`` publisher drops instead of
+    waiting on a full queue (``CongestionControl.DROP``, a stale command is worthless) and
+    sends only to remote sessions (``Locality.REMOTE``: no re-entrant local delivery). A
+    lock serialises the callbacks and the tick, so the Arbiter sees one monotonic clock.
     """
     zenoh = require("zenoh", "bridge")
     stop = stop or _Stop().event
     mixer = Mixer(Arbiter(arbiter_config), fence)
     drops = schema.DropCounter()
-    inbox: queue.SimpleQueue = queue.SimpleQueue()
+    lock = threading.Lock()
     period = 1.0 / tc.tick_hz
     published = 0
     end = None if duration is None else time.monotonic() + duration
     with zenoh.open(session_config(tc)) as session:
-        subs = [
-            session.declare_subscriber(tc.key(k), _rx(inbox, k))
-            for k in ("cmd/operator", "cmd/agent", "state", "mode", "estop")
-        ]
-        out = session.declare_publisher(tc.key("cmd/out"), express=True)
+        out = session.declare_publisher(
+            tc.key("cmd/out"), express=True, congestion_control=zenoh.CongestionControl.DROP,
+            allowed_destination=zenoh.Locality.REMOTE,
+        )
         stats = session.declare_publisher(tc.key("mixer/stats"))
 
-        def publish(now: float) -> None:
+        def publish(now: float) -> None:  # caller holds the lock
             nonlocal published
             o = mixer.output(now)
             out.put(schema.encode_command(o.cmd, time.time(), source=o.source if o.source in
                     ("operator", "agent", "blend") else "none", limited=o.limited, ref=o.arbitration.stamp))
             published += 1
 
+        def on_command(key: str):
+            src = key.split("/")[1]
+
+            def cb(sample) -> None:
+                msg = drops.decode(key, schema.decode_command, sample.payload.to_bytes())
+                if msg is None:
+                    return
+                with lock:
+                    now = time.monotonic()
+                    mixer.arbiter.submit(src, msg.cmd, now, deadman=bool(msg.deadman), stamp=msg.stamp)
+                    publish(now)
+
+            return cb
+
+        def on_state(sample) -> None:
+            st = drops.decode("state", schema.decode_state, sample.payload.to_bytes())
+            if st is not None:
+                with lock:
+                    mixer.update_tip(st.tip)
+
+        def on_mode(sample) -> None:
+            m = drops.decode("mode", schema.decode_mode, sample.payload.to_bytes())
+            if m is not None:
+                with lock:
+                    mixer.arbiter.set_mode(m)
+
+        def on_estop(sample) -> None:
+            latch = drops.decode("estop", schema.decode_estop, sample.payload.to_bytes())
+            if latch is not None:
+                with lock:
+                    mixer.arbiter.estop() if latch else mixer.arbiter.reset_estop()
+                    publish(time.monotonic())
+
+        direct = functools.partial(zenoh.handlers.Callback, indirect=False)
+        subs = [session.declare_subscriber(tc.key(k), direct(on_command(k))) for k in ("cmd/operator", "cmd/agent")]
+        subs += [session.declare_subscriber(tc.key(k), cb)
+                 for k, cb in (("state", on_state), ("mode", on_mode), ("estop", on_estop))]
         next_tick = time.monotonic()
         next_stats = next_tick
         while not stop.is_set() and (end is None or time.monotonic() < end):
-            try:
-                key, payload, _ = inbox.get(timeout=max(0.0, next_tick - time.monotonic()))
-            except queue.Empty:
-                key = None
+            stop.wait(max(0.0, next_tick - time.monotonic()))
             now = time.monotonic()
-            if key in ("cmd/operator", "cmd/agent"):
-                msg = drops.decode(key, schema.decode_command, payload)
-                if msg is not None:
-                    src = key.split("/")[1]
-                    mixer.arbiter.submit(src, msg.cmd, now, deadman=bool(msg.deadman), stamp=msg.stamp)
-                    publish(now)
-            elif key == "state":
-                st = drops.decode(key, schema.decode_state, payload)
-                if st is not None:
-                    mixer.update_tip(st.tip)
-            elif key == "mode":
-                m = drops.decode(key, schema.decode_mode, payload)
-                if m is not None:
-                    mixer.arbiter.set_mode(m)
-            elif key == "estop":
-                latch = drops.decode(key, schema.decode_estop, payload)
-                if latch is not None:
-                    mixer.arbiter.estop() if latch else mixer.arbiter.reset_estop()
-                    publish(now)
             if now >= next_tick:
-                publish(now)
+                with lock:
+                    now = time.monotonic()
+                    publish(now)
                 next_tick += period
                 if next_tick < now:  # fell behind (a stall): do not burst to catch up
                     next_tick = now + period
             if now >= next_stats:
-                report = {"dropped": dict(drops.counts), "accepted": dict(drops.accepted),
-                          "published": published, "mode": mixer.arbiter.mode,
-                          "estop": mixer.arbiter.estopped, "last_reason": dict(drops.last_reason)}
+                with lock:
+                    report = {"dropped": dict(drops.counts), "accepted": dict(drops.accepted),
+                              "published": published, "mode": mixer.arbiter.mode,
+                              "estop": mixer.arbiter.estopped, "last_reason": dict(drops.last_reason)}
                 stats.put(json.dumps(report).encode())
                 next_stats = now + 0.5
-        del subs
-    return {"dropped": dict(drops.counts), "accepted": dict(drops.accepted), "published": published}
+        for sub in subs:
+            sub.undeclare()
+        with lock:
+            result = {"dropped": dict(drops.counts), "accepted": dict(drops.accepted), "published": published}
+    return result
 
 
 # -- operator -------------------------------------------------------------------------------
@@ -266,69 +286,119 @@ def load_policy(name: str):
 def run_agent(
     tc: TransportConfig, policy_name: str, stop: threading.Event | None = None, obs_timeout: float = 0.2
 ) -> int:
-    """Run a policy on the newest ``camera`` + ``state`` and publish ``cmd/agent`` at the tick.
+    """Run a policy on each new ``state`` (with the newest ``camera``) and publish ``cmd/agent``.
 
-    Without a fresh observation (both within ``obs_timeout`` [s]) it publishes nothing: the
-    mixer's timeout then stops the crane.
+    The agent reacts to the sim's state instead of keeping its own tick, so a command is on
+    ``cmd/out`` before the sim's next step. Where the state carries the simulator's
+    privileged ``info`` it is passed on, ``policy.act(obs, info)`` (the scripted expert
+    needs it; learned policies use only ``obs``); a new episode number resets the policy.
+    Without a fresh observation (state and camera within ``obs_timeout`` [s]) it publishes
+    nothing: the mixer's timeout then stops the crane.
     """
     zenoh = require("zenoh", "bridge")
     stop = stop or _Stop().event
     policy = load_policy(policy_name)
     policy.reset()
     drops = schema.DropCounter()
-    period = 1.0 / tc.tick_hz
+    news = threading.Event()
+    latest: dict[str, tuple[bytes, float] | None] = {"state": None, "camera": None}
+
+    def keep(key: str):
+        # zenoh's thread: copy the bytes, note the time, wake the loop; nothing else
+        def cb(sample) -> None:
+            latest[key] = (sample.payload.to_bytes(), time.monotonic())
+            if key == "state":
+                news.set()
+
+        return cb
+
     n = 0
     with zenoh.open(session_config(tc)) as session:
-        st_sub = session.declare_subscriber(tc.key("state"), zenoh.handlers.RingChannel(1))
-        cam_sub = session.declare_subscriber(tc.key("camera"), zenoh.handlers.RingChannel(1))
+        subs = [session.declare_subscriber(tc.key(k), keep(k)) for k in ("state", "camera")]
         pub = session.declare_publisher(tc.key("cmd/agent"), express=True)
-        state = cam = None
-        t_state = t_cam = -math.inf
-        next_tick = time.monotonic()
+        cam = None
+        t_cam = -math.inf
+        episode = None
         while not stop.is_set():
-            now = time.monotonic()
-            s = st_sub.try_recv()
-            if s is not None:
-                m = drops.decode("state", schema.decode_state, s.payload.to_bytes())
-                if m is not None and m.obs is not None:
-                    state, t_state = m, now
-            c = cam_sub.try_recv()
-            if c is not None:
-                img = drops.decode("camera", schema.decode_camera, c.payload.to_bytes())
+            if not news.wait(0.1):
+                continue
+            news.clear()
+            got_state, got_cam = latest["state"], latest["camera"]
+            if got_cam is not None and got_cam[1] > t_cam:
+                img = drops.decode("camera", schema.decode_camera, got_cam[0])
                 if img is not None:
-                    cam, t_cam = img, now
-            if now - t_state <= obs_timeout and now - t_cam <= obs_timeout:
-                cmd = policy.act({"state": state.obs.astype(np.float32), "camera": cam})
-                pub.put(schema.encode_command(cmd, time.time()))
-                n += 1
-            next_tick = max(next_tick + period, now)
-            stop.wait(max(0.0, next_tick - time.monotonic()))
+                    cam, t_cam = img, got_cam[1]
+            state = drops.decode("state", schema.decode_state, got_state[0]) if got_state else None
+            now = time.monotonic()
+            if state is None or state.obs is None or now - t_cam > obs_timeout:
+                continue
+            info = state.info
+            if info is not None and info.get("episode") != episode:
+                if episode is not None:
+                    policy.reset()
+                episode = info.get("episode")
+            cmd = policy.act({"state": state.obs.astype(np.float32), "camera": cam}, info)
+            pub.put(schema.encode_command(cmd, time.time()))
+            n += 1
+        for sub in subs:
+            sub.undeclare()
     return n
 
 
 # -- sim ------------------------------------------------------------------------------------
 def run_sim(
     tc: TransportConfig, seed: int = 0, stop: threading.Event | None = None, cmd_timeout: float = 0.2,
-    duration: float | None = None,
+    duration: float | None = None, difficulty: float | None = None, pile: int | None = None,
+    on_done: str = "reset", episode_seconds: float = 60.0,
 ) -> int:
-    """The simulated crane: steps the grasping env at the tick, applying the newest ``cmd/out``
-    (zero when none is fresher than ``cmd_timeout`` [s]), and publishes ``state`` and ``camera``."""
+    """The simulated crane: the PyBullet grasping env stepped at the tick.
+
+    Each tick it applies the newest ``cmd/out`` through ``env.step`` (the Cartesian resolver
+    and the world's joint drives); a missing ``cmd/out``, or none fresher than
+    ``cmd_timeout`` [s] (receiver clock), means a zero command: the crane holds still. Then
+    it publishes ``camera`` and ``state`` (with the policy's ``obs``, the privileged
+    ``info`` and, under ``"applied"``, the command it applied and its source).
+
+    Episodes use the evaluation pile library (fast resets), pile ``pile`` or, without one,
+    pile ``episode`` in turn, and last ``episode_seconds`` [s] of sim time unless the grasp
+    succeeds first (longer than the training episodes' 10 s: a person may take over for a
+    while). When an episode ends, ``on_done="reset"`` starts the next one, ``"hold"`` keeps
+    stepping the same world. Returns the number of steps.
+    """
     zenoh = require("zenoh", "bridge")
+    from craneassist.sim.config import EnvConfig, SimConfig
     from craneassist.sim.env import make_env
 
+    if on_done not in ("reset", "hold"):
+        raise InvalidInput(f"on_done must be 'reset' or 'hold', got {on_done!r}")
+    if not (math.isfinite(episode_seconds) and episode_seconds > 0):
+        raise InvalidInput(f"episode_seconds must be > 0 s, got {episode_seconds!r}")
     stop = stop or _Stop().event
-    env = make_env()
-    obs, _ = env.reset(seed=seed)
+    sim = SimConfig()
+    steps_per_episode = max(1, round(episode_seconds * sim.machine.control_hz))
+    cfg = EnvConfig(sim=replace(sim, episode=replace(sim.episode, steps=steps_per_episode)), pile_library="eval")
+    env = make_env(cfg) if difficulty is None else make_env(cfg, difficulty=float(difficulty))
+    from craneassist.sim.library import load_library
+
+    n_piles = len(load_library(cfg.pile_library))
+
+    def reset(ep: int):
+        return env.reset(seed=seed + ep, options={"pile": (pile if pile is not None else ep) % n_piles})
+
+    episode = 0
+    obs, info = reset(episode)
     drops = schema.DropCounter()
     period = 1.0 / tc.tick_hz
-    steps, episode = 0, 0
+    steps = 0
     end = None if duration is None else time.monotonic() + duration
     try:
         with zenoh.open(session_config(tc)) as session:
             sub = session.declare_subscriber(tc.key("cmd/out"), zenoh.handlers.RingChannel(1))
+            mode_sub = session.declare_subscriber(tc.key("mode"), zenoh.handlers.RingChannel(1))
+            estop_sub = session.declare_subscriber(tc.key("estop"), zenoh.handlers.RingChannel(1))
             st_pub = session.declare_publisher(tc.key("state"), express=True)
             cam_pub = session.declare_publisher(tc.key("camera"), express=True)
-            cmd, t_cmd, mode, estop = TipCommand(), -math.inf, "auto", False
+            cmd, source, t_cmd, mode, estop = TipCommand(), "none", -math.inf, "auto", False
             next_tick = time.monotonic()
             while not stop.is_set() and (end is None or time.monotonic() < end):
                 now = time.monotonic()
@@ -336,21 +406,32 @@ def run_sim(
                 if s is not None:
                     m = drops.decode("cmd/out", schema.decode_command, s.payload.to_bytes())
                     if m is not None:
-                        cmd, t_cmd = m.cmd, now
-                use = cmd if now - t_cmd <= cmd_timeout else TipCommand()
-                obs, _, done, trunc, _ = env.step(env.action_from_command(use))
+                        cmd, source, t_cmd = m.cmd, m.source or "none", now
+                s = mode_sub.try_recv()
+                if s is not None:
+                    mode = drops.decode("mode", schema.decode_mode, s.payload.to_bytes()) or mode
+                s = estop_sub.try_recv()
+                if s is not None:
+                    latch = drops.decode("estop", schema.decode_estop, s.payload.to_bytes())
+                    estop = estop if latch is None else latch
+                fresh = now - t_cmd <= cmd_timeout
+                use = cmd if fresh else TipCommand()
+                obs, _, done, trunc, info = env.step(env.action_from_command(use))
                 steps += 1
                 w = env.world.state()
-                st = schema.StateMsg(stamp=time.time(), q=w.q, qdot=w.qdot, tip=w.tip,
-                                     grapple_yaw=w.grapple_yaw, grip_opening=getattr(w, "opening", 0.0),
-                                     load=w.load, mode=mode, estop=estop, obs=obs["state"],
-                                     extra={"episode": episode, "steps": steps})
-                st_pub.put(st.to_json())
                 if "camera" in obs and np.shape(obs["camera"]) == (2, 64, 64):
                     cam_pub.put(schema.encode_camera(obs["camera"]))
-                if done or trunc:
+                st = schema.StateMsg(
+                    stamp=time.time(), q=w.q, qdot=w.qdot, tip=w.tip, grapple_yaw=w.grapple_yaw,
+                    grip_opening=info["jaw_open_fraction"], load=w.load, mode=mode, estop=estop,
+                    obs=obs["state"], info={**info, "tip_vel": w.tip_vel, "episode": episode},
+                    extra={"applied": {"v_tip": [float(v) for v in use.v_tip], "rotate": use.rotate,
+                                       "grip": use.grip, "source": source if fresh else "stale"}},
+                )
+                st_pub.put(st.to_json())
+                if (done or trunc) and on_done == "reset":
                     episode += 1
-                    obs, _ = env.reset(seed=seed + episode)
+                    obs, info = reset(episode)
                 next_tick = max(next_tick + period, time.monotonic())
                 stop.wait(max(0.0, next_tick - time.monotonic()))
     finally:
@@ -359,22 +440,140 @@ def run_sim(
 
 
 # -- all in one ------------------------------------------------------------------------------
+#: The operator of ``craneassist bridge all`` (and ``craneassist demo --bridge``) when no
+#: ``--profile`` is given; its clock starts when the agent first drives. The scripted expert
+#: reaches the pile after ~6 s: the operator takes over as it descends, lifts the grapple and
+#: swings it back, lets go, and the agent resumes its grasp.
+TAKEOVER_PROFILE = {
+    "rate": 20.0,
+    "segment": [
+        {"duration": 5.5, "deadman": False, "label": "idle"},
+        {"duration": 1.5, "deadman": True, "v_tip": [0.0, 0.0, 0.6], "label": "take over: lift"},
+        {"duration": 2.0, "deadman": True, "v_tip": [0.8, 0.4, 0.0], "label": "move away"},
+        {"duration": 0.5, "deadman": True, "v_tip": [0.0, 0.0, 0.0], "label": "hold"},
+        {"duration": 30.0, "deadman": False, "label": "release"},
+    ],
+}
+
+
+class _Observer:
+    """Records ``cmd/out`` (who drives) and ``state`` (tip, logs held) for the timeline."""
+
+    def __init__(self, session, tc: TransportConfig):
+        self.lock = threading.Lock()
+        self.rows: list[tuple[float, str, bool, tuple[float, float, float], int, int]] = []
+        self.source, self.limited = "none", False
+        self.agent_seen = threading.Event()
+        self.t0 = time.monotonic()
+        self.subs = [session.declare_subscriber(tc.key("cmd/out"), self._out),
+                     session.declare_subscriber(tc.key("state"), self._state),
+                     session.declare_subscriber(tc.key("cmd/agent"), lambda s: self.agent_seen.set())]
+
+    def _out(self, sample) -> None:
+        try:
+            m = schema.decode_command(sample.payload.to_bytes())
+        except InvalidInput:
+            return
+        with self.lock:
+            self.source, self.limited = m.source or "none", bool(m.limited)
+
+    def _state(self, sample) -> None:
+        try:
+            st = schema.decode_state(sample.payload.to_bytes())
+        except InvalidInput:
+            return
+        info = st.info or {}
+        with self.lock:
+            self.rows.append((time.monotonic() - self.t0, self.source, self.limited,
+                              tuple(float(v) for v in st.tip), int(info.get("n_grasped", 0)),
+                              int(info.get("episode", 0))))
+
+    def timeline(self) -> list[str]:
+        with self.lock:
+            rows = list(self.rows)
+        lines, prev = [], None
+        for t, src, lim, tip, held, ep in rows:
+            key = (src, held, ep)
+            if key != prev:
+                lines.append(f"  t={t:6.2f} s  episode {ep}  {src:<8} {'limited' if lim else '       '} "
+                             f"tip=({tip[0]:6.2f}, {tip[1]:6.2f}, {tip[2]:5.2f}) m  logs held {held}")
+                prev = key
+        if rows:
+            t, src, lim, tip, held, ep = rows[-1]
+            lines.append(f"  t={t:6.2f} s  episode {ep}  {src:<8} {'limited' if lim else '       '} "
+                         f"tip=({tip[0]:6.2f}, {tip[1]:6.2f}, {tip[2]:5.2f}) m  logs held {held}  (end)")
+        return lines
+
+    def shares(self) -> dict[str, float]:
+        """Seconds of sim ticks under each source."""
+        with self.lock:
+            rows = list(self.rows)
+        out: dict[str, float] = {}
+        for _, src, *_ in rows:
+            out[src] = out.get(src, 0.0) + 1.0 / CONTROL_HZ
+        return out
+
+
 def launch_all(args: list[str], policy: str = "scripted", profile: str | None = None,
-               zones: str | None = None, hub: str = DEFAULT_HUB) -> int:
-    """Start mixer, sim, agent (and a scripted operator if ``profile``) as separate processes;
-    Ctrl-C stops them all. Used by ``craneassist demo --bridge``."""
+               zones: str | None = None, hub: str = DEFAULT_HUB, duration: float | None = 20.0,
+               startup_timeout: float = 60.0, out=None) -> int:
+    """Mixer (the hub), sim, agent and a scripted operator as separate processes on loopback.
+
+    The operator (``profile``, default :data:`TAKEOVER_PROFILE`) starts once the agent
+    drives, so it takes over mid-grasp. Runs ``duration`` [s] from then (None: until Ctrl-C),
+    stops every node with SIGINT and prints a timeline of who was in control, the tip and
+    the logs held. Returns 0, or 1 when the nodes never came up or one died.
+    """
+    import tempfile
+
+    zenoh = require("zenoh", "bridge")
+    out = out or sys.stdout
     base = [sys.executable, "-m", "craneassist.bridge.nodes"]
     cmds = [base + ["mixer", "--listen", hub] + (["--zones", zones] if zones else []) + args,
             base + ["sim", "--connect", hub] + args,
             base + ["agent", "--connect", hub, "--policy", policy] + args]
-    if profile:
-        cmds.append(base + ["operator", "--connect", hub, "--profile", profile] + args)
-    procs = [subprocess.Popen(c) for c in cmds]
+    tmp = tempfile.TemporaryDirectory()
+    if profile is None:
+        profile = str(Path(tmp.name) / "takeover.json")
+        Path(profile).write_text(json.dumps(TAKEOVER_PROFILE))
+    OperatorProfile.from_file(profile)  # a malformed profile fails here, before anything starts
+    procs = [subprocess.Popen(c) for c in cmds[:1]]
+    rc = 0
+    tc = TransportConfig(connect=(hub,))
     try:
-        while all(p.poll() is None for p in procs[:3]):
-            time.sleep(0.2)
-    except KeyboardInterrupt:
-        pass
+        time.sleep(0.3)  # the hub listens before the others connect
+        procs += [subprocess.Popen(c) for c in cmds[1:]]
+        with zenoh.open(session_config(tc)) as session:
+            obs = _Observer(session, tc)
+            print(f"craneassist bridge all: mixer hub on {hub}, sim, agent ({policy}); waiting for the agent",
+                  file=out, flush=True)
+            end = time.monotonic() + startup_timeout
+            while not obs.agent_seen.wait(0.2):
+                if time.monotonic() > end or any(p.poll() is not None for p in procs):
+                    print("craneassist bridge all: the nodes did not come up", file=out, flush=True)
+                    return 1
+            print(f"agent drives; operator profile {Path(profile).name} starts now", file=out, flush=True)
+            procs.append(subprocess.Popen(base + ["operator", "--connect", hub, "--profile", profile] + args))
+            with obs.lock:
+                obs.t0 = time.monotonic()
+                obs.rows.clear()
+            stop_at = None if duration is None else time.monotonic() + duration
+            try:
+                while stop_at is None or time.monotonic() < stop_at:
+                    if any(p.poll() is not None for p in procs[:3]):
+                        print("craneassist bridge all: a node exited early", file=out, flush=True)
+                        rc = 1
+                        break
+                    time.sleep(0.1)
+            except KeyboardInterrupt:
+                pass
+            for sub in obs.subs:
+                sub.undeclare()
+            print("timeline (source on cmd/out, sim tip, logs held):", file=out)
+            print("\n".join(obs.timeline()), file=out)
+            shares = obs.shares()
+            print("seconds in control: " + ", ".join(f"{k} {v:.1f}" for k, v in sorted(shares.items())),
+                  file=out, flush=True)
     finally:
         for p in procs:
             if p.poll() is None:
@@ -384,7 +583,9 @@ def launch_all(args: list[str], policy: str = "scripted", profile: str | None = 
                 p.wait(timeout=5)
             except subprocess.TimeoutExpired:
                 p.kill()
-    return 0
+                p.wait()
+        tmp.cleanup()
+    return rc
 
 
 # -- CLI ------------------------------------------------------------------------------------
@@ -418,19 +619,27 @@ def _parser() -> argparse.ArgumentParser:
     s = sub.add_parser("sim", help="simulated crane: apply cmd/out, publish state + camera at 20 Hz")
     common(s, connect_default=[DEFAULT_HUB])
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--duration", type=float, default=None)
+    s.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    s.add_argument("--difficulty", type=float, default=None, help="pile placement difficulty in [0, 1]")
+    s.add_argument("--pile", type=int, default=None, help="evaluation pile index (default: one per episode)")
+    s.add_argument("--episode-seconds", type=float, default=60.0, help="episode length [s] of sim time")
+    s.add_argument("--on-done", choices=["reset", "hold"], default="reset",
+                   help="at an episode's end: next pile, or keep stepping the same world")
     al = sub.add_parser("all", help="mixer, sim, agent (and a scripted operator) as separate processes")
     al.add_argument("--policy", default="scripted")
-    al.add_argument("--profile", default=None)
-    al.add_argument("--zones", default=None)
-    al.add_argument("--hub", default=DEFAULT_HUB)
+    al.add_argument("--profile", default=None, help="operator profile (default: a built-in take-over)")
+    al.add_argument("--zones", default=None, help="geo-fence zone file for the mixer")
+    al.add_argument("--hub", default=DEFAULT_HUB, help="the mixer's listen endpoint")
+    al.add_argument("--duration", type=float, default=20.0,
+                    help="seconds to run once the agent drives; 0: until Ctrl-C")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.node == "all":
-        return launch_all([], args.policy, args.profile, args.zones, args.hub)
+        return launch_all([], args.policy, args.profile, args.zones, args.hub,
+                          duration=args.duration if args.duration > 0 else None)
     tc = TransportConfig(
         crane_id=args.crane_id,
         mode=args.zenoh_mode,
@@ -450,7 +659,8 @@ def main(argv: list[str] | None = None) -> int:
     elif args.node == "agent":
         run_agent(tc, args.policy)
     elif args.node == "sim":
-        run_sim(tc, seed=args.seed, duration=args.duration)
+        run_sim(tc, seed=args.seed, duration=args.duration, difficulty=args.difficulty, pile=args.pile,
+                on_done=args.on_done, episode_seconds=args.episode_seconds)
     return 0
 
 

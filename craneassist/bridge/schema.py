@@ -173,8 +173,15 @@ def decode_command(payload: bytes, limits: WireLimits = DEFAULT_LIMITS) -> Comma
 class StateMsg:
     """A decoded ``state`` message (units: s, rad or m, rad/s or m/s, m, rad, -, kg).
 
-    ``obs`` (optional, not in DESIGN.md's minimum) carries the policy's state vector so an
-    agent node on another machine sees what the in-process agent sees.
+    Two optional fields extend DESIGN.md's minimum:
+
+    - ``obs``: the policy's state vector, so an agent node on another machine sees what the
+      in-process agent sees;
+    - ``info``: the simulator's privileged episode info (see :data:`INFO_FIELDS`: target
+      pose, grasp point, grapple yaw, jaw opening, head contact, logs held, grapple
+      velocity, tip, episode and step counters), which a privileged policy (the scripted
+      expert) reads as ``policy.act(obs, info)``; learned policies ignore it. A real crane
+      sends none.
     """
 
     stamp: float
@@ -187,6 +194,7 @@ class StateMsg:
     mode: str = "auto"
     estop: bool = False
     obs: np.ndarray | None = None
+    info: dict | None = None
     extra: dict = field(default_factory=dict)
 
     def to_json(self) -> bytes:
@@ -203,6 +211,8 @@ class StateMsg:
         }
         if self.obs is not None:
             d["obs"] = [float(x) for x in self.obs]
+        if self.info is not None:
+            d["info"] = encode_info(self.info)
         d.update(self.extra)
         return _dumps(d)
 
@@ -226,7 +236,66 @@ def decode_state(payload: bytes, limits: WireLimits = DEFAULT_LIMITS) -> StateMs
         mode=mode,
         estop=bool(_bool(d, "estop", False)),
         obs=obs,
+        info=decode_info(d["info"], limits) if d.get("info") is not None else None,
     )
+
+
+#: The privileged info fields on the wire: name -> vector length (0: a number, "bool": a flag).
+INFO_FIELDS: dict[str, int | str] = {
+    "target": 4,  # target grasp pose x, y, z [m], yaw [rad]
+    "grasp_point": 3,  # centre of the closed jaws' hull [m]
+    "grapple_pos": 3,  # point between the jaws at hinge height [m]
+    "grapple_vel": 3,  # its velocity [m/s]
+    "tip": 3,  # crane tip [m]
+    "tip_vel": 3,  # crane tip velocity [m/s]
+    "grapple_yaw": 0,  # [rad]
+    "jaw_opening": 0,  # [rad]
+    "jaw_open_fraction": 0,  # 0 closed .. 1 open
+    "head_contact": "bool",
+    "n_grasped": 0,  # logs held
+    "n_logs": 0,  # logs in the pile
+    "episode": 0,  # episode counter of the sim node
+    "steps": 0,  # steps into the episode
+}
+
+
+def encode_info(info: dict) -> dict:
+    """The JSON-ready subset of an env ``info`` dict: the :data:`INFO_FIELDS` it holds."""
+    out: dict[str, Any] = {}
+    for k, kind in INFO_FIELDS.items():
+        if k not in info or info[k] is None:
+            continue
+        v = info[k]
+        if kind == "bool":
+            out[k] = bool(v)
+        elif kind == 0:
+            out[k] = float(v) if not isinstance(v, (int, np.integer)) else int(v)
+        else:
+            out[k] = [float(x) for x in np.asarray(v, dtype=float).reshape(-1)]
+    return out
+
+
+def decode_info(d: Any, limits: WireLimits = DEFAULT_LIMITS) -> dict:
+    """Strictly decode the ``info`` field: known fields validated (vectors as arrays), unknown
+    ones ignored."""
+    if not isinstance(d, dict):
+        raise InvalidInput(f"field 'info' must be a JSON object, got {type(d).__name__}")
+    big = limits.max_joint_value
+    out: dict[str, Any] = {}
+    for k, kind in INFO_FIELDS.items():
+        if k not in d:
+            continue
+        try:
+            if kind == "bool":
+                out[k] = bool(_bool(d, k))
+            elif kind == 0:
+                out[k] = _number(d, k, -big, big) if k not in ("n_grasped", "n_logs", "episode", "steps") \
+                    else int(_number(d, k, 0, 1e9))
+            else:
+                out[k] = _vector(d, k, int(kind), big)
+        except InvalidInput as exc:
+            raise InvalidInput(f"info: {exc}") from None
+    return out
 
 
 # -- camera, mode, estop --------------------------------------------------------------------
