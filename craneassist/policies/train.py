@@ -340,6 +340,17 @@ class Run:
         self.log(f"eval {stage}: success {rec['success']:.1%} at {self.env_steps} env steps")
 
 
+def _after_cloning(model, cfg: TrainConfig) -> None:
+    """Small action noise and a small learning rate for PPO after cloning (saved with every
+    cloned checkpoint, so ``--resume`` from one fine-tunes gently too)."""
+    import torch
+
+    with torch.no_grad():
+        model.policy.log_std.fill_(cfg.post_bc_log_std)
+    model.learning_rate = cfg.post_bc_learning_rate
+    model._setup_lr_schedule()
+
+
 def build_model(cfg: TrainConfig, env, log_std: float | None = None):
     from stable_baselines3 import PPO
 
@@ -405,6 +416,7 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
         data = stack([e for e in eps if e["success"]] or eps)
         behaviour_clone(model, data, cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr, cfg.bc_value_weight,
                         cfg.seed, run.log)
+        _after_cloning(model, cfg)
         path = save_checkpoint(model, out / "bc.zip", cfg)
         consider("bc", path)
         for k in range(cfg.dagger):
@@ -415,12 +427,9 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             data = stack([data, stack(new)]) if isinstance(data, dict) else stack(new)
             behaviour_clone(model, data, max(5, cfg.bc_epochs // 2), cfg.bc_batch, cfg.bc_lr,
                             cfg.bc_value_weight, cfg.seed + k + 1, run.log)
+            _after_cloning(model, cfg)
             path = save_checkpoint(model, out / f"dagger_{k + 1}.zip", cfg)
             consider(f"dagger {k + 1}", path)
-        with torch.no_grad():
-            model.policy.log_std.fill_(cfg.post_bc_log_std)
-        model.learning_rate = cfg.post_bc_learning_rate
-        model._setup_lr_schedule()
     # 3: PPO with the curriculum
     if cfg.ppo_steps > 0:
         from stable_baselines3.common.callbacks import CallbackList
