@@ -240,7 +240,7 @@ def rollouts(env_cfg, seeds: list[int], difficulty: float, gamma: float, workers
 
 
 def stack(episodes: list[dict]) -> dict:
-    keys = ["state", "action", "return"] + (["camera"] if episodes[0]["camera"] is not None else [])
+    keys = ["state", "action", "return"] + (["camera"] if episodes[0].get("camera") is not None else [])
     return {k: np.concatenate([e[k] for e in episodes]) for k in keys}
 
 
