@@ -97,11 +97,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("runs/demo"))
     ap.add_argument("--bridge", action="store_true",
                     help="run sim, agent, operator and mixer as Zenoh nodes on loopback")
+    ap.add_argument("--duration", type=float, default=20.0,
+                    help="--bridge: seconds to run once the agent drives (0: until Ctrl-C)")
+    ap.add_argument("--hub", default="tcp/127.0.0.1:7447", help="--bridge: the mixer's endpoint")
     a = ap.parse_args(argv)
     if a.bridge:
         from craneassist.bridge.nodes import main as bridge_main
 
-        return bridge_main(["all", "--policy", a.policy or best_policy_name()])
+        return bridge_main(["all", "--policy", a.policy or best_policy_name(),
+                            "--duration", str(a.duration), "--hub", a.hub])
     name = a.policy or best_policy_name()
     print(f"craneassist demo: policy {name!r} on {a.piles} evaluation piles at d={a.difficulty}")
     rows = run_demo(name, a.piles, a.out, a.difficulty)

@@ -113,3 +113,40 @@ def test_operator_profile_loads_and_rejects_bad_segments(tmp_path):
         p.write_text(text)
         with pytest.raises(InvalidInput, match=match):
             OperatorProfile.from_file(p)
+
+
+vec = st.floats(-100.0, 100.0, allow_nan=False)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(vec, min_size=4, max_size=4), st.lists(vec, min_size=3, max_size=3), vec,
+       st.floats(0, 1), st.booleans(), st.integers(0, 12), st.integers(0, 10**6))
+def test_state_info_round_trip(target, gp, yaw, frac, contact, held, episode):
+    info = {"target": np.array(target), "grasp_point": np.array(gp), "grapple_yaw": yaw,
+            "jaw_open_fraction": frac, "head_contact": contact, "n_grasped": held, "episode": episode,
+            "log_poses": np.zeros((3, 7)), "pile_seed": 5}  # the last two are not sent
+    msg = schema.StateMsg(1.0, np.zeros(4), np.zeros(4), np.zeros(3), obs=np.zeros(16), info=info)
+    back = schema.decode_state(msg.to_json()).info
+    assert set(back) == {"target", "grasp_point", "grapple_yaw", "jaw_open_fraction", "head_contact",
+                         "n_grasped", "episode"}
+    np.testing.assert_array_equal(back["target"], target)
+    np.testing.assert_array_equal(back["grasp_point"], gp)
+    assert back["grapple_yaw"] == yaw and back["jaw_open_fraction"] == frac
+    assert back["head_contact"] is contact and back["n_grasped"] == held and back["episode"] == episode
+
+
+@pytest.mark.parametrize("bad, why", [
+    ({"target": [0, 0, 0]}, "target"),  # wrong size
+    ({"grasp_point": [0, 0, 1e9]}, "grasp_point"),  # huge
+    ({"head_contact": 1}, "head_contact"),  # not a bool
+    ({"n_grasped": -1}, "n_grasped"),
+    ([1, 2], "info"),  # not an object
+])
+def test_malformed_state_info_is_rejected_with_the_field_named(bad, why):
+    d = json.loads(schema.StateMsg(1.0, np.zeros(4), np.zeros(4), np.zeros(3)).to_json())
+    d["info"] = bad
+    with pytest.raises(InvalidInput, match=why):
+        schema.decode_state(json.dumps(d).encode())
+    d["info"] = {"grapple_vel": [0.0, float("nan"), 0.0]}
+    with pytest.raises(InvalidInput):
+        schema.decode_state(json.dumps(d).encode())
