@@ -1,11 +1,13 @@
-"""Shared control, in one process: an agent loads logs, a scripted operator takes over
-mid-grasp, pushes the crane towards the cab (the geo-fence holds), releases, and the agent
-resumes. Prints a timeline and writes a PNG (tip path, zones, who was in control).
+"""Shared control, in one process, on the simulated crane: the scripted expert grasps logs
+in the PyBullet world, a scripted operator takes over mid-grasp, pushes the crane against
+the geo-fence around the forwarder's cab (it holds), releases, and the agent resumes and
+finishes its grasp. Prints a timeline and writes a PNG (tip path, zones, who was in control).
 
 The same objects as the Zenoh mixer node (``craneassist.bridge.Mixer``: Arbiter + GeoFence)
-sit between the command sources and the resolver; the crane is the bundled crane's
-kinematics (q += qdot * dt through ``CartesianResolver`` with the fence's barrier rows).
-Over Zenoh instead: ``craneassist bridge all --profile examples/operator_takeover.toml``.
+sit between the command sources and the crane; the crane is the grasping env's PyBullet
+world (``env.step`` resolves the filtered tip velocity into joint drives). The cab zone is
+read from the bundled URDF (``examples/zones.toml``, kind ``urdf_box``).
+Over Zenoh instead: ``craneassist bridge all --zones examples/zones.toml``.
 
     python examples/teleop_agent_demo.py --out docs/img/teleop_demo.png
 """
@@ -13,90 +15,76 @@ Over Zenoh instead: ``craneassist bridge all --profile examples/operator_takeove
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from craneassist.bridge import Arbiter, GeoFence, Mixer
 from craneassist.bridge.profile import OperatorProfile
-from craneassist.kinematics.crane_model import CraneModel
-from craneassist.kinematics.resolver import CartesianResolver
-from craneassist.kinematics.types import TipCommand
+from craneassist.policies import load
+from craneassist.sim.config import EnvConfig, SimConfig
+from craneassist.sim.env import make_env
 
 HERE = Path(__file__).resolve().parent
 DT = 0.05
+PILE = 0  # evaluation pile: the expert descends onto it about 6 s in
 
-# Operator: idle, takes over mid-grasp (deadman) and drives towards the cab, releases.
+# Operator: idle, takes over as the expert descends (deadman), lifts, drives along the
+# vehicle and then against the cab's side (the fence holds), releases.
 PROFILE = {
     "rate": 20.0,
     "segment": [
-        {"duration": 6.5, "deadman": False, "label": "idle"},
-        {"duration": 1.0, "deadman": True, "v_tip": [0.0, 0.0, 0.5], "label": "take over: lift"},
-        {"duration": 9.0, "deadman": True, "v_tip": [-0.9, 0.3, 0.0], "label": "push towards the cab"},
-        {"duration": 1.0, "deadman": True, "v_tip": [0.0, 0.0, 0.0], "label": "hold"},
-        {"duration": 15.0, "deadman": False, "label": "release"},
+        {"duration": 6.2, "deadman": False, "label": "idle"},
+        {"duration": 1.0, "deadman": True, "v_tip": [0.0, 0.0, 0.6], "label": "take over: lift"},
+        {"duration": 7.4, "deadman": True, "v_tip": [1.0, 0.0, 0.0], "label": "drive along the vehicle"},
+        {"duration": 3.0, "deadman": True, "v_tip": [0.0, 0.9, 0.0], "label": "push against the cab"},
+        {"duration": 0.5, "deadman": True, "v_tip": [0.0, 0.0, 0.0], "label": "hold"},
+        {"duration": 60.0, "deadman": False, "label": "release"},
     ],
 }
 
 
-class LoadingAgent:
-    """A phased grasp planner on a known log: above it, down, close, lift (a stand-in for
-    ``craneassist.policies.load("ppo")``, which needs the simulator's camera)."""
-
-    def __init__(self, log: np.ndarray, speed: float = 0.6):
-        self.log, self.speed, self.phase, self.closed = np.asarray(log, float), speed, "approach", 0
-
-    def act(self, tip: np.ndarray) -> TipCommand:
-        above = self.log + [0.0, 0.0, 1.2]
-        if self.phase in ("approach", "descend"):
-            goal = above if self.phase == "approach" else self.log + [0.0, 0.0, 0.45]
-            err = goal - tip
-            if np.linalg.norm(err) < 0.05:
-                self.phase = "descend" if self.phase == "approach" else "close"
-            v = np.clip(1.5 * err, -self.speed, self.speed)
-            return TipCommand(v_tip=v, grip=-1.0)
-        if self.phase == "close":
-            self.closed += 1
-            if self.closed > 20:
-                self.phase = "lift"
-            return TipCommand(grip=1.0)
-        return TipCommand(v_tip=np.clip(1.5 * (above + [0, 0, 0.8] - tip), -self.speed, self.speed), grip=1.0)
-
-
-def run(seconds: float = 32.0) -> dict:
-    crane = CraneModel.default()
-    resolver = CartesianResolver(crane)
+def run(seconds: float = 34.0) -> dict:
+    sim = SimConfig()
+    steps = int(seconds / DT) + 1
+    env = make_env(EnvConfig(sim=replace(sim, episode=replace(sim.episode, steps=steps)), pile_library="eval"))
     fence = GeoFence.from_file(HERE / "zones.toml")
+    cab = next(k for k in fence.keepouts if k.name == "cab")
     mixer = Mixer(Arbiter(), fence)
     profile = OperatorProfile.from_dict(PROFILE)
-    q = crane.neutral()
-    agent = LoadingAgent(log=np.array([5.5, -2.5, 0.3]))
+    agent = load("scripted")
+    agent.reset()
+    obs, info = env.reset(seed=PILE, options={"pile": PILE})
     rows = []
-    for k in range(int(seconds / DT)):
-        t = k * DT
-        tip = crane.tip_position(q)
-        mixer.update_tip(tip)
-        seg = profile.segment_at(t)
-        if seg is not None:
-            mixer.arbiter.submit("operator", seg.cmd, t, deadman=seg.deadman)
-        if not (seg is not None and seg.deadman):  # the agent re-plans when it has control back
-            mixer.arbiter.submit("agent", agent.act(tip), t)
-        out = mixer.output(t)
-        A, b = fence.constraints(tip)
-        res = resolver.solve(q, out.cmd.v_tip, A, b)
-        q = q + DT * res.qdot
-        cab = fence.keepouts[0].signed_distance(tip)[0]
-        rows.append((t, *tip, out.source, out.limited, cab, agent.phase, seg.label if seg else ""))
-    return {"rows": rows, "fence": fence}
+    try:
+        for k in range(int(seconds / DT)):
+            t = k * DT
+            tip = env.world.state().tip.copy()
+            mixer.update_tip(tip)
+            seg = profile.segment_at(t)
+            if seg is not None:
+                mixer.arbiter.submit("operator", seg.cmd, t, deadman=seg.deadman)
+            # the expert keeps watching while overridden: its phase follows the state
+            mixer.arbiter.submit("agent", agent.act(obs, info), t)
+            out = mixer.output(t)
+            obs, _, done, _, info = env.step(env.action_from_command(out.cmd))
+            rows.append((t, *tip, out.source, out.limited, cab.signed_distance(tip)[0], agent.phase,
+                         seg.label if seg else "", info["n_grasped"]))
+            if done:
+                break
+    finally:
+        env.close()
+    return {"rows": rows, "fence": fence, "success": bool(info.get("is_success"))}
 
 
 def timeline(rows) -> list[str]:
     lines, prev = [], None
-    for t, x, y, z, src, lim, cab, phase, label in rows:
-        key = (src, lim, phase)
+    for t, x, y, z, src, lim, cab, phase, label, held in rows:
+        key = (src, lim, phase, held)
         if key != prev:
             lines.append(f"  t={t:5.2f} s  {src:<8} {'LIMITED' if lim else '       '} agent:{phase:<8} "
-                         f"operator:{label:<22} tip=({x:5.2f}, {y:5.2f}, {z:5.2f}) cab distance {cab:5.2f} m")
+                         f"operator:{label:<24} tip=({x:5.2f}, {y:5.2f}, {z:5.2f}) cab {cab:5.2f} m  held {held}")
             prev = key
     return lines
 
@@ -130,8 +118,8 @@ def plot(rows, fence: GeoFence, out: Path) -> None:
             ax.scatter(arr[idx, 0], arr[idx, 1], s=6, color=col, label=f"{s} in control")
     ax.plot(*arr[0, :2], "k^", label="start")
     ax.set_aspect("equal")
-    ax.set_xlim(-3, 9)
-    ax.set_ylim(-6, 5)
+    ax.set_xlim(-7, 9)
+    ax.set_ylim(-8, 6)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title("crane tip path (top view), zones with the fence margin dashed")
@@ -156,7 +144,7 @@ def plot(rows, fence: GeoFence, out: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=Path("teleop_demo.png"))
-    p.add_argument("--seconds", type=float, default=32.0)
+    p.add_argument("--seconds", type=float, default=34.0)
     args = p.parse_args(argv)
     res = run(args.seconds)
     rows, fence = res["rows"], res["fence"]
@@ -166,7 +154,8 @@ def main(argv: list[str] | None = None) -> int:
     inside = sum(bool(fence.violations(r[1:4])) and any(
         k.signed_distance(np.array(r[1:4]))[0] < 0 for k in fence.keepouts) for r in rows)
     print(f"closest approach to the cab: {cab:.3f} m (margin {fence.config.margin} m); "
-          f"ticks inside a keep-out volume: {inside}; final agent phase: {rows[-1][7]}")
+          f"ticks inside a keep-out volume: {inside}; final agent phase: {rows[-1][7]}, "
+          f"logs held {rows[-1][9]}, grasp {'succeeded' if res['success'] else 'not finished'}")
     plot(rows, fence, args.out)
     print(f"wrote {args.out}")
     return 0

@@ -1,29 +1,46 @@
-"""The in-process teleop + agent demo: take-over, fence holds at the cab, agent resumes."""
+"""The in-process teleop + agent demo on the PyBullet world: take-over mid-grasp, the fence
+around the cab (read from the URDF) holds, the agent resumes and finishes its grasp."""
 
 from __future__ import annotations
 
 import importlib.util
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "teleop_agent_demo.py"
+from craneassist.bridge import GeoFence
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "teleop_agent_demo.py"
+
+
+def test_zone_file_cab_is_the_urdf_cab():
+    from craneassist.kinematics.crane_model import CraneModel
+
+    cab = next(k for k in GeoFence.from_file(ROOT / "examples" / "zones.toml").keepouts if k.name == "cab")
+    text = Path(CraneModel.default().urdf_path).read_text()
+    # the forwarder's second collision box: <origin xyz="2.6 0 2"> <box size="1.6 2.2 1.4">
+    assert '<origin xyz="2.6 0 2" rpy="0 0 0"/><geometry><box size="1.6 2.2 1.4"/>' in text
+    np.testing.assert_allclose(cab.min, [1.8, -1.1, 1.3])
+    np.testing.assert_allclose(cab.max, [3.4, 1.1, 2.7])
 
 
 def test_demo_takeover_fence_and_resume(tmp_path):
-    pytest.importorskip("craneassist.kinematics.resolver")
+    pytest.importorskip("pybullet")
     spec = importlib.util.spec_from_file_location("teleop_agent_demo", EXAMPLE)
     demo = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(demo)
-    res = demo.run(32.0)
+    res = demo.run(34.0)
     rows, fence = res["rows"], res["fence"]
     src = [r[4] for r in rows]
     first_op = src.index("operator")
-    assert rows[first_op][7] == "descend"  # the operator took over mid-grasp
-    assert "agent" in src[first_op:]  # and the agent resumed after the release
-    assert any(r[5] for r in rows if r[4] == "operator")  # the fence cut in while pushed
+    assert rows[first_op][7] in ("descend", "close") and rows[first_op][9] == 0  # mid-grasp, nothing held
+    assert "agent" in src[first_op:]  # the agent resumed after the release
+    pushing = [r for r in rows if r[8] == "push against the cab"]
+    assert any(r[5] for r in pushing)  # the fence cut in while pushed
     assert min(r[6] for r in rows) > 0.0  # and held: the tip never entered the cab
-    assert min(r[6] for r in rows) < 0.2  # it was really pushed against it
-    assert rows[-1][7] == "lift"  # the agent finished its grasp
+    assert min(r[6] for r in pushing) < 0.3  # it was really pushed against it
+    assert res["success"] and rows[-1][9] >= 1  # the agent finished its grasp
     demo.plot(rows, fence, tmp_path / "demo.png")
     assert (tmp_path / "demo.png").stat().st_size > 10_000

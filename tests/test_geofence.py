@@ -40,11 +40,14 @@ def test_zone_file_loads(fence):
     [
         ("[reach\nmax = 8", "malformed TOML"),
         ("[reach]\nmax = 'far'", "reach.*finite number"),
-        ("[[keepout]]\nname='a'\nkind='sphere'", "kind must be 'box' or 'cylinder'"),
+        ("[[keepout]]\nname='a'\nkind='sphere'", "kind must be 'box', 'urdf_box' or 'cylinder'"),
         ("[[keepout]]\nname='a'\nkind='box'\nmin=[0,0,0]", "lacks field 'max'"),
         ("[[keepout]]\nname='a'\nkind='box'\nmin=[0,0,0]\nmax=[1,-1,1]", "must exceed min"),
         ("[[keepout]]\nname='t'\nkind='cylinder'\ncenter=[0,0]\nradius=-1", "radius must be > 0"),
         ("[[keepout]]\nname='t'\nkind='cylinder'\ncenter=[0,0,0]\nradius=1", "center must have shape"),
+        ("[[keepout]]\nname='c'\nkind='urdf_box'\nlink='pillar'", "moves with a joint"),
+        ("[[keepout]]\nname='c'\nkind='urdf_box'\nlink='cabin'", "no link 'cabin'"),
+        ("[[keepout]]\nname='c'\nkind='urdf_box'\nbox=3", "2 axis-aligned collision boxes"),
         ("[walls]\nx=1", "unknown sections"),
         ("[fence]\ngamma = 50.0", "gamma"),
     ],
@@ -90,7 +93,7 @@ def test_barrier_gradients_match_finite_differences(fence):
 
 
 def test_push_into_cab_slows_smoothly_and_holds(fence):
-    p = np.array([4.0, 0.0, 1.5])
+    p = np.array([6.4, 0.0, 1.5])  # in front of the cab's +x face (x = 3.4)
     speeds = []
     for _ in range(200):
         res = fence.filter(TipCommand(v_tip=(-1.0, 0.0, 0.0)), p)
@@ -98,21 +101,21 @@ def test_push_into_cab_slows_smoothly_and_holds(fence):
         p = p + DT * res.cmd.v_tip
         assert not fence.violations(p)
     assert speeds[0] == 1.0  # far away: untouched
-    assert p[0] > 1.0 + 0.15 - 1e-3  # held at the margin
+    assert p[0] > 3.4 + 0.15 - 1e-3  # held at the margin
     assert speeds[-1] < 1e-3
     assert all(b <= a + 1e-9 for a, b in zip(speeds, speeds[1:]))  # slows monotonically
     assert max(abs(b - a) for a, b in zip(speeds, speeds[1:])) <= 2.0 * DT + 1e-9  # no jumps
 
 
 def test_tangential_motion_along_a_wall_is_kept(fence):
-    p = np.array([1.0 + 0.15, 0.0, 1.5])  # exactly at the inflated cab wall
+    p = np.array([3.4 + 0.15, 0.0, 1.5])  # exactly at the inflated cab wall
     res = fence.filter(TipCommand(v_tip=(-0.5, 0.4, 0.1)), p)
     np.testing.assert_allclose(res.cmd.v_tip, [0.0, 0.4, 0.1], atol=1e-7)
     assert res.limited and res.active == ("cab",)
 
 
 def test_rotate_and_grip_pass_through(fence):
-    res = fence.filter(TipCommand(v_tip=(-1, 0, 0), rotate=0.3, grip=-0.7), [1.3, 0, 1.5])
+    res = fence.filter(TipCommand(v_tip=(-1, 0, 0), rotate=0.3, grip=-0.7), [3.7, 0, 1.5])
     assert res.limited and res.cmd.rotate == 0.3 and res.cmd.grip == -0.7
 
 

@@ -76,6 +76,47 @@ class Box:
         return float(qv[i]), g
 
 
+def urdf_box(name: str, link: str = "forwarder", index: int = 1, urdf: str | Path | None = None) -> Box:
+    """The ``index``-th (1-based) ``<collision>`` box of the URDF's root ``link`` as a keep-out
+    :class:`Box`, world frame [m] (the root link is fixed at the world origin, as PyBullet
+    loads it). ``urdf`` None: the bundled crane, so a zone like the cab is never written twice.
+    """
+    import xml.etree.ElementTree as ET
+
+    if urdf is None:
+        from craneassist.kinematics.crane_model import CraneModel
+
+        urdf = CraneModel.default().urdf_path
+    if isinstance(index, bool) or not isinstance(index, int) or index < 1:
+        raise InvalidInput(f"box must be a 1-based index, got {index!r}")
+    try:
+        root = ET.parse(str(urdf)).getroot()
+    except (OSError, ET.ParseError) as exc:
+        raise InvalidInput(f"cannot read URDF {urdf}: {exc}") from None
+    children = {j.find("child").get("link") for j in root.iter("joint")}
+    links = {ln.get("name"): ln for ln in root.iter("link")}
+    if link not in links:
+        raise InvalidInput(f"URDF {urdf} has no link {link!r}; links: {sorted(links)}")
+    if link in children:
+        raise InvalidInput(f"link {link!r} moves with a joint: only the fixed root link gives a keep-out box")
+    boxes = []
+    for col in links[link].iter("collision"):
+        geom = col.find("geometry/box")
+        if geom is None:
+            continue
+        origin = col.find("origin")
+        xyz = np.array([float(v) for v in (origin.get("xyz", "0 0 0") if origin is not None else "0 0 0").split()])
+        rpy = (origin.get("rpy", "0 0 0") if origin is not None else "0 0 0").split()
+        if any(float(v) != 0.0 for v in rpy):
+            continue  # a rotated box is no axis-aligned keep-out volume
+        size = np.array([float(v) for v in geom.get("size").split()])
+        boxes.append((xyz - size / 2, xyz + size / 2))
+    if not (index <= len(boxes)):
+        raise InvalidInput(f"link {link!r} has {len(boxes)} axis-aligned collision boxes, asked for #{index}")
+    lo, hi = boxes[index - 1]
+    return Box(name, lo, hi)
+
+
 @dataclass(frozen=True)
 class Cylinder:
     """Vertical cylinder keep-out volume: centre (x, y) [m], radius [m], z range [m]."""
@@ -246,10 +287,13 @@ class GeoFence:
             try:
                 if kind == "box":
                     keepouts.append(Box(name, item["min"], item["max"]))
+                elif kind == "urdf_box":
+                    keepouts.append(urdf_box(name, item.get("link", "forwarder"), item.get("box", 1),
+                                             item.get("urdf")))
                 elif kind == "cylinder":
                     keepouts.append(Cylinder(name, item["center"], item["radius"], item.get("z", (-1e3, 1e3))))
                 else:
-                    raise InvalidInput(f"kind must be 'box' or 'cylinder', got {kind!r}")
+                    raise InvalidInput(f"kind must be 'box', 'urdf_box' or 'cylinder', got {kind!r}")
             except KeyError as exc:
                 raise InvalidInput(f"{where}: keepout {name!r} ({kind}) lacks field {exc.args[0]!r}") from None
             except InvalidInput as exc:
