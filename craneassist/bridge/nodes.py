@@ -8,6 +8,14 @@ endpoints for nodes on separate machines.
 
 Keys (DESIGN.md, "Wire format") live under ``craneassist/<crane-id>/``; the mixer also
 publishes ``mixer/stats`` (JSON: dropped and accepted message counts per key) twice a second.
+
+Extensions of DESIGN.md's ``state`` message by the sim node (optional; decoders ignore what
+they do not know, a real crane sends none of them): ``"obs"`` (the policy's state vector),
+``"info"`` (the simulator's privileged episode info: target pose, grasp point, grapple yaw
+and velocity, jaw opening, head contact, logs held, tip velocity, episode and step; see
+``schema.INFO_FIELDS``), which the agent node passes as ``policy.act(obs, info)``, and
+``"applied"`` (the command the sim applied this tick and its source, ``"stale"`` when no
+fresh ``cmd/out`` arrived and it applied zero).
 """
 
 from __future__ import annotations
