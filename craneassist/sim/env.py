@@ -202,9 +202,9 @@ class MultiLogGraspEnv(gym.Env):
         scaled = np.array([
             st.rotator_angle / m["rotator_angle"],
             st.rotator_speed / m["rotator_speed"],
-            st.swing_angles[0] / m["swing_angle"],
+            st.swing_angles[0] / m["swing_angles"][0],
             st.swing_speeds[0] / cfg.swing_speed_limit,
-            st.swing_angles[1] / m["swing_angle"],
+            st.swing_angles[1] / m["swing_angles"][1],
             st.swing_speeds[1] / cfg.swing_speed_limit,
             st.jaw_opening / m["jaw_opening"],
             st.jaw_speed / m["jaw_speed"],

@@ -224,7 +224,9 @@ class World:
         self._upper = np.array([b for _, b in lim])
         for j in idx.jaws:
             p.resetJointState(self.crane_id, j, float(self._upper[-1]), physicsClientId=c)
-        self._swing_limit = p.getJointInfo(self.crane_id, idx.swing[0], physicsClientId=c)[9]
+        self._swing_limits = tuple(
+            float(p.getJointInfo(self.crane_id, j, physicsClientId=c)[9]) for j in idx.swing
+        )
         # Hang the grapple plumb: swing angles that undo the boom tip's pitch and roll.
         tip_q = p.getLinkState(self.crane_id, idx.tip, physicsClientId=c)[5]
         v = mach.rotation_matrix(p, tip_q).T @ np.array([0.0, 0.0, 1.0])
@@ -241,7 +243,7 @@ class World:
         self._limits = {
             "rotator_angle": float(self._upper[4]),
             "rotator_speed": float(m.rotator_speed),
-            "swing_angle": float(self._swing_limit),
+            "swing_angles": self._swing_limits,
             "jaw_opening": float(self._upper[5]),
             "jaw_speed": float(m.jaw_speed),
         }
@@ -331,8 +333,8 @@ class World:
         return res
 
     @property
-    def limits(self) -> dict[str, float]:
-        """Scales of the grapple's observations: rotator angle [rad] and speed [rad/s], swing
+    def limits(self) -> dict:
+        """Scales of the grapple's observations: rotator angle [rad] and speed [rad/s], each swing
         angle [rad], jaw opening [rad] and jaw speed [rad/s] (the joints' limits)."""
         return dict(self._limits)  # a copy: the env reads it several times a step
 
