@@ -78,3 +78,15 @@ def test_bad_start():
         pile_pose(0.5, np.random.default_rng(0), (1.0, float("inf")))
     with pytest.raises(InvalidInput, match="start_xy"):
         pile_pose(0.5, np.random.default_rng(0), (1.0, 2.0, 3.0))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(-1.5, 1.5), st.floats(-1.5, 1.5))
+def test_the_target_not_the_pile_centre_lies_in_the_radius_range_at_d1(seed, tx, ty):
+    from craneassist.sim.config import EpisodeConfig
+
+    e = EpisodeConfig()
+    x, y, z, yaw = pile_pose(1.0, np.random.default_rng(seed), (6.2, 0.0), target_xy=(tx, ty))
+    gx = x + math.cos(yaw) * tx - math.sin(yaw) * ty
+    gy = y + math.sin(yaw) * tx + math.cos(yaw) * ty
+    assert e.pile_radius_min - 1e-9 <= math.hypot(gx, gy) <= e.pile_radius_max + 1e-9

@@ -11,7 +11,9 @@ origin, the crane reaches 8 m. The paper's two extremes, linearly interpolated:
   of and behind the crane), at a height z in ``[pile_z_min, pile_z_max]``.
 
 For d in between, the d = 1 pose is drawn and the pose is ``(1 - d) * pose0 + d * pose1``
-(x, y, z and yaw alike), so the spread grows smoothly with d.
+(x, y, z and yaw alike), so the spread grows smoothly with d. With ``target_xy`` the drawn
+x, y are those of the target log (so the radius range bounds the target, which then always
+lies within the crane's reach), and the pile frame is placed around it.
 """
 
 from __future__ import annotations
@@ -89,13 +91,12 @@ def pile_pose(
     sx, sy = _xy(start_xy, "start_xy")
     tx, ty = (0.0, 0.0) if target_xy is None else _xy(target_xy, "target_xy")
     x1, y1, z1, yaw1 = far_pose(rng, cfg)
-    x0, y0 = sx - tx, sy - ty  # yaw 0 at d = 0, so no rotation of the target offset
-    return (
-        (1 - d) * x0 + d * x1,
-        (1 - d) * y0 + d * y1,
-        d * z1,
-        d * yaw1,
-    )
+    # The drawn position is where the *target* goes (so a target is never placed out of the
+    # crane's reach by the log's offset in its pile); the pile frame follows from it.
+    gx, gy = (1 - d) * sx + d * x1, (1 - d) * sy + d * y1
+    yaw = d * yaw1
+    c, s_ = math.cos(yaw), math.sin(yaw)
+    return (gx - (c * tx - s_ * ty), gy - (s_ * tx + c * ty), d * z1, yaw)
 
 
 def lift_height(difficulty: float, cfg: SimConfig | EpisodeConfig | None = None) -> float:
