@@ -82,3 +82,19 @@ def test_cli_reports_bad_input_without_a_traceback(tmp_path, capsys):
     (bad / "episodes.jsonl").write_text(json.dumps({"foo": 1}) + "\n")
     with pytest.raises(ValueError, match="not a craneassist episode"):
         main(["--out", str(bad), "--resume", "--episodes", "1", "--no-progress"])
+
+
+def test_library_episodes_run_pile_i_and_match_across_policies(tmp_path):
+    from craneassist.sim.library import load_library
+
+    lib = load_library("eval")
+    a = evaluate("scripted", 3, 0, tmp_path / "a", difficulty=0.0, progress=False, library="eval")
+    recs = read_records(tmp_path / "a" / "episodes.jsonl")
+    assert [r["pile_seed"] for r in recs] == [lib[i].seed for i in range(3)]
+    assert [r["n_logs"] for r in recs] == [lib[i].n_logs for i in range(3)]
+    z = evaluate("zero", 3, 0, tmp_path / "z", difficulty=0.0, progress=False, library="eval")
+    rz = read_records(tmp_path / "z" / "episodes.jsonl")
+    assert [r["target_xy"] for r in rz] == [r["target_xy"] for r in recs]  # same piles, same places
+    assert z["success_rate"] == 0.0 and a["success_rate"] > 0.0
+    with pytest.raises(ValueError, match="exceeds"):
+        evaluate("zero", len(lib) + 1, 0, tmp_path / "big", progress=False, library="eval")

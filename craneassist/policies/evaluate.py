@@ -46,6 +46,7 @@ class EpisodeSpec:
     pile_seed: int
     n_logs: int
     difficulty: float
+    pile: int | None = None  # library pile index (then pile_seed/n_logs are the library's)
 
 
 def parse_logs(text: str) -> tuple[int, int]:
@@ -78,9 +79,9 @@ def episode_specs(n: int, seed: int, logs: tuple[int, int], difficulty: float) -
 
 def run_episode(env, policy, spec: EpisodeSpec, recorder: Callable | None = None) -> dict:
     """One episode of ``policy`` in ``env``; returns its record (the keys of EPISODE_KEYS)."""
-    obs, info = env.reset(
-        seed=spec.pile_seed, options={"difficulty": spec.difficulty, "n_logs": spec.n_logs}
-    )
+    options = {"difficulty": spec.difficulty}
+    options.update({"n_logs": spec.n_logs} if spec.pile is None else {"pile": spec.pile})
+    obs, info = env.reset(seed=spec.pile_seed, options=options)
     policy.reset()
     total = {"return": 0.0, "r_target": 0.0, "r_guide": 0.0, "r_energy": 0.0}
     steps = 0
@@ -100,8 +101,8 @@ def run_episode(env, policy, spec: EpisodeSpec, recorder: Callable | None = None
     target = info["target"]
     return {
         "episode": spec.episode,
-        "pile_seed": spec.pile_seed,
-        "n_logs": spec.n_logs,
+        "pile_seed": int(info["pile_seed"]),
+        "n_logs": int(info["n_logs"]),
         "success": bool(info.get("is_success", False)),
         "n_grasped": int(info.get("n_grasped", 0)),
         **{k: round(v, 6) for k, v in total.items()},
@@ -299,14 +300,21 @@ def evaluate(
     workers: int = 1,
     progress: bool = True,
     env_kwargs: dict | None = None,
+    library: str | None = None,
 ) -> dict:
-    """Run (or finish) an evaluation and write episodes.jsonl, summary.json and figures."""
+    """Run (or finish) an evaluation and write episodes.jsonl, summary.json and figures.
+
+    With ``library`` (a pile library path or name), episode ``i`` runs on the library's pile
+    ``i`` (so two policies can be compared on exactly the same piles); otherwise each episode
+    gets a fresh pile drawn from ``seed``.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "episodes.jsonl"
     meta_path = out / "run.json"
     meta = {"policy": policy, "episodes": episodes, "seed": seed, "difficulty": difficulty,
-            "logs": list(logs), "env_kwargs": {k: repr(v) for k, v in (env_kwargs or {}).items()}}
+            "logs": list(logs), "library": library,
+            "env_kwargs": {k: repr(v) for k, v in (env_kwargs or {}).items()}}
     if path.exists() and not resume:
         if read_records(path):
             raise InvalidInput(f"{path} already has episodes; pass --resume to continue it or pick another --out")
@@ -316,6 +324,19 @@ def evaluate(
             raise InvalidInput(f"--resume with other settings than {meta_path} records: {old}")
     meta_path.write_text(json.dumps(meta, indent=1))
     specs = episode_specs(episodes, seed, logs, difficulty)
+    if library is not None:
+        from dataclasses import replace
+
+        from craneassist.sim.config import EnvConfig
+        from craneassist.sim.library import load_library
+
+        size = len(load_library(library))
+        if episodes > size:
+            raise InvalidInput(f"--episodes {episodes} exceeds the {size} piles of library {library}")
+        specs = [replace(s, pile=s.episode) for s in specs]
+        env_kwargs = {**(env_kwargs or {})}
+        cfg = env_kwargs.get("config") or EnvConfig()
+        env_kwargs["config"] = replace(cfg, pile_library=str(library))
     done = {r["episode"]: r for r in read_records(path)} if resume else {}
     # rewrite without a torn last line, so appends start on a fresh line
     with path.open("w") as f:
@@ -369,12 +390,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--logs", default="2-5", help="pile sizes, e.g. 2-5 or 3")
     ap.add_argument("--out", type=Path, default=None, help="output folder (default runs/eval-POLICY-SEED)")
     ap.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    ap.add_argument("--library", default=None,
+                    help="run episode i on pile i of this library (path, or train/eval) instead of fresh piles")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     out = a.out or Path("runs") / f"eval-{Path(a.policy).stem}-{a.seed}"
     summary = evaluate(a.policy, a.episodes, a.seed, out, a.difficulty, parse_logs(a.logs),
-                       a.resume, max(1, a.workers), not a.no_progress)
+                       a.resume, max(1, a.workers), not a.no_progress, library=a.library)
     print(format_summary(summary))
     print(f"wrote {out}/episodes.jsonl, summary.json, success.png, targets.png")
     return 0
