@@ -16,6 +16,7 @@ from craneassist.policies.train import (  # noqa: E402
     behaviour_clone,
     build_model,
     env_config,
+    imitation_loss,
     main,
     rollouts,
     save_checkpoint,
@@ -66,8 +67,10 @@ def test_behaviour_cloning_lowers_the_imitation_loss():
     eps = rollouts(env_config(cfg), [1, 2], 0.0, 0.99, workers=1)
     data = stack(eps)
     assert data["camera"].dtype == np.uint8 and len(data["state"]) == len(data["action"]) > 50
-    losses = behaviour_clone(model, data, epochs=12, batch=64, lr=1e-3, value_weight=0.5, seed=0)
-    assert losses[-1] < 0.75 * losses[0]
+    before = imitation_loss(model, data)
+    losses = behaviour_clone(model, data, epochs=40, batch=64, lr=1e-3, value_weight=0.5, seed=0)
+    after = imitation_loss(model, data)
+    assert after < 0.5 * before and after == pytest.approx(losses[-1], rel=0.5)
     assert np.all(np.diff(losses[-4:]) < 0.02)  # settled, not oscillating upwards
 
 

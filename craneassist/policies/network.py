@@ -23,6 +23,11 @@ class NetworkConfig:
     conv_strides: tuple[int, int, int] = (4, 2, 1)
     camera_features: int = 64
     head: tuple[int, int] = (64, 64)  # policy and value heads, tanh
+    # Fixed input scaling of the paper's 16 scalars (not learned): relative position [m] / 5,
+    # velocity and speed [m/s] / 3, the eight already-scaled grapple terms as they are, load / 3.
+    # Extra scalars of the ablation variants are in [-1, 1] already. Keeps the tanh heads out of
+    # saturation; without it cloning drifted (docs/training.md).
+    state_scale: tuple[float, ...] = (0.2,) * 3 + (1 / 3,) * 4 + (1.0,) * 8 + (1 / 3,)
 
 
 class CraneCNN(_sb3_layers.BaseFeaturesExtractor):
@@ -40,6 +45,8 @@ class CraneCNN(_sb3_layers.BaseFeaturesExtractor):
         n_cam = cfg.camera_features if has_camera else 0
         super().__init__(observation_space, features_dim=n_cam + n_state)
         self.has_camera = has_camera
+        scale = list(cfg.state_scale[:n_state]) + [1.0] * max(0, n_state - len(cfg.state_scale))
+        self.register_buffer("state_scale", torch.tensor(scale, dtype=torch.float32))
         if has_camera:
             c, h, w = spaces["camera"].shape
             layers: list[nn.Module] = []
@@ -54,7 +61,7 @@ class CraneCNN(_sb3_layers.BaseFeaturesExtractor):
             self.linear = nn.Sequential(nn.Linear(n_flat, cfg.camera_features), nn.ReLU())
 
     def forward(self, observations):
-        state = observations["state"]
+        state = observations["state"] * self.state_scale
         if not self.has_camera:
             return state
         cam = self.linear(self.cnn(observations["camera"]))

@@ -62,15 +62,17 @@ class TrainConfig:
     bc_epochs: int = 25
     bc_batch: int = 256
     bc_lr: float = 1e-3
-    bc_value_weight: float = 0.5
+    bc_value_weight: float = 0.1
     dagger: int = 0  # DAgger rounds after cloning
-    dagger_episodes: int = 60  # learner episodes labelled per round
+    dagger_episodes: int = 60  # episodes labelled per round
+    dagger_beta: float = 0.5  # round k: the expert drives an episode with probability beta^k
     ppo_steps: int = 0  # PPO environment steps after cloning (0: none)
     post_bc_log_std: float = -1.5  # action noise PPO starts with after cloning
     post_bc_learning_rate: float = 5e-5  # PPO learning rate after cloning (paper's from scratch)
     eval_episodes: int = 60  # evaluation episodes after each stage (at `difficulty`)
     ppo_evals: int = 4  # evaluations (and last.zip checkpoints) spread over the PPO steps
     eval_seed: int = 900_000  # evaluation pile seeds start here (disjoint from training)
+    eval_library: str | None = "eval"  # stage evaluations: held-out library piles (None: fresh)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     net: NetworkConfig = field(default_factory=NetworkConfig)
@@ -182,10 +184,12 @@ def _rollout_init(env_cfg, model_path: str | None) -> None:
         _W["learner"] = PPO.load(model_path, device="cpu")
 
 
-def _rollout(job: tuple[int, float, float]) -> dict:
-    """One episode; the learner drives if loaded (with prob 1 - beta per episode)."""
-    seed, difficulty, gamma = job
+def _rollout(job: tuple) -> dict:
+    """One episode labelled by the expert; the learner drives if loaded and not ``expert``."""
+    seed, difficulty, gamma, expert_drives = job
     env, expert, learner = _W["env"], _W["expert"], _W["learner"]
+    if expert_drives:
+        learner = None
     obs, info = env.reset(seed=seed, options={"difficulty": difficulty})
     expert.reset()
     cams, states, acts, rews = [], [], [], []
@@ -219,10 +223,12 @@ def _rollout(job: tuple[int, float, float]) -> dict:
 
 
 def rollouts(env_cfg, seeds: list[int], difficulty: float, gamma: float, workers: int,
-             model_path: str | None = None, desc: str = "demos") -> list[dict]:
+             model_path: str | None = None, desc: str = "demos",
+             expert_drives: list[bool] | None = None) -> list[dict]:
     from tqdm import tqdm
 
-    jobs = [(s, difficulty, gamma) for s in seeds]
+    drives = expert_drives or [model_path is None] * len(seeds)
+    jobs = [(s, difficulty, gamma, e) for s, e in zip(seeds, drives)]
     out = []
     if workers <= 1:
         _rollout_init(env_cfg, model_path)
@@ -244,6 +250,30 @@ def stack(episodes: list[dict]) -> dict:
     return {k: np.concatenate([e[k] for e in episodes]) for k in keys}
 
 
+def _batch_obs(data: dict, idx):
+    import torch
+
+    obs = {"state": torch.as_tensor(data["state"][idx])}
+    if "camera" in data:
+        obs["camera"] = torch.as_tensor(data["camera"][idx], dtype=torch.float32) / 255.0
+    return obs
+
+
+def imitation_loss(model, data: dict, batch: int = 1024) -> float:
+    """Mean squared error of the policy's mean action against ``data["action"]``."""
+    import torch
+
+    policy = model.policy
+    tot = 0.0
+    with torch.no_grad():
+        for i in range(0, len(data["action"]), batch):
+            idx = np.arange(i, min(i + batch, len(data["action"])))
+            latent_pi, _ = policy.mlp_extractor(policy.extract_features(_batch_obs(data, idx)))
+            mean = policy.action_net(latent_pi)
+            tot += float(torch.sum((mean - torch.as_tensor(data["action"][idx])) ** 2)) / 5
+    return tot / len(data["action"])
+
+
 def behaviour_clone(model, data: dict, epochs: int, batch: int, lr: float, value_weight: float,
                     seed: int, log=None) -> list[float]:
     """Fit the policy mean to the expert's actions and the value to the returns; returns the
@@ -261,9 +291,7 @@ def behaviour_clone(model, data: dict, epochs: int, batch: int, lr: float, value
         tot, cnt = 0.0, 0
         for i in range(0, n, batch):
             idx = order[i : i + batch]
-            obs = {"state": torch.as_tensor(data["state"][idx])}
-            if "camera" in data:
-                obs["camera"] = torch.as_tensor(data["camera"][idx], dtype=torch.float32) / 255.0
+            obs = _batch_obs(data, idx)
             target = torch.as_tensor(data["action"][idx])
             ret = torch.as_tensor(data["return"][idx])
             features = policy.extract_features(obs)
@@ -304,9 +332,7 @@ def evaluate_success(model_path: Path, cfg: TrainConfig, workers: int) -> dict:
     from craneassist.sim.env import observation_layout
 
     specs = episode_specs(cfg.eval_episodes, cfg.eval_seed, (2, 5), cfg.difficulty)
-    lay = observation_layout(env_config(cfg).obs)
-    env_kwargs = {"config": env_config(cfg, library=None)}
-    del lay
+    env_kwargs = {"config": env_config(cfg, library=cfg.eval_library)}
     recs = list(run_specs(str(model_path), specs, workers, env_kwargs))
     return summarize(recs)
 
@@ -421,11 +447,12 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
         consider("bc", path)
         for k in range(cfg.dagger):
             seeds = [int(s) for s in rng.integers(0, 2**31 - 1, cfg.dagger_episodes)]
+            drives = [bool(x) for x in rng.random(cfg.dagger_episodes) < cfg.dagger_beta ** (k + 1)]
             new = rollouts(ecfg, seeds, cfg.difficulty, cfg.ppo.gamma, workers, str(path),
-                           desc=f"dagger {k + 1}")
+                           desc=f"dagger {k + 1}", expert_drives=drives)
             run.env_steps += sum(e["steps"] for e in new)
             data = stack([data, stack(new)]) if isinstance(data, dict) else stack(new)
-            behaviour_clone(model, data, max(5, cfg.bc_epochs // 2), cfg.bc_batch, cfg.bc_lr,
+            behaviour_clone(model, data, cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr,
                             cfg.bc_value_weight, cfg.seed + k + 1, run.log)
             _after_cloning(model, cfg)
             path = save_checkpoint(model, out / f"dagger_{k + 1}.zip", cfg)
