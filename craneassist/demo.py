@@ -11,11 +11,21 @@ from pathlib import Path
 import numpy as np
 
 
-def best_policy_name() -> str:
-    """``ppo`` when its checkpoint is shipped, else the scripted expert."""
-    from craneassist.policies.ppo import shipped_checkpoint
+#: success of the scripted expert at d=1 on 2-5-log piles in the evaluation of record
+#: (README, "Results"); the shipped agent is the demo's default only if it does better.
+SCRIPTED_SUCCESS = 0.92
 
-    return "ppo" if shipped_checkpoint().is_file() else "scripted"
+
+def best_policy_name() -> str:
+    """``ppo`` when its shipped checkpoint's recorded success beats the scripted expert's,
+    else ``scripted``."""
+    from craneassist.policies.ppo import read_layout, shipped_checkpoint
+
+    path = shipped_checkpoint()
+    if not path.is_file():
+        return "scripted"
+    success = (read_layout(path) or {}).get("success", 0.0)
+    return "ppo" if success > SCRIPTED_SUCCESS else "scripted"
 
 
 def _side_view(env, size=(360, 270)) -> np.ndarray:
