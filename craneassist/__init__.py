@@ -29,21 +29,19 @@ _LAZY = {
 }
 _SUBPACKAGES = ("kinematics", "vcam", "sim", "policies", "bridge")
 
-__all__ = sorted(
-    [
-        "CartesianResolver",
-        "CraneAssistError",
-        "CraneModel",
-        "InvalidInput",
-        "JointRoles",
-        "MissingExtra",
-        "NotWithinConfigurationLimits",
-        "Resolution",
-        "ResolverConfig",
-        "TipCommand",
-        "UnknownName",
-    ]
-)
+__all__ = [
+    "CartesianResolver",
+    "CraneAssistError",
+    "CraneModel",
+    "InvalidInput",
+    "JointRoles",
+    "MissingExtra",
+    "NotWithinConfigurationLimits",
+    "Resolution",
+    "ResolverConfig",
+    "TipCommand",
+    "UnknownName",
+]
 
 
 def __getattr__(name: str):

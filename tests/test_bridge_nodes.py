@@ -9,8 +9,8 @@ import time
 
 import numpy as np
 import pytest
-
 from bridge_helpers import Listener, free_port, session_conf, spawn, stop
+
 from craneassist.bridge import schema
 from craneassist.bridge.config import ArbiterConfig
 from craneassist.kinematics.types import TipCommand

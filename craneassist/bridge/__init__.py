@@ -7,24 +7,28 @@ Importing this package does not import Zenoh; only :mod:`craneassist.bridge.node
 from __future__ import annotations
 
 from craneassist.bridge.arbiter import Arbiter, Arbitration
-from craneassist.bridge.config import ArbiterConfig, FenceConfig, SourceConfig, TransportConfig, WireLimits
+from craneassist.bridge.config import (
+    ArbiterConfig,
+    FenceConfig,
+    SourceConfig,
+    TransportConfig,
+    WireLimits,
+)
 from craneassist.bridge.geofence import Box, Cylinder, FenceResult, GeoFence
 from craneassist.bridge.mixer import Mixer, MixerOutput
 
-__all__ = sorted(
-    [
-        "Arbiter",
-        "ArbiterConfig",
-        "Arbitration",
-        "Box",
-        "Cylinder",
-        "FenceConfig",
-        "FenceResult",
-        "GeoFence",
-        "Mixer",
-        "MixerOutput",
-        "SourceConfig",
-        "TransportConfig",
-        "WireLimits",
-    ]
-)
+__all__ = [
+    "Arbiter",
+    "ArbiterConfig",
+    "Arbitration",
+    "Box",
+    "Cylinder",
+    "FenceConfig",
+    "FenceResult",
+    "GeoFence",
+    "Mixer",
+    "MixerOutput",
+    "SourceConfig",
+    "TransportConfig",
+    "WireLimits",
+]

@@ -25,9 +25,9 @@ with :math:`\gamma \Delta t < 1` a point tip that starts outside never enters. T
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 

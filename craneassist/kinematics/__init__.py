@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import importlib
 
-from craneassist.kinematics.types import TipCommand
+from craneassist.kinematics.types import TipCommand  # noqa: F401  (re-exported)
 
 _LAZY = {
     "CraneModel": "craneassist.kinematics.crane_model",

@@ -329,8 +329,6 @@ def save_checkpoint(model, path: Path, cfg: TrainConfig, extra: dict | None = No
 def evaluate_success(model_path: Path, cfg: TrainConfig, workers: int) -> dict:
     """Success at ``cfg.difficulty`` on ``cfg.eval_episodes`` fresh held-out piles."""
     from craneassist.policies.evaluate import episode_specs, run_specs, summarize
-    from craneassist.sim.env import observation_layout
-
     specs = episode_specs(cfg.eval_episodes, cfg.eval_seed, (2, 5), cfg.difficulty)
     env_kwargs = {"config": env_config(cfg, library=cfg.eval_library)}
     recs = list(run_specs(str(model_path), specs, workers, env_kwargs))
@@ -530,7 +528,7 @@ def plot_training(out: Path) -> Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    evals = [json.loads(l) for l in (out / "evals.jsonl").read_text().splitlines()] \
+    evals = [json.loads(x) for x in (out / "evals.jsonl").read_text().splitlines()] \
         if (out / "evals.jsonl").exists() else []
     prog = out / "logs" / "progress.csv"
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))

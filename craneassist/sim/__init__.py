@@ -8,7 +8,8 @@ from __future__ import annotations
 from craneassist.sim.config import EnvConfig, ObservationConfig, RewardConfig, SimConfig
 
 try:
-    from craneassist.sim.env import ENV_ID, register as _register
+    from craneassist.sim.env import ENV_ID
+    from craneassist.sim.env import register as _register
 except ImportError as exc:  # gymnasium missing: the sim extra is not installed
     from craneassist.errors import MissingExtra
 
