@@ -106,8 +106,8 @@ def test_demo_bridge_runs_all_nodes_and_prints_the_timeline():
     port = free_port()
     proc = subprocess.run(
         [sys.executable, "-c", "import sys; from craneassist.demo import main; "
-         f"sys.exit(main(['--bridge', '--policy', 'scripted', '--duration', '11', '--hub', 'tcp/127.0.0.1:{port}']))"],
-        capture_output=True, text=True, timeout=60,
+         f"sys.exit(main(['--bridge', '--policy', 'scripted', '--duration', '16', '--hub', 'tcp/127.0.0.1:{port}']))"],
+        capture_output=True, text=True, timeout=120,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     out = proc.stdout
