@@ -170,9 +170,10 @@ class MultiLogGraspEnv(gym.Env):
         self._rot = np.array([[c, s], [-s, c]])  # world -> pile frame
         self.steps = 0
         self.grasp_pose = None
-        self._log_z0 = self.world.state().log_poses[:, 2].copy()
-        self._max_stage = 0
+        # the scales of the grapple observations are fixed for the episode: read them once
+        self._limits = self.world.limits
         st = self.world.state()
+        self._log_z0 = st.log_poses[:, 2].copy()
         obs = self._observation(st)
         return obs, self._info(st, {"r_target": 0.0, "r_guide": 0.0, "r_energy": 0.0, "stage": 1})
 
@@ -195,7 +196,7 @@ class MultiLogGraspEnv(gym.Env):
     # -- observation, reward, info ------------------------------------------------------
     def _observation(self, st) -> dict:
         cfg = self.config.obs
-        m = self.world.limits
+        m = self._limits
         rel = st.grapple_pos - self.target[:3]
         vel = st.grapple_vel
         unscaled = np.concatenate([rel, vel, [np.linalg.norm(vel)]])
@@ -225,13 +226,17 @@ class MultiLogGraspEnv(gym.Env):
             obs["camera"] = img[self._channels] if len(self._channels) < 2 else img
         return obs
 
+    def _open_fraction(self, st) -> float:
+        """How far the grapple is open: 0 closed .. 1 fully open."""
+        f = st.jaw_opening / self._limits["jaw_opening"]
+        return 0.0 if f < 0.0 else (1.0 if f > 1.0 else float(f))
+
     def _reward(self, st) -> tuple[dict, bool]:
         rc = self.config.reward
         held = list(st.logs_in_grapple)
         dist = float(np.linalg.norm(st.grasp_point - self.target[:3]))
         yaw_err = wrap_half_pi(st.grapple_yaw - self.target[3])
-        jaw = self.world.limits["jaw_opening"]
-        open_frac = float(np.clip(st.jaw_opening / jaw, 0.0, 1.0))
+        open_frac = self._open_fraction(st)
         lift = 0.0
         if held:
             lift = float(np.mean(st.log_poses[held, 2] - self._log_z0[held]))
@@ -258,7 +263,7 @@ class MultiLogGraspEnv(gym.Env):
             "grasp_point": st.grasp_point.copy(),
             "grapple_yaw": float(st.grapple_yaw),
             "jaw_opening": float(st.jaw_opening),
-            "jaw_open_fraction": float(np.clip(st.jaw_opening / self.world.limits["jaw_opening"], 0, 1)),
+            "jaw_open_fraction": self._open_fraction(st),
             "grapple_vel": st.grapple_vel.copy(),
             "head_contact": bool(st.head_contact),
             "log_poses": st.log_poses.copy(),
