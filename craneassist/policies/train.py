@@ -58,7 +58,8 @@ class TrainConfig:
     pile_library: str | None = "train"  # piles for training episodes (None: fresh piles)
     difficulty: float = 1.0  # difficulty of demonstrations and evaluations
     workers: int = 0  # processes for demonstrations/evaluations (0: all cores)
-    bc_demos: int = 0  # scripted-expert episodes to clone (0: no cloning)
+    expert: str = "servo"  # the teacher: "servo" (memoryless, imitable) or "scripted"
+    bc_demos: int = 0  # expert episodes to clone (0: no cloning)
     bc_epochs: int = 25
     bc_batch: int = 256
     bc_lr: float = 1e-3
@@ -66,6 +67,7 @@ class TrainConfig:
     dagger: int = 0  # DAgger rounds after cloning
     dagger_episodes: int = 60  # episodes labelled per round
     dagger_beta: float = 0.5  # round k: the expert drives an episode with probability beta^k
+    dagger_epochs: int = 0  # refitting epochs per DAgger round (0: bc_epochs)
     ppo_steps: int = 0  # PPO environment steps after cloning (0: none)
     post_bc_log_std: float = -1.5  # action noise PPO starts with after cloning
     post_bc_learning_rate: float = 5e-5  # PPO learning rate after cloning (paper's from scratch)
@@ -168,15 +170,30 @@ def n_workers(cfg: TrainConfig) -> int:
 _W: dict = {}
 
 
-def _rollout_init(env_cfg, model_path: str | None) -> None:
+EXPERTS = {"servo": "craneassist.policies.servo:ServoExpert",
+           "scripted": "craneassist.policies.scripted:ScriptedExpert"}
+
+
+def make_expert(name: str):
+    """The teacher by name (``EXPERTS``)."""
+    import importlib
+
+    if name not in EXPERTS:
+        from craneassist.errors import UnknownName
+
+        raise UnknownName("expert", name, list(EXPERTS))
+    module, _, attr = EXPERTS[name].partition(":")
+    return getattr(importlib.import_module(module), attr)()
+
+
+def _rollout_init(env_cfg, model_path: str | None, expert: str = "servo") -> None:
     import torch
 
     torch.set_num_threads(1)
-    from craneassist.policies.scripted import ScriptedExpert
     from craneassist.sim.env import make_env
 
     _W["env"] = make_env(env_cfg)
-    _W["expert"] = ScriptedExpert()
+    _W["expert"] = make_expert(expert)
     _W["learner"] = None
     if model_path:
         from stable_baselines3 import PPO
@@ -224,14 +241,15 @@ def _rollout(job: tuple) -> dict:
 
 def rollouts(env_cfg, seeds: list[int], difficulty: float, gamma: float, workers: int,
              model_path: str | None = None, desc: str = "demos",
-             expert_drives: list[bool] | None = None) -> list[dict]:
+             expert_drives: list[bool] | None = None, expert: str = "servo") -> list[dict]:
     from tqdm import tqdm
 
+    make_expert(expert)  # a bad name fails here, not in a worker
     drives = expert_drives or [model_path is None] * len(seeds)
     jobs = [(s, difficulty, gamma, e) for s, e in zip(seeds, drives)]
     out = []
     if workers <= 1:
-        _rollout_init(env_cfg, model_path)
+        _rollout_init(env_cfg, model_path, expert)
         for j in tqdm(jobs, desc=desc, unit="ep"):
             out.append(_rollout(j))
         _W["env"].close()
@@ -239,7 +257,7 @@ def rollouts(env_cfg, seeds: list[int], difficulty: float, gamma: float, workers
     import multiprocessing as mp
 
     ctx = mp.get_context("forkserver")
-    with ctx.Pool(workers, initializer=_rollout_init, initargs=(env_cfg, model_path)) as pool:
+    with ctx.Pool(workers, initializer=_rollout_init, initargs=(env_cfg, model_path, expert)) as pool:
         for r in tqdm(pool.imap(_rollout, jobs), total=len(jobs), desc=desc, unit="ep"):
             out.append(r)
     return out
@@ -433,7 +451,8 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
     if cfg.bc_demos > 0 and resume is None:
         rng = np.random.default_rng(cfg.seed)
         seeds = [int(s) for s in rng.integers(0, 2**31 - 1, cfg.bc_demos)]
-        eps = rollouts(ecfg, seeds, cfg.difficulty, cfg.ppo.gamma, workers, desc="expert demos")
+        eps = rollouts(ecfg, seeds, cfg.difficulty, cfg.ppo.gamma, workers, desc="expert demos",
+                       expert=cfg.expert)
         run.env_steps += sum(e["steps"] for e in eps)
         ok = sum(e["success"] for e in eps)
         run.log(f"{len(eps)} expert demos, {ok} successful, {run.env_steps} steps")
@@ -447,10 +466,10 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             seeds = [int(s) for s in rng.integers(0, 2**31 - 1, cfg.dagger_episodes)]
             drives = [bool(x) for x in rng.random(cfg.dagger_episodes) < cfg.dagger_beta ** (k + 1)]
             new = rollouts(ecfg, seeds, cfg.difficulty, cfg.ppo.gamma, workers, str(path),
-                           desc=f"dagger {k + 1}", expert_drives=drives)
+                           desc=f"dagger {k + 1}", expert_drives=drives, expert=cfg.expert)
             run.env_steps += sum(e["steps"] for e in new)
             data = stack([data, stack(new)]) if isinstance(data, dict) else stack(new)
-            behaviour_clone(model, data, cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr,
+            behaviour_clone(model, data, cfg.dagger_epochs or cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr,
                             cfg.bc_value_weight, cfg.seed + k + 1, run.log)
             _after_cloning(model, cfg)
             path = save_checkpoint(model, out / f"dagger_{k + 1}.zip", cfg)

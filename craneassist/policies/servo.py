@@ -1,0 +1,194 @@
+"""The servo expert: a memoryless teacher that a network with the paper's inputs can copy.
+
+The scripted expert (:mod:`craneassist.policies.scripted`) steers the pendulum along arcs
+about the slew axis and keeps a phase in memory: it needs the crane's slew angle and its own
+history, which the learned agent never sees, so a clone of it is confused about what to do
+(docs/training.md). This teacher's command is a function of the agent's own observation
+(the 16 scalars) and of one more number, the grapple's yaw error to the target log, which
+the agent reads from its camera (the logs' orientation in the image). Nothing else is
+privileged and nothing is remembered, so the imitation target is realisable and every state
+the learner visits (DAgger) has one consistent label.
+
+The phase is read from the state:
+
+- jaws closing (jaw speed < 0): keep closing; jaws stalled part-open (on logs) or a load in
+  the rotator: lift and keep squeezing; jaws shut on nothing: open and go back up;
+- jaws open: servo the grapple above the target (straight line, braking profile, velocity
+  damping), turn the rotator to the log's yaw, and when the grapple is above the target,
+  aligned, open and calm, go down a funnel (the tolerances widen as it gets lower); close
+  once at the target depth or resting on the logs (it stopped sinking, or the load cell
+  reads the logs carrying it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from craneassist.errors import InvalidInput
+from craneassist.kinematics.types import TipCommand
+from craneassist.policies.base import Policy
+
+# indices into the 16 scalars (craneassist.sim.env._observation)
+REL, VEL = slice(0, 3), slice(3, 6)
+ROTATOR, JAW, JAW_SPEED, LOAD = 7, 13, 14, 15
+
+
+@dataclass(frozen=True)
+class ServoConfig:
+    """Gains and thresholds (SI units; open fractions and the load in observation units)."""
+
+    grasp_offset: float = 0.8  # the grasp point hangs this far below the grapple's origin [m]
+    speed: float = 4.0  # largest horizontal speed asked for [m/s]
+    accel: float = 2.0  # braking deceleration of the speed profile [m/s^2]
+    gain: float = 1.5  # position gain near the goal [1/s]
+    damping: float = 0.6  # tip command += damping * (wanted - grapple velocity)
+    vertical_speed: float = 1.5  # [m/s]
+    vertical_gain: float = 2.5  # [1/s]
+    hover: float = 0.45  # approach height of the grasp point above the target [m] ...
+    hover_far: float = 0.6  # ... plus this much when 2 m or more away [m]
+    xy_tolerance: float = 0.15  # descend within this horizontal error at hover height [m] ...
+    xy_tolerance_low: float = 0.3  # ... widening to this at the bottom [m]
+    yaw_tolerance: float = 0.08  # [rad] at hover height ...
+    yaw_tolerance_low: float = 0.2  # ... at the bottom [rad]
+    calm_speed: float = 0.3  # and the grapple moving slower than this [m/s]
+    open_fraction: float = 0.85  # and the jaws at least this open
+    descend_speed: float = 0.8  # [m/s]
+    descend_min_speed: float = 0.25  # [m/s]
+    descend_gain: float = 2.0  # [1/s]
+    close_depth: float = 0.05  # close this far above the target's centre [m] ...
+    rest_height: float = 0.35  # ... or below this height when the grapple stops sinking
+    rest_speed: float = 0.08  # (sinking slower than this [m/s]) ...
+    rest_load: float = -0.15  # ... or the load cell reads the logs carrying the grapple
+    close_push: float = 0.3  # descent speed while closing above the target depth [m/s]
+    jaw_moving: float = 0.3  # jaw speed (observation units) that counts as moving
+    shut: float = 0.03  # open fraction below which the jaws are shut
+    empty_height: float = 0.8  # shut and this high with no load: nothing held, open again [m]
+    held_load: float = 0.15  # load above which logs hang in the grapple
+    lift_speed: float = 1.2  # [m/s]
+    rotate_gain: float = 3.0  # rotator command per rad of yaw error
+    rotator_limit: float = math.pi  # [rad]
+    rotator_margin: float = 0.25  # [rad]
+
+
+def wrap_half_pi(a: float) -> float:
+    return (a + math.pi / 2) % math.pi - math.pi / 2
+
+
+def rotator_turn(yaw_err: float, rotator: float, limit: float = math.pi, margin: float = 0.25) -> float:
+    """The smallest turn yaw_err + k pi [rad] that keeps the rotator within +-(limit - margin)."""
+    base = wrap_half_pi(yaw_err)
+    bound = limit - margin
+    best, best_cost = base, math.inf
+    for k in (-2, -1, 0, 1, 2):
+        turn = base + k * math.pi
+        cost = abs(turn) + 100.0 * max(0.0, abs(rotator + turn) - bound)
+        if cost < best_cost:
+            best, best_cost = turn, cost
+    return best
+
+
+def servo_command(state: np.ndarray, yaw_err: float, c: ServoConfig = ServoConfig()) -> tuple[np.ndarray, float, float, str]:
+    """The teacher's law: (tip velocity (3,) [m/s], rotate, grip, phase name) from the 16
+    observed scalars and the yaw error [rad] (target yaw - grapple yaw)."""
+    s = np.asarray(state, dtype=float)
+    rel, vel = s[REL], s[VEL]
+    open_frac, jaw_speed, load = float(s[JAW]), float(s[JAW_SPEED]), float(s[LOAD])
+    rotator = float(s[ROTATOR]) * c.rotator_limit
+    h = float(math.hypot(rel[0], rel[1]))
+    dz = float(rel[2]) - c.grasp_offset  # grasp point above the target [m]
+    turn = rotator_turn(yaw_err, rotator, c.rotator_limit, c.rotator_margin)
+    err = abs(wrap_half_pi(yaw_err))
+
+    def hold() -> np.ndarray:  # keep the tip over the grapple, damp its swing
+        return -c.damping * vel[:2]
+
+    def servo() -> np.ndarray:
+        if h < 1e-9:
+            want = np.zeros(2)
+        else:
+            want = -rel[:2] * (min(c.speed, math.sqrt(2 * c.accel * h), c.gain * h) / h)
+        return want + c.damping * (want - vel[:2])
+
+    v = np.zeros(3)
+    rotate, grip = 0.0, -1.0
+    closing = jaw_speed < -c.jaw_moving
+    opening = jaw_speed > c.jaw_moving
+    if closing:
+        phase = "close"
+    elif open_frac < c.shut:
+        # shut: logs may still sit in the closed jaws; lift, and open again only once it is
+        # clear of the pile with nothing in the load cell
+        phase = "lift" if (dz < c.empty_height or load > c.held_load) else "reopen"
+    elif open_frac < c.open_fraction:
+        phase = "reopen" if opening else "lift"  # stalled part-open: on the logs
+    else:
+        low = float(np.clip(1.0 - dz / c.hover, 0.0, 1.0))  # 0 at hover height, 1 at the target
+        xy_tol = c.xy_tolerance + low * (c.xy_tolerance_low - c.xy_tolerance)
+        yaw_tol = c.yaw_tolerance + low * (c.yaw_tolerance_low - c.yaw_tolerance)
+        calm = float(np.linalg.norm(vel[:2])) < c.calm_speed
+        if h < xy_tol and err < yaw_tol and (calm or low > 0.0):
+            resting = dz < c.rest_height and (vel[2] > -c.rest_speed or load < c.rest_load)
+            phase = "close" if (dz < c.close_depth or resting) else "descend"
+        else:
+            phase = "approach"
+    if phase == "approach":
+        v[:2] = servo()
+        dz_goal = c.hover + c.hover_far * min(1.0, h / 2.0)
+        v[2] = float(np.clip(c.vertical_gain * (dz_goal - dz), -c.vertical_speed, c.vertical_speed))
+        rotate = float(np.clip(c.rotate_gain * turn, -1.0, 1.0))
+    elif phase == "descend":
+        v[:2] = servo()
+        v[2] = -float(np.clip(c.descend_gain * (dz - c.close_depth) + c.descend_min_speed,
+                              c.descend_min_speed, c.descend_speed))
+        rotate = float(np.clip(c.rotate_gain * turn, -1.0, 1.0))
+    elif phase == "close":
+        v[:2] = hold()
+        if dz > c.close_depth and load > c.rest_load:
+            v[2] = -c.close_push
+        grip = 1.0
+    elif phase == "lift":
+        v[:2] = hold()
+        v[2] = c.lift_speed
+        grip = 1.0
+    else:  # reopen: go up while the jaws open
+        v[:2] = hold()
+        v[2] = c.vertical_speed * 0.5
+        grip = -1.0
+    return v, rotate, grip, phase
+
+
+class ServoExpert(Policy):
+    """Memoryless teacher; reads the 16 scalars from ``obs`` and the yaw error from ``info``.
+
+    Args:
+        config: gains and thresholds (:class:`ServoConfig`).
+        tip_speed: the tip speed a full-scale action means [m/s] (default: the env's).
+    """
+
+    def __init__(self, config: ServoConfig | None = None, tip_speed: float | None = None):
+        from craneassist.sim.config import EnvConfig
+
+        self.config = config or ServoConfig()
+        self.tip_speed = float(EnvConfig().tip_speed if tip_speed is None else tip_speed)
+        self.phase = "approach"
+
+    def reset(self) -> None:
+        self.phase = "approach"
+
+    def act(self, obs: Any, info: dict | None = None) -> TipCommand:
+        if info is None or "target" not in info or "grapple_yaw" not in info:
+            raise InvalidInput("the servo expert needs the env's info (target yaw, grapple yaw)")
+        state = obs["state"] if isinstance(obs, dict) else obs
+        state = np.asarray(state, dtype=float)
+        if state.ndim != 1 or state.shape[0] < 16:
+            raise InvalidInput(f"the servo expert needs the 16 observed scalars, got shape {state.shape}")
+        yaw_err = float(info["target"][3]) - float(info["grapple_yaw"])
+        v, rotate, grip, self.phase = servo_command(state, yaw_err, self.config)
+        peak = float(np.max(np.abs(v)))
+        if peak > self.tip_speed:
+            v *= self.tip_speed / peak
+        return TipCommand(v_tip=v, rotate=rotate, grip=grip)
