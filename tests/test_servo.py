@@ -1,0 +1,128 @@
+"""The servo expert: a function of the agent's observation (and the yaw error), and real grasps."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from craneassist.policies import load
+from craneassist.policies.evaluate import episode_specs, run_episode
+from craneassist.policies.servo import (
+    JAW,
+    JAW_SPEED,
+    LOAD,
+    ROTATOR,
+    ServoConfig,
+    ServoExpert,
+    rotator_turn,
+    servo_command,
+    wrap_half_pi,
+)
+
+C = ServoConfig()
+
+
+def state(rel=(0.0, 0.0, 1.25), vel=(0.0, 0.0, 0.0), *, rotator=0.0, jaw=1.0, jaw_speed=0.0, load=0.0):
+    s = np.zeros(16)
+    s[0:3] = rel
+    s[3:6] = vel
+    s[6] = float(np.linalg.norm(vel))
+    s[ROTATOR] = rotator / math.pi
+    s[JAW], s[JAW_SPEED], s[LOAD] = jaw, jaw_speed, load
+    return s
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(-math.pi, math.pi), st.floats(-math.pi, math.pi))
+def test_rotator_turn_aligns_and_keeps_the_rotator_in_range(yaw_err, rotator):
+    turn = rotator_turn(yaw_err, rotator)
+    assert abs(wrap_half_pi(turn - yaw_err)) < 1e-9  # aligned with the log, mod pi
+    # inside the margin, or a few centimetres over it rather than a half turn more (the penalty
+    # is 100 per rad of overrun against the turn's length, at most 2 pi)
+    assert abs(rotator + turn) <= math.pi - 0.25 + 2 * math.pi / 100 + 1e-9
+    # and no shorter aligning turn keeps it inside the margin
+    for k in range(-3, 4):
+        c = wrap_half_pi(yaw_err) + k * math.pi
+        if abs(rotator + c) <= math.pi - 0.25:
+            assert abs(turn) <= abs(c) + 1e-9
+
+
+def test_phases_are_read_from_the_state():
+    h = C.grasp_offset  # rel z of the grapple when the grasp point is at the target's height
+    # far away: approach, towards the target, rising to the far hover height, jaws opening
+    v, rot, grip, phase = servo_command(state(rel=(3.0, 0.0, h)), 0.0)
+    assert phase == "approach" and v[0] < 0 and v[2] > 0 and grip == -1.0
+    # above it but misaligned: approach, the rotator turning towards the log's yaw
+    v, rot, grip, phase = servo_command(state(rel=(0.0, 0.0, h + C.hover)), 0.5)
+    assert phase == "approach" and rot > 0
+    # above it, aligned, open, calm: descend, still opening
+    v, rot, grip, phase = servo_command(state(rel=(0.05, 0.0, h + C.hover)), 0.0)
+    assert phase == "descend" and v[2] < 0 and grip == -1.0
+    # ... but not while it swings past
+    _, _, _, phase = servo_command(state(rel=(0.05, 0.0, h + C.hover + 0.02), vel=(0.8, 0.0, 0.0)), 0.0)
+    assert phase == "approach"
+    # at the target's depth: close
+    _, _, grip, phase = servo_command(state(rel=(0.0, 0.0, h + 0.02), vel=(0, 0, -0.3)), 0.0)
+    assert phase == "close" and grip == 1.0
+    # low and no longer sinking (resting on the logs): close
+    _, _, grip, phase = servo_command(state(rel=(0.0, 0.0, h + 0.2), vel=(0, 0, -0.01)), 0.0)
+    assert phase == "close" and grip == 1.0
+    # the jaws are closing: keep closing
+    _, _, grip, phase = servo_command(state(rel=(0.0, 0.0, h + 0.2), jaw=0.6, jaw_speed=-1.0), 0.0)
+    assert phase == "close" and grip == 1.0
+    # stalled part-open on the logs: lift, squeezing
+    v, _, grip, phase = servo_command(state(rel=(0.0, 0.0, h + 0.2), jaw=0.3), 0.0)
+    assert phase == "lift" and grip == 1.0 and v[2] > 0
+    # shut low down: lift (logs can sit in closed jaws); shut high with a load: lift
+    assert servo_command(state(rel=(0.0, 0.0, h + 0.3), jaw=0.0), 0.0)[3] == "lift"
+    assert servo_command(state(rel=(0.0, 0.0, h + 1.5), jaw=0.0, load=0.5), 0.0)[3] == "lift"
+    # shut high with nothing in the load cell: open again, going up
+    v, _, grip, phase = servo_command(state(rel=(0.0, 0.0, h + 1.5), jaw=0.0), 0.0)
+    assert phase == "reopen" and grip == -1.0 and v[2] > 0
+    # ... and it keeps opening while the jaws open
+    assert servo_command(state(rel=(0.0, 0.0, h + 1.5), jaw=0.5, jaw_speed=1.0), 0.0)[3] == "reopen"
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-3.0, 3.0), min_size=16, max_size=16), st.floats(-math.pi, math.pi))
+def test_memoryless_and_bounded(values, yaw_err):
+    s = np.asarray(values)
+    pol = ServoExpert()
+    info = {"target": np.array([0.0, 0.0, 0.0, yaw_err]), "grapple_yaw": 0.0}
+    a = pol.act({"state": s}, info)
+    pol.act({"state": state()}, info)  # another state in between changes nothing
+    b = pol.act({"state": s}, info)
+    assert np.array_equal(a.v_tip, b.v_tip) and a.rotate == b.rotate and a.grip == b.grip
+    assert np.max(np.abs(a.v_tip)) <= pol.tip_speed + 1e-12 and abs(a.rotate) <= 1.0
+
+
+def test_needs_the_envs_info_and_the_scalars():
+    with pytest.raises(ValueError, match="info"):
+        ServoExpert().act({"state": state()}, None)
+    with pytest.raises(ValueError, match="16"):
+        ServoExpert().act({"state": np.zeros(5)}, {"target": np.zeros(4), "grapple_yaw": 0.0})
+
+
+def test_registered():
+    assert isinstance(load("servo"), ServoExpert)
+
+
+def test_servo_expert_grasps_and_lifts_piles_at_full_difficulty():
+    from craneassist.sim.env import make_env
+
+    env = make_env()
+    try:
+        # the evaluation's own first episodes (seed 7), any side of the vehicle, any yaw; it
+        # succeeds on about 92 % (docs/training.md), so 8 episodes allow two misses
+        recs = [run_episode(env, ServoExpert(), s) for s in episode_specs(8, 7, (2, 5), 1.0)]
+    finally:
+        env.close()
+    wins = [r for r in recs if r["success"]]
+    assert len(wins) >= 6, recs
+    for rec in wins:
+        assert rec["n_grasped"] >= 1
+        assert math.dist(rec["grasp_xy"], rec["target_xy"]) < 0.65
