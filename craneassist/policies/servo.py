@@ -63,12 +63,15 @@ class ServoConfig:
     rest_height: float = 0.35  # ... or below this height when the grapple stops sinking
     rest_speed: float = 0.08  # (sinking slower than this [m/s]) ...
     rest_load: float = -0.15  # ... or the load cell reads the logs carrying the grapple
-    close_push: float = 0.3  # descent speed while closing above the target depth [m/s]
+    close_push: float = 0.3  # descent speed while closing above the target depth [m/s] ...
+    push_open: float = 0.6  # ... while the jaws are at least this open
+    lifting_height: float = 0.5  # closing this high up: squeezing while lifting, keep lifting [m]
     jaw_moving: float = 0.3  # jaw speed (observation units) that counts as moving
     shut: float = 0.03  # open fraction below which the jaws are shut
     empty_height: float = 0.8  # shut and this high with no load: nothing held, open again [m]
     held_load: float = 0.15  # load above which logs hang in the grapple
-    lift_speed: float = 1.2  # [m/s]
+    lift_speed: float = 1.5  # [m/s]
+    reopen_speed: float = 0.3  # rise while the jaws open again [m/s]
     rotate_gain: float = 3.0  # rotator command per rad of yaw error
     rotator_limit: float = math.pi  # [rad]
     rotator_margin: float = 0.25  # [rad]
@@ -146,8 +149,13 @@ def servo_command(state: np.ndarray, yaw_err: float, c: ServoConfig = ServoConfi
                               c.descend_min_speed, c.descend_speed))
         rotate = float(np.clip(c.rotate_gain * turn, -1.0, 1.0))
     elif phase == "close":
-        v[:2] = hold()
-        if dz > c.close_depth and load > c.rest_load:
+        if dz > c.lifting_height:
+            v[:2] = hold()
+            v[2] = c.lift_speed  # squeezing tighter on the way up: keep lifting
+        else:
+            v[:2] = servo()  # stay over the target while the logs push the jaws about
+        if dz <= c.lifting_height and dz > c.close_depth and open_frac > c.push_open:
+            # the jaws' tips on neighbouring logs: press on while they are still wide
             v[2] = -c.close_push
         grip = 1.0
     elif phase == "lift":
@@ -156,7 +164,7 @@ def servo_command(state: np.ndarray, yaw_err: float, c: ServoConfig = ServoConfi
         grip = 1.0
     else:  # reopen: go up while the jaws open
         v[:2] = hold()
-        v[2] = c.vertical_speed * 0.5
+        v[2] = c.reopen_speed
         grip = -1.0
     return v, rotate, grip, phase
 

@@ -209,7 +209,7 @@ def _rollout(job: tuple) -> dict:
         learner = None
     obs, info = env.reset(seed=seed, options={"difficulty": difficulty})
     expert.reset()
-    cams, states, acts, rews = [], [], [], []
+    cams, states, acts, rews, yaws = [], [], [], [], []
     done = False
     while not done:
         label = env.action_from_command(expert.act(obs, info))
@@ -221,6 +221,7 @@ def _rollout(job: tuple) -> dict:
             cams.append(np.round(obs["camera"] * 255).astype(np.uint8))
         states.append(obs["state"])
         acts.append(label)
+        yaws.append(float(info["target"][3]) - float(info["grapple_yaw"]))
         obs, r, term, trunc, info = env.step(np.clip(drive, -1, 1))
         rews.append(r)
         done = term or trunc
@@ -234,6 +235,7 @@ def _rollout(job: tuple) -> dict:
         "state": np.stack(states).astype(np.float32),
         "action": np.stack(acts).astype(np.float32),
         "return": rets,
+        "yaw_err": np.asarray(yaws, np.float32),  # what the servo expert reads besides the state
         "success": bool(info.get("is_success", False)),
         "steps": len(rews),
     }
@@ -264,8 +266,27 @@ def rollouts(env_cfg, seeds: list[int], difficulty: float, gamma: float, workers
 
 
 def stack(episodes: list[dict]) -> dict:
-    keys = ["state", "action", "return"] + (["camera"] if episodes[0].get("camera") is not None else [])
+    keys = ["state", "action", "return", "yaw_err"]
+    keys += ["camera"] if episodes[0].get("camera") is not None else []
     return {k: np.concatenate([e[k] for e in episodes]) for k in keys}
+
+
+def relabel(data: dict, expert: str, tip_speed: float) -> int:
+    """Label every stored state again with the servo expert's current law (it reads only the
+    state and the yaw error, both stored), so data gathered in earlier rounds or with an
+    earlier revision of the teacher stay consistent; returns how many labels changed."""
+    if expert != "servo":
+        return 0
+    from craneassist.kinematics.types import action_from_command
+    from craneassist.policies.servo import ServoExpert
+
+    teacher = ServoExpert(tip_speed=tip_speed)
+    new = np.stack([action_from_command(teacher.act({"state": s}, {"target": (0, 0, 0, y), "grapple_yaw": 0.0}),
+                                        tip_speed)
+                    for s, y in zip(data["state"], data["yaw_err"])]).astype(np.float32)
+    changed = int(np.sum(np.any(np.abs(new - data["action"]) > 1e-6, axis=1)))
+    data["action"] = new
+    return changed
 
 
 def _batch_obs(data: dict, idx):
@@ -457,6 +478,7 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
         ok = sum(e["success"] for e in eps)
         run.log(f"{len(eps)} expert demos, {ok} successful, {run.env_steps} steps")
         data = stack([e for e in eps if e["success"]] or eps)
+        relabel(data, cfg.expert, ecfg.tip_speed)
         behaviour_clone(model, data, cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr, cfg.bc_value_weight,
                         cfg.seed, run.log)
         _after_cloning(model, cfg)
@@ -469,6 +491,9 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
                            desc=f"dagger {k + 1}", expert_drives=drives, expert=cfg.expert)
             run.env_steps += sum(e["steps"] for e in new)
             data = stack([data, stack(new)]) if isinstance(data, dict) else stack(new)
+            changed = relabel(data, cfg.expert, ecfg.tip_speed)
+            if changed:
+                run.log(f"relabelled {changed} of {len(data['action'])} states with the current teacher")
             behaviour_clone(model, data, cfg.dagger_epochs or cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr,
                             cfg.bc_value_weight, cfg.seed + k + 1, run.log)
             _after_cloning(model, cfg)
