@@ -18,6 +18,8 @@ from craneassist.policies.train import (  # noqa: E402
     env_config,
     imitation_loss,
     main,
+    make_expert,
+    relabel,
     rollouts,
     save_checkpoint,
     stack,
@@ -72,6 +74,22 @@ def test_behaviour_cloning_lowers_the_imitation_loss():
     after = imitation_loss(model, data)
     assert after < 0.5 * before and after == pytest.approx(losses[-1], rel=0.5)
     assert np.all(np.diff(losses[-4:]) < 0.02)  # settled, not oscillating upwards
+
+
+def test_servo_labels_can_be_redone_from_the_stored_data():
+    cfg = TrainConfig(pile_library="eval")
+    data = stack(rollouts(env_config(cfg), [3], 1.0, 0.99, 1, expert="servo"))
+    assert data["yaw_err"].shape == (len(data["action"]),)
+    labels = data["action"].copy()
+    assert relabel(data, "servo", env_config(cfg).tip_speed) == 0  # the same law, the same labels
+    np.testing.assert_allclose(data["action"], labels, atol=1e-6)
+    data["action"][::2] = 0.0  # stale labels (an earlier teacher) are all redone
+    changed = relabel(data, "servo", env_config(cfg).tip_speed)
+    assert changed == int(np.sum(np.any(labels[::2] != 0.0, axis=1)))
+    np.testing.assert_allclose(data["action"], labels, atol=1e-6)
+    assert relabel(data, "scripted", 4.0) == 0  # a teacher with memory cannot relabel
+    with pytest.raises(ValueError, match="servo"):
+        make_expert("servoo")
 
 
 def test_overrides_are_typed_and_checked():
