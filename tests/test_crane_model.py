@@ -131,6 +131,7 @@ def test_from_urdf_with_joint_roles_on_a_renamed_crane(tmp_path):
     )
     other = ca.CraneModel.from_urdf(path, roles)
     assert other.joint_names == ("j_swing_a", "j_lift_b", "j_fold_c", "j_ext_d")
+    assert other.chain is not None
     np.testing.assert_array_equal(other.lower, CRANE.lower)
     for q in random_q(50, 3):
         np.testing.assert_allclose(other.tip_position(q), CRANE.tip_position(q), atol=1e-12)
@@ -141,6 +142,85 @@ def test_from_urdf_with_joint_roles_on_a_renamed_crane(tmp_path):
     np.testing.assert_allclose(
         r2.solve(CRANE.neutral(), v).qdot, r1.solve(CRANE.neutral(), v).qdot, atol=1e-12
     )
+
+
+def _variant(tmp_path, name: str, edits: dict[str, str]):
+    """The bundled URDF with text edits (each must apply), loaded as a CraneModel."""
+    text = bundled_urdf().read_text()
+    for old, new in edits.items():
+        assert text.count(old) == 1, old
+        text = text.replace(old, new)
+    path = tmp_path / f"{name}.urdf"
+    path.write_text(text)
+    return ca.CraneModel.from_urdf(path)
+
+
+# Joint blocks of the bundled URDF, to edit one joint at a time.
+SLEW = '<origin xyz="0 0 1.5" rpy="0 0 0"/>\n    <axis xyz="0 0 1"/>'
+MAIN = '<origin xyz="0 0 1.2" rpy="0 0 0"/>\n    <axis xyz="0 -1 0"/>'
+OUTER = '<origin xyz="4 0 0" rpy="0 0 0"/>\n    <axis xyz="0 -1 0"/>'
+TELE = '<origin xyz="0.6 0 0" rpy="0 0 0"/>\n    <axis xyz="1 0 0"/>'
+TIP = '<origin xyz="1.7 0 0" rpy="0 0 0"/>\n  </joint>'
+
+
+def test_closed_form_chain_matches_pinocchio():
+    chain = CRANE.chain
+    assert chain is not None  # the bundled crane has the usual layout
+    wide = np.random.default_rng(4).uniform(-4.0, 4.0, size=(200, 4))
+    for q in np.vstack([random_q(300, 4), wide]):
+        np.testing.assert_allclose(chain.jacobian(*q.tolist()), CRANE.tip_jacobian(q), atol=1e-12)
+
+
+def test_closed_form_chain_on_another_knuckle_boom_crane(tmp_path):
+    # Other dimensions, offsets off the boom axes, the boom axis flipped, a tilted telescope:
+    # still the usual layout, so the closed form applies and must match Pinocchio.
+    other = _variant(
+        tmp_path,
+        "other",
+        {
+            SLEW: SLEW.replace('xyz="0 0 1.5"', 'xyz="0.4 -0.3 1.5"'),
+            MAIN: '<origin xyz="0.3 0 1.1" rpy="0 0 0"/>\n    <axis xyz="0 1 0"/>',
+            OUTER: '<origin xyz="3.5 0 0.25" rpy="0 0 0"/>\n    <axis xyz="0 1 0"/>',
+            TELE: '<origin xyz="0.5 0 -0.1" rpy="0 0 0"/>\n    <axis xyz="0.8 0 0.6"/>',
+            TIP: TIP.replace('xyz="1.7 0 0"', 'xyz="1.5 0 0.2"'),
+        },
+    )
+    assert other.chain is not None
+    for q in random_q(300, 5):
+        np.testing.assert_allclose(
+            other.chain.jacobian(*q.tolist()), other.tip_jacobian(q), atol=1e-12
+        )
+    # The resolver's fast path on it gives the general path's answer.
+    r = ca.CartesianResolver(other)
+    assert r._fast is not None
+    rng = np.random.default_rng(6)
+    for q in random_q(300, 6):
+        v = rng.normal(size=3) * rng.uniform(0.0, 2.0)
+        a = r.solve(q, v)
+        b = r.solve(q, v, A=np.zeros((0, 3)), b=np.zeros(0))  # the general path
+        np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-10)
+        assert (a.status, a.damped) == (b.status, b.damped)
+
+
+@pytest.mark.parametrize(
+    "what, edit",
+    [
+        ("rotated joint frame", (OUTER, OUTER.replace('rpy="0 0 0"', 'rpy="0.1 0 0"'))),
+        ("tip off the boom plane", (OUTER, OUTER.replace('xyz="4 0 0"', 'xyz="4 0.2 0"'))),
+        ("booms on different axes", (OUTER, OUTER.replace('xyz="0 -1 0"', 'xyz="0 -0.8 0.6"'))),
+        ("tilted slew axis", (SLEW, SLEW.replace('xyz="0 0 1"', 'xyz="0.6 0 0.8"'))),
+    ],
+)
+def test_other_layouts_fall_back_to_pinocchio(tmp_path, what, edit):
+    other = _variant(tmp_path, "odd", dict([edit]))
+    assert other.chain is None, what
+    r = ca.CartesianResolver(other)
+    assert r._fast is None
+    q = other.neutral()
+    v = np.array([0.05, 0.1, -0.05])
+    res = r.solve(q, v)
+    assert res.status == "tracked"
+    np.testing.assert_allclose(other.tip_jacobian(q) @ res.qdot, v, atol=1e-9)
 
 
 def test_configuration_checks():

@@ -175,6 +175,82 @@ def test_pseudo_inverse_is_the_weighted_one():
     np.testing.assert_allclose(res.qdot, expected, rtol=1e-9, atol=1e-12)
 
 
+# -- the analytic fast path ------------------------------------------------------------------
+NO_TIP_CONSTRAINTS = dict(A=np.zeros((0, 3)), b=np.zeros(0))  # forces the general path
+
+
+def edge_cases(n: int, seed: int):
+    """(q, v) pairs that reach every branch: saturation, joints at / past / near limits,
+    the slew-axis singularity, zero and tiny commands, fast ones."""
+    rng = np.random.default_rng(seed)
+    q_sing = slew_axis_configuration()
+    for k in range(n):
+        kind = k % 5
+        q = rng.uniform(LO - LIMIT_TOLERANCE, UP + LIMIT_TOLERANCE)
+        if kind == 1:  # some joints exactly at, or a hair inside, a limit
+            at = rng.random(4) < 0.5
+            lower = rng.random(4) < 0.5
+            off = rng.choice([0.0, 1e-12, 1e-9, CFG.limit_margin])
+            q = np.where(at, np.where(lower, LO + off, UP - off), q)
+        elif kind == 2:  # at the edge of the weight margin or of the position-step bound
+            j = rng.integers(4)
+            off = rng.choice([0.15 * (UP[j] - LO[j]), CFG.dt * CFG.max_joint_speed])
+            q[j] = (LO[j] + off if rng.random() < 0.5 else UP[j] - off) + 1e-10 * rng.normal()
+        elif kind == 3:  # at and near the singularity
+            q = q_sing + rng.choice([0.0, 1e-6, 1e-3]) * rng.normal(size=4)
+            q = np.clip(q, LO, UP)
+        v = rng.normal(size=3)
+        v *= rng.choice([0.0, 1e-9, 0.05, 0.5, 1.0, 3.0, 10.0]) / np.linalg.norm(v)
+        yield q, v
+
+
+def test_fast_path_gives_the_general_answer():
+    # solve(q, v) takes the closed-form fast path; with an empty set of tip constraints
+    # it takes the general one (_tick / _analytic / _finish), the same problem. They differ
+    # by rounding only (the bench and the closed loop depend on that).
+    r = RESOLVERS["analytic"]
+    assert r._fast is not None  # the bundled crane has the usual layout
+    seen = set()
+    for q, v in edge_cases(4000, seed=12):
+        a = r.solve(q, v)
+        b = r.solve(q, v, **NO_TIP_CONSTRAINTS)
+        np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(a.v_tip, b.v_tip, rtol=0, atol=1e-10)
+        if b.status != "tracked":  # cut off: the fast path hands these to the general one
+            np.testing.assert_array_equal(a.qdot, b.qdot)
+        np.testing.assert_array_equal(a.weights, b.weights)
+        np.testing.assert_array_equal(a.saturated, b.saturated)
+        assert (a.status, a.damped, a.solver) == (b.status, b.damped, b.solver), (q, v)
+        assert a.scale == b.scale
+        assert a.qdot.dtype == np.float64 and a.saturated.dtype == bool
+        seen.add((a.status, a.damped, bool(a.saturated.any())))
+    # The sample reaches every branch of the fast path.
+    assert {("tracked", False, False), ("tracked", False, True), ("tracked", True, False)} <= seen
+    assert {("scaled", False, True), ("blocked", False, True), ("scaled", True, True)} <= seen
+
+
+def test_fast_path_hands_odd_input_to_the_general_path():
+    r = RESOLVERS["analytic"]
+    q, v = CRANE.neutral(), np.array([0.1, -0.2, 0.05])
+    ref = r.solve(q, v, **NO_TIP_CONSTRAINTS)
+    for qq, vv in [
+        (q.tolist(), v.tolist()),
+        (np.asfortranarray(q), v.copy()),
+        (np.stack([q, q])[:, ::1][0], np.stack([v, v]).T[:, 1]),  # views, strided
+    ]:
+        np.testing.assert_allclose(r.solve(qq, vv).qdot, ref.qdot, rtol=0, atol=1e-12)
+    q32 = q.astype(np.float32)
+    np.testing.assert_allclose(
+        r.solve(q32, v).qdot, r.solve(q32, v, **NO_TIP_CONSTRAINTS).qdot, rtol=0, atol=1e-12
+    )
+    with pytest.raises(InvalidInput, match="q must be finite"):
+        r.solve(np.array([0.0, np.inf, 0.0, 0.5]), np.array([np.nan, 0.0, 0.0]))
+    with pytest.raises(InvalidInput, match="v_tip must be finite"):
+        r.solve(q, np.array([1e308, 1e308, -np.inf]))
+    with pytest.raises(NotWithinConfigurationLimits, match="outer_boom"):
+        r.solve(np.array([0.0, 0.0, UP[2] + 2 * LIMIT_TOLERANCE, 0.5]), v)
+
+
 # -- backends ---------------------------------------------------------------------------
 @pytest.mark.parametrize("solver", ITERATIVE)
 def test_backends_agree_with_analytic(solver):
@@ -327,6 +403,12 @@ def test_tip_constraints_that_exclude_stopping_stop_the_crane():
         (np.zeros(4), [0.0, np.inf, 0.0], "v_tip must be finite"),
         (np.zeros(4), "fast", "v_tip must"),
         ([[0.0] * 4], np.zeros(3), "q must have shape"),
+        (np.zeros((4, 1)), np.zeros(3), "q must have shape"),
+        (np.zeros((1, 4)), np.zeros(3), "q must have shape"),
+        (np.array(0.5), np.zeros(3), "q must have shape"),
+        (np.zeros(4), np.zeros((3, 1)), "v_tip must have shape"),
+        (np.zeros(4), np.zeros((3, 0)), "v_tip must have shape"),
+        (np.zeros(4), np.array(0.1), "v_tip must have shape"),
     ],
 )
 def test_bad_input_raises_invalid_input(q, v, what):

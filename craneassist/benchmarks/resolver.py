@@ -2,7 +2,8 @@
 
 Each backend solves the same N random (q, v_tip) pairs (q uniform within the limits, v_tip
 of uniform direction and speed up to ``--speed``), timing the whole call (input checks,
-Pinocchio Jacobian, weights, QP, result). pink (``pin-pink``) solves the same task on the
+Jacobian, weights, QP, result; the analytic backend's fast path computes the Jacobian in
+closed form, the others ask Pinocchio). pink (``pin-pink``) solves the same task on the
 same URDF: a position-only ``FrameTask`` on the crane tip whose target is p + v dt, with
 its default configuration and velocity limits, through its fastest installed solver.
 Tracking error is |J q̇ - v| / |v|, averaged over all pairs (saturated ones included) and

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -36,6 +37,125 @@ class JointRoles:
     @property
     def crane(self) -> tuple[str, str, str, str]:
         return (self.slew, self.main_boom, self.outer_boom, self.telescope)
+
+
+class SlewBoomChain:
+    """Closed-form tip kinematics of the usual knuckle-boom layout, read off the Pinocchio model.
+
+    The layout: a slew joint (a) about the world z axis; two boom joints (b), (c) about one
+    common horizontal axis ``a``; a telescope (d); every joint frame translated, not
+    rotated, from its parent; the tip frame on the telescope; the booms, the telescope and
+    the tip in the vertical plane through the slew axis that ``a`` is normal to.
+
+    In the slew frame, write vectors in the basis (``e_u``, ``a``, z) with ``e_u = a × z``:
+    the boom plane is (U, Z) and the booms rotate it, ``(U, Z) -> (c U + s Z, c Z - s U)``.
+    Then the tip Jacobian is ``J = R J_L`` with ``R = [g_u  g_a  z]`` (``e_u``, ``a`` turned
+    by the slew) and ``J_L`` has rows ``U: (0, w_U, e_Z, d_U)``, ``A: (p_U, 0, 0, 0)``,
+    ``Z: (0, -w_Z, -e_U, d_Z)``; :meth:`local` gives these numbers (the resolver's hot path
+    works in this frame), :meth:`jacobian` the world Jacobian. They equal Pinocchio's to
+    ~1e-15 (``tests/test_crane_model.py``); every constant comes from the model, so the
+    URDF stays the one source of the crane's dimensions.
+
+    Attributes:
+        U2: Joint (b) from joint (a), along ``e_u`` [m].
+        U3, Z3: Joint (c) from joint (b) at q_b = 0, (U, Z) [m].
+        Ub, Zb: Tip from joint (c) at q_c = 0 and q_d = 0, (U, Z) [m].
+        Ud, Zd: Telescope direction at q_c = 0, (U, Z) [-].
+        eu: ``e_u`` in the slew frame at q_a = 0, (x, y) [-] (``a`` is ``z × e_u``).
+    """
+
+    __slots__ = ("U2", "U3", "Z3", "Ub", "Zb", "Ud", "Zd", "eu")
+
+    @classmethod
+    def from_model(cls, model, joint_names, tip_frame: str) -> SlewBoomChain | None:
+        """The chain of a reduced model with joints (a)-(d) = ``joint_names``, or ``None``
+        when the model has another layout (the resolver then asks Pinocchio)."""
+        if model.njoints != 5 or list(model.parents) != [0, 0, 1, 2, 3]:
+            return None
+        if [model.getJointId(j) for j in joint_names] != [1, 2, 3, 4]:
+            return None
+        fid = model.getFrameId(tip_frame)
+        if fid >= len(model.frames) or model.frames[fid].parentJoint != 4:
+            return None
+        eye = np.eye(3)
+        if not all(np.array_equal(model.jointPlacements[i].rotation, eye) for i in range(1, 5)):
+            return None
+        axes = [_joint_axis(model.joints[i]) for i in range(1, 5)]
+        if None in axes:
+            return None
+        (k1, z), (k2, a), (k3, a3), (k4, d) = axes
+        if (k1, k2, k3, k4) != ("R", "R", "R", "P") or z != (0.0, 0.0, 1.0) or a3 != a:
+            return None
+        if a[2] != 0.0 or abs(a[0] * a[0] + a[1] * a[1] - 1.0) > 1e-15:
+            return None  # the boom axis must be a horizontal unit vector
+        eu = (a[1], -a[0])  # a × z
+
+        def uaz(x):
+            x = [float(c) for c in x]
+            return x[0] * eu[0] + x[1] * eu[1], x[0] * a[0] + x[1] * a[1], x[2]
+
+        t2, t3 = model.jointPlacements[2].translation, model.jointPlacements[3].translation
+        b = np.asarray(model.jointPlacements[4].translation) + np.asarray(
+            model.frames[fid].placement.translation
+        )
+        (U2, A2, _), (U3, A3, Z3), (Ub, Ab, Zb), (Ud, Ad, Zd) = uaz(t2), uaz(t3), uaz(b), uaz(d)
+        if A2 + A3 + Ab != 0.0 or Ad != 0.0:
+            return None  # the tip or the telescope leaves the boom plane
+        c = cls()
+        c.U2, c.U3, c.Z3, c.Ub, c.Zb, c.Ud, c.Zd, c.eu = U2, U3, Z3, Ub, Zb, Ud, Zd, eu
+        return c
+
+    def local(self, q1: float, q2: float, q3: float) -> tuple[float, ...]:
+        """(p_U, w_U, w_Z, e_U, e_Z, d_U, d_Z) of ``J_L`` (see the class docstring) [m, -].
+
+        ``CartesianResolver``'s fast path inlines these lines: keep the two identical.
+        """
+        cb, sb = math.cos(q1), math.sin(q1)
+        q12 = q1 + q2
+        c, s = math.cos(q12), math.sin(q12)
+        r3U = cb * self.U3 + sb * self.Z3  # joint (c) from joint (b)
+        r3Z = cb * self.Z3 - sb * self.U3
+        dU = c * self.Ud + s * self.Zd  # telescope direction
+        dZ = c * self.Zd - s * self.Ud
+        eU = c * self.Ub + s * self.Zb + q3 * dU  # tip from joint (c)
+        eZ = c * self.Zb - s * self.Ub + q3 * dZ
+        wU = r3Z + eZ  # a × (tip - joint (b)) = (w_U, -w_Z) in (U, Z)
+        wZ = r3U + eU
+        return self.U2 + wZ, wU, wZ, eU, eZ, dU, dZ
+
+    def basis(self, q0: float) -> tuple[float, float]:
+        """``g_u``, ``e_u`` turned by the slew angle ``q0``, (x, y); ``g_a = (-g_u,y, g_u,x)``."""
+        ca, sa = math.cos(q0), math.sin(q0)
+        eux, euy = self.eu
+        return ca * eux - sa * euy, sa * eux + ca * euy
+
+    def jacobian(self, q0: float, q1: float, q2: float, q3: float) -> np.ndarray:
+        """d tip / d q in the world frame, shape (3, 4) [m/rad, m/m]."""
+        pU, wU, wZ, eU, eZ, dU, dZ = self.local(q1, q2, q3)
+        gux, guy = self.basis(q0)
+        # Column k is U_k g_u + A_k g_a + Z_k z.
+        return np.array(
+            [
+                [-pU * guy, wU * gux, eZ * gux, dU * gux],
+                [pU * gux, wU * guy, eZ * guy, dU * guy],
+                [0.0, -wZ, -eU, dZ],
+            ]
+        )
+
+
+_AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
+
+
+def _joint_axis(joint) -> tuple[str, tuple[float, float, float]] | None:
+    """("R" or "P", unit axis in the joint frame) of a 1-dof revolute or prismatic joint."""
+    name = joint.shortname()
+    for kind, prefix in (("R", "JointModelR"), ("P", "JointModelP")):
+        if name in (prefix + "X", prefix + "Y", prefix + "Z"):
+            return kind, _AXES[name[-1]]
+    for kind, full in (("R", "JointModelRevoluteUnaligned"), ("P", "JointModelPrismaticUnaligned")):
+        if name == full:
+            return kind, tuple(float(c) for c in joint.extract().axis)
+    return None
 
 
 def bundled_urdf() -> Path:
@@ -92,6 +212,10 @@ class CraneModel:
         if not np.all(np.isfinite(self.lower) & np.isfinite(self.upper) & (self.upper > self.lower)):
             raise InvalidInput(f"crane joints need finite limits with lower < upper: {self.lower}, {self.upper}")
         self._identity = bool(np.array_equal(self._perm, np.arange(4)))
+        #: Closed-form Jacobian when the crane has the usual layout (else ``None``).
+        self.chain: SlewBoomChain | None = SlewBoomChain.from_model(
+            model, self.joint_names, self.roles.tip_frame
+        )
         self._qbuf = np.zeros(model.nq)
 
     @classmethod

@@ -27,7 +27,11 @@ tracking is exact; near them joint speeds stay bounded by the box and nothing is
 The ``"analytic"`` backend solves this QP in closed form: q̇ = u n + s p, with p the
 weighted pseudo-inverse of v_λ and n the null vector of J, leaves a 2-variable problem
 with a diagonal Hessian (n and p are W⁻¹-orthogonal) over a polygon; its optimum is the
-unconstrained point, or the best feasible projection onto an edge, or a vertex.
+unconstrained point, or the best feasible projection onto an edge, or a vertex. Its common
+case, no tip constraints on a crane of the usual layout (:class:`SlewBoomChain`), runs as
+one closure (``_analytic_solver``) in the crane's own frame, without a Pinocchio call; a
+command the bounds cut off goes the general way, so saturated answers are the general
+path's to the bit, tracked ones to rounding (~1e-12).
 """
 
 from __future__ import annotations
@@ -39,7 +43,7 @@ from typing import NamedTuple
 import numpy as np
 
 from craneassist.errors import InvalidInput
-from craneassist.kinematics.crane_model import LIMIT_TOLERANCE, CraneModel
+from craneassist.kinematics.crane_model import LIMIT_TOLERANCE, CraneModel, SlewBoomChain
 from craneassist.kinematics.qp_backends import (
     ANALYTIC,
     BackendSettings,
@@ -51,7 +55,8 @@ from craneassist.kinematics.types import as_vector
 #: Default backend: the fastest one that meets exactness (``craneassist bench resolver``).
 #: The closed form is exact for every active set (it matches DAQP to 1e-12 on saturated
 #: commands too) and, measured on the shared 2-core dev machine over 10,000 random pairs,
-#: p50 ~19 us against DAQP 61 us, OSQP 128 us, ProxQP 179 us (pink + DAQP: 159 us).
+#: p50 ~19 us against DAQP 61 us, OSQP 128 us, ProxQP 179 us (pink + DAQP: 159 us); with
+#: the fast path for unconstrained commands (``_analytic_solver``), p50 ~8-9 us (loaded machine).
 DEFAULT_SOLVER = ANALYTIC
 
 _F64 = np.dtype(np.float64)
@@ -245,6 +250,9 @@ class CartesianResolver:
             (lo, up, vm, 1.0 / (cfg.weight_margin * (up - lo)))
             for lo, up, vm in zip(self._lower, self._upper, self._vmax)
         )
+        # The analytic backend's common case (no tip constraints), on the usual crane layout.
+        fast = self._backend is None and crane.chain is not None
+        self._fast = _analytic_solver(self, crane.chain) if fast else None
 
     # -- the per-tick problem -------------------------------------------------------------
     def _jacobian(self, qa: np.ndarray) -> list[list[float]]:
@@ -452,6 +460,11 @@ class CartesianResolver:
             InvalidInput: a wrong shape or a non-finite value in q, v_tip, A or b.
             NotWithinConfigurationLimits: q lies further than the tolerance outside a limit.
         """
+        if A is None and b is None and self._fast is not None:
+            return self._fast(q, v_tip)  # the same answer (to rounding), ~2.5x faster
+        return self._solve(q, v_tip, A, b)
+
+    def _solve(self, q, v_tip, A=None, b=None) -> Resolution:
         t = self._tick(q, v_tip, A, b)
         cfg = self.config
         if t.infeasible:
@@ -616,3 +629,225 @@ __all__ = [
 def build_qp(resolver: CartesianResolver, q, v_tip, A=None, b=None) -> ResolverQP:
     """The QP ``resolver.solve(q, v_tip, A, b)`` solves; see :meth:`CartesianResolver.build_qp`."""
     return resolver.build_qp(q, v_tip, A, b)
+
+
+def _analytic_solver(r: CartesianResolver, chain: SlewBoomChain):
+    """``r.solve(q, v_tip)`` of the analytic backend without tip constraints, as one closure.
+
+    The same problem and the same steps as ``_tick`` -> ``_analytic`` -> ``_finish``, with the
+    per-call overhead taken out: constants bound once, no intermediate objects, and the
+    algebra done in the crane's own frame (:class:`SlewBoomChain`), where ``J_L`` has three
+    zeros and ``M_L = J_L W J_Lᵀ`` splits into the slew's 1x1 block and the boom plane's 2x2
+    block (``M = R M_L Rᵀ``, so the weighted pseudo-inverse, the singular values and the
+    damping are those of the world-frame problem). It agrees with the general path to
+    rounding (~1e-12 on q̇; ``tests/test_resolver.py``). A joint well inside its range
+    (weight 1, bounds ±q̇_max for sure) skips its weight and bound arithmetic. Anything
+    unusual goes the general way: input that is not a finite float64 array within the
+    limits (so the errors are the same), and a command the bounds cut off (the 2-variable
+    problem, ``_analytic_2d``, whose vertex choice is sensitive to rounding: there the
+    answer is the general path's, bit for bit).
+    """
+    cfg = r.config
+    tol = cfg.limit_tolerance
+    inv_dt = 1.0 / cfg.dt
+    eps = cfg.limit_margin
+    floor = cfg.weight_floor
+    rise = 1.0 - floor
+    sv2 = cfg.singular_value * cfg.singular_value
+    damp2 = cfg.damping * cfg.damping
+    (L0, U0, V0, M0), (L1, U1, V1, M1), (L2, U2, V2, M2), (L3, U3, V3, M3) = r._joints
+    LT0, LT1, LT2, LT3 = L0 - tol, L1 - tol, L2 - tol, L3 - tol  # accepted q
+    UT0, UT1, UT2, UT3 = U0 + tol, U1 + tol, U2 + tol, U3 + tol
+    nV0, nV1, nV2, nV3 = -V0, -V1, -V2, -V3
+    VS0, VS1, VS2, VS3 = V0 - 1e-9, V1 - 1e-9, V2 - 1e-9, V3 - 1e-9  # saturation thresholds
+    nVS0, nVS1, nVS2, nVS3 = nV0 + 1e-9, nV1 + 1e-9, nV2 + 1e-9, nV3 + 1e-9
+
+    def inner(lo, up, vmax, inv_m):
+        """(a, b): for a < q < b the weight is 1 and the bounds are ±vmax, with room to spare."""
+        pad = 1e-9 * (1.0 + abs(lo) + abs(up))
+        step = eps + vmax * cfg.dt
+        a = max(lo + 1.0 / inv_m, lo + step) + pad
+        b = min(up - 1.0 / inv_m, up - step) - pad
+        return (a, b) if a < b else (math.inf, -math.inf)
+
+    (IA0, IB0), (IA1, IB1), (IA2, IB2), (IA3, IB3) = (inner(*j) for j in r._joints)
+
+    cU2, cU3, cZ3 = chain.U2, chain.U3, chain.Z3
+    cUb, cZb, cUd, cZd = chain.Ub, chain.Zb, chain.Ud, chain.Zd
+    eux, euy = chain.eu
+    cos, sin, sqrt = math.cos, math.sin, math.sqrt
+    ndarray, F64 = np.ndarray, _F64
+    array, zeros, BOOL = np.array, np.zeros, np.dtype(bool)
+    new, Res, solver = tuple.__new__, Resolution, r.solver
+    general = r._solve
+
+    def solve(q, v_tip):
+        if not (
+            type(q) is ndarray and type(v_tip) is ndarray and q.dtype is F64 and v_tip.dtype is F64
+        ):
+            return general(q, v_tip)
+        # A wrong shape fails here too: the unpacking (ValueError, TypeError for a 0-d
+        # array) or, where rows unpack, arithmetic and comparisons on lists (TypeError).
+        try:
+            x0, x1, x2, x3 = q.tolist()
+            v0, v1, v2 = v_tip.tolist()
+            t = v0 + v1 + v2
+            ok = (
+                t - t == 0.0  # v finite; q finite and within tolerance of its limits:
+                and LT0 <= x0 <= UT0
+                and LT1 <= x1 <= UT1
+                and LT2 <= x2 <= UT2
+                and LT3 <= x3 <= UT3
+            )
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            return general(q, v_tip)  # raises with the precise complaint
+        # Weights and step bounds, joint by joint (as in _tick): w, lo, hi, lo + 1e-9, hi - 1e-9.
+        if IA0 < x0 < IB0:
+            w0, lo0, hi0, ls0, hs0 = 1.0, nV0, V0, nVS0, VS0
+        else:  # near or past a limit
+            d = (x0 - L0 if x0 - L0 < U0 - x0 else U0 - x0) * M0
+            w0 = (
+                1.0 if d >= 1.0 else (floor if d <= 0.0 else floor + rise * d * d * (3.0 - 2.0 * d))
+            )
+            h = (U0 - x0 - eps) * inv_dt
+            hi0 = V0 if h > V0 else (h if h > 0.0 else 0.0)
+            h = (L0 - x0 + eps) * inv_dt
+            lo0 = nV0 if h < nV0 else (h if h < 0.0 else 0.0)
+            ls0, hs0 = lo0 + 1e-9, hi0 - 1e-9
+        if IA1 < x1 < IB1:
+            w1, lo1, hi1, ls1, hs1 = 1.0, nV1, V1, nVS1, VS1
+        else:  # near or past a limit
+            d = (x1 - L1 if x1 - L1 < U1 - x1 else U1 - x1) * M1
+            w1 = (
+                1.0 if d >= 1.0 else (floor if d <= 0.0 else floor + rise * d * d * (3.0 - 2.0 * d))
+            )
+            h = (U1 - x1 - eps) * inv_dt
+            hi1 = V1 if h > V1 else (h if h > 0.0 else 0.0)
+            h = (L1 - x1 + eps) * inv_dt
+            lo1 = nV1 if h < nV1 else (h if h < 0.0 else 0.0)
+            ls1, hs1 = lo1 + 1e-9, hi1 - 1e-9
+        if IA2 < x2 < IB2:
+            w2, lo2, hi2, ls2, hs2 = 1.0, nV2, V2, nVS2, VS2
+        else:  # near or past a limit
+            d = (x2 - L2 if x2 - L2 < U2 - x2 else U2 - x2) * M2
+            w2 = (
+                1.0 if d >= 1.0 else (floor if d <= 0.0 else floor + rise * d * d * (3.0 - 2.0 * d))
+            )
+            h = (U2 - x2 - eps) * inv_dt
+            hi2 = V2 if h > V2 else (h if h > 0.0 else 0.0)
+            h = (L2 - x2 + eps) * inv_dt
+            lo2 = nV2 if h < nV2 else (h if h < 0.0 else 0.0)
+            ls2, hs2 = lo2 + 1e-9, hi2 - 1e-9
+        if IA3 < x3 < IB3:
+            w3, lo3, hi3, ls3, hs3 = 1.0, nV3, V3, nVS3, VS3
+        else:  # near or past a limit
+            d = (x3 - L3 if x3 - L3 < U3 - x3 else U3 - x3) * M3
+            w3 = (
+                1.0 if d >= 1.0 else (floor if d <= 0.0 else floor + rise * d * d * (3.0 - 2.0 * d))
+            )
+            h = (U3 - x3 - eps) * inv_dt
+            hi3 = V3 if h > V3 else (h if h > 0.0 else 0.0)
+            h = (L3 - x3 + eps) * inv_dt
+            lo3 = nV3 if h < nV3 else (h if h < 0.0 else 0.0)
+            ls3, hs3 = lo3 + 1e-9, hi3 - 1e-9
+        # J_L (SlewBoomChain.local and .basis, inlined) and v in the crane frame (U, A, Z).
+        cb, sb = cos(x1), sin(x1)
+        x12 = x1 + x2
+        c, s = cos(x12), sin(x12)
+        r3U = cb * cU3 + sb * cZ3
+        r3Z = cb * cZ3 - sb * cU3
+        dU = c * cUd + s * cZd
+        dZ = c * cZd - s * cUd
+        eU = c * cUb + s * cZb + x3 * dU
+        eZ = c * cZb - s * cUb + x3 * dZ
+        wU = r3Z + eZ
+        wZ = r3U + eU
+        pU = cU2 + wZ
+        ca, sa = cos(x0), sin(x0)
+        gux, guy = ca * eux - sa * euy, sa * eux + ca * euy
+        vU, vA = v0 * gux + v1 * guy, v1 * gux - v0 * guy
+        # M_L = J_L W J_Lᵀ: the slew's 1x1 block and the boom plane's 2x2 block.
+        pw0 = pU * w0
+        uw1, uw2, uw3 = wU * w1, eZ * w2, dU * w3
+        zw1, zw2, zw3 = wZ * w1, eU * w2, dZ * w3
+        mAA = pU * pw0
+        mUU = wU * uw1 + eZ * uw2 + dU * uw3
+        mZZ = wZ * zw1 + eU * zw2 + dZ * zw3
+        mUZ = dZ * uw3 - wZ * uw1 - eU * uw2
+        # Damping below the singular-value threshold (as in _tick): λ² from λ_min(M).
+        damped = False
+        if not (mAA > sv2 and mUU > sv2 and (mUU - sv2) * (mZZ - sv2) - mUZ * mUZ > 0.0):
+            d = mUU - mZZ
+            big = 0.5 * (mUU + mZZ + sqrt(d * d + 4.0 * mUZ * mUZ))
+            small = (mUU * mZZ - mUZ * mUZ) / big if big > 0.0 else 0.0
+            sig2 = max(min(mAA, small), 0.0)
+            lam2 = damp2 * (1.0 - sig2 / sv2) if sv2 > 0 else 0.0
+            if lam2 > 0.0:
+                damped = True
+                mAA += lam2
+                mUU += lam2
+                mZZ += lam2
+        # p = W J_Lᵀ M_L⁻¹ v_L: the weighted (damped) pseudo-inverse.
+        det = mUU * mZZ - mUZ * mUZ
+        if det > 0.0 and mAA > 0.0:
+            yA = vA / mAA
+            yU = (mZZ * vU - mUZ * v2) / det
+            yZ = (mUU * v2 - mUZ * vU) / det
+            p0 = pw0 * yA
+            p1 = uw1 * yU - zw1 * yZ
+            p2 = uw2 * yU - zw2 * yZ
+            p3 = uw3 * yU + zw3 * yZ
+        else:  # J == 0 (cannot happen with a sane URDF) or damping switched off at a singularity
+            p0 = p1 = p2 = p3 = 0.0
+        if damped:  # the tip velocity the damped pseudo-inverse gives
+            vU = wU * p1 + eZ * p2 + dU * p3
+            vA = pU * p0
+            v2 = dZ * p3 - wZ * p1 - eU * p2
+            zero = vU == 0.0 and vA == 0.0 and v2 == 0.0
+        else:
+            zero = v0 == 0.0 and v1 == 0.0 and v2 == 0.0
+        if zero:
+            p0 = p1 = p2 = p3 = 0.0  # stand still (feasible: lo <= 0 <= hi)
+        # s = 1 (κ > 1, no tip constraints): q̇ = p wherever that is within the bounds.
+        if not (ls0 < p0 < hs0 and ls1 < p1 < hs1 and ls2 < p2 < hs2 and ls3 < p3 < hs3):
+            if (
+                p0 < lo0
+                or p0 > hi0
+                or p1 < lo1
+                or p1 > hi1
+                or p2 < lo2
+                or p2 > hi2
+                or p3 < lo3
+                or p3 > hi3
+            ):  # cut off by the bounds: the 2-variable problem, the general way
+                return general(q, v_tip)
+            sat = array(
+                [
+                    p0 >= hs0 or p0 <= ls0,
+                    p1 >= hs1 or p1 <= ls1,
+                    p2 >= hs2 or p2 <= ls2,
+                    p3 >= hs3 or p3 <= ls3,
+                ]
+            )
+        else:
+            sat = zeros(4, BOOL)
+        # (the clip of _finish is a no-op here: lo <= p <= hi)
+        tU = wU * p1 + eZ * p2 + dU * p3  # J q̇, in the crane frame and then the world
+        tA = pU * p0
+        return new(
+            Res,
+            (
+                array([p0, p1, p2, p3]),
+                array([tU * gux - tA * guy, tU * guy + tA * gux, dZ * p3 - wZ * p1 - eU * p2]),
+                array([w0, w1, w2, w3]),
+                sat,
+                1.0,
+                "tracked",
+                damped,
+                solver,
+            ),
+        )
+
+    return solve
