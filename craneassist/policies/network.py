@@ -28,6 +28,13 @@ class NetworkConfig:
     # Extra scalars of the ablation variants are in [-1, 1] already. Keeps the tanh heads out of
     # saturation; without it cloning drifted (docs/training.md).
     state_scale: tuple[float, ...] = (0.2,) * 3 + (1 / 3,) * 4 + (1.0,) * 8 + (1 / 3,)
+    # Fixed (parameter-free) normalisation of each camera channel of each image before the
+    # convolutions: "standardize" = (x - mean) / max(std, camera_std_floor), "none" = as
+    # rendered. The rendered depth of a pile spans ~0.08 of its [0, 1] range and the grey
+    # ~0.3, so without it the log edges the yaw must be read from are a faint signal on a
+    # large offset, and cloning did not learn to read the yaw (docs/training.md).
+    camera_norm: str = "standardize"
+    camera_std_floor: float = 0.01
 
 
 class CraneCNN(_sb3_layers.BaseFeaturesExtractor):
@@ -45,6 +52,12 @@ class CraneCNN(_sb3_layers.BaseFeaturesExtractor):
         n_cam = cfg.camera_features if has_camera else 0
         super().__init__(observation_space, features_dim=n_cam + n_state)
         self.has_camera = has_camera
+        self.camera_norm = getattr(cfg, "camera_norm", "none")
+        self.camera_std_floor = float(getattr(cfg, "camera_std_floor", 0.01))
+        if self.camera_norm not in ("none", "standardize"):
+            from craneassist.errors import InvalidInput
+
+            raise InvalidInput(f"camera_norm must be 'none' or 'standardize', got {self.camera_norm!r}")
         scale = list(cfg.state_scale[:n_state]) + [1.0] * max(0, n_state - len(cfg.state_scale))
         self.register_buffer("state_scale", torch.tensor(scale, dtype=torch.float32))
         if has_camera:
@@ -64,7 +77,12 @@ class CraneCNN(_sb3_layers.BaseFeaturesExtractor):
         state = observations["state"] * self.state_scale
         if not self.has_camera:
             return state
-        cam = self.linear(self.cnn(observations["camera"]))
+        cam = observations["camera"]
+        if self.camera_norm == "standardize":
+            mean = cam.mean(dim=(2, 3), keepdim=True)
+            std = cam.std(dim=(2, 3), keepdim=True).clamp_min(self.camera_std_floor)
+            cam = (cam - mean) / std
+        cam = self.linear(self.cnn(cam))
         return torch.cat([cam, state], dim=1)
 
 

@@ -60,6 +60,7 @@ class TrainConfig:
     workers: int = 0  # processes for demonstrations/evaluations (0: all cores)
     expert: str = "servo"  # the teacher: "servo" (memoryless, imitable) or "scripted"
     bc_demos: int = 0  # expert episodes to clone (0: no cloning)
+    bc_data: str = ""  # demonstrations.npz of an earlier run to clone instead of new demos
     bc_epochs: int = 25
     bc_batch: int = 256
     bc_lr: float = 1e-3
@@ -271,6 +272,27 @@ def stack(episodes: list[dict]) -> dict:
     return {k: np.concatenate([e[k] for e in episodes]) for k in keys}
 
 
+def save_demonstrations(path: Path, data: dict, env_steps: int) -> Path:
+    """The cloning data (states, camera, labels, yaw errors) for another run's ``bc_data``."""
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, env_steps=np.int64(env_steps), **data)
+    os.replace(tmp, path)
+    return path
+
+
+def load_demonstrations(path: Path) -> tuple[dict, int]:
+    try:
+        with np.load(path) as z:
+            data = {k: z[k] for k in z.files if k != "env_steps"}
+            steps = int(z["env_steps"]) if "env_steps" in z.files else 0
+    except (OSError, ValueError) as exc:
+        raise InvalidInput(f"cannot read demonstrations {path}: {exc}") from exc
+    missing = {"state", "action", "return", "yaw_err"} - set(data)
+    if missing:
+        raise InvalidInput(f"demonstrations {path} lack {sorted(missing)}")
+    return data, steps
+
+
 def relabel(data: dict, expert: str, tip_speed: float) -> int:
     """Label every stored state again with the servo expert's current law (it reads only the
     state and the yaw error, both stored), so data gathered in earlier rounds or with an
@@ -469,15 +491,21 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
     else:
         model = build_model(cfg, env)
     # 1-2: cloning and DAgger
-    if cfg.bc_demos > 0 and resume is None:
+    if (cfg.bc_demos > 0 or cfg.bc_data) and resume is None:
         rng = np.random.default_rng(cfg.seed)
         seeds = [int(s) for s in rng.integers(0, 2**31 - 1, cfg.bc_demos)]
-        eps = rollouts(ecfg, seeds, cfg.difficulty, cfg.ppo.gamma, workers, desc="expert demos",
-                       expert=cfg.expert)
-        run.env_steps += sum(e["steps"] for e in eps)
-        ok = sum(e["success"] for e in eps)
-        run.log(f"{len(eps)} expert demos, {ok} successful, {run.env_steps} steps")
-        data = stack([e for e in eps if e["success"]] or eps)
+        if cfg.bc_data:
+            data, steps = load_demonstrations(Path(cfg.bc_data))
+            run.env_steps += steps
+            run.log(f"{len(data['action'])} demonstrated states from {cfg.bc_data} ({steps} env steps)")
+        else:
+            eps = rollouts(ecfg, seeds, cfg.difficulty, cfg.ppo.gamma, workers, desc="expert demos",
+                           expert=cfg.expert)
+            run.env_steps += sum(e["steps"] for e in eps)
+            ok = sum(e["success"] for e in eps)
+            run.log(f"{len(eps)} expert demos, {ok} successful, {run.env_steps} steps")
+            data = stack([e for e in eps if e["success"]] or eps)
+            save_demonstrations(out / "demonstrations.npz", data, run.env_steps)
         relabel(data, cfg.expert, ecfg.tip_speed)
         behaviour_clone(model, data, cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr, cfg.bc_value_weight,
                         cfg.seed, run.log)
@@ -515,7 +543,7 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             pass
         model.set_logger(configure(str(out / "logs"), fmt))
         cur_cfg = cfg.curriculum
-        if cfg.bc_demos > 0:
+        if cfg.bc_demos > 0 or cfg.bc_data:
             cur_cfg = replace(cur_cfg, start=cfg.difficulty)
         eval_env = make_env(env_config(cfg, library=None))
         steps0 = run.env_steps
@@ -632,8 +660,8 @@ def main(argv: list[str] | None = None) -> int:
         if v is not None:
             pairs.append(f"{key}={v}")
     cfg = apply_overrides(TrainConfig(), pairs + a.set)
-    if cfg.bc_demos == 0 and cfg.ppo_steps == 0:
-        raise InvalidInput("nothing to train: give --bc-demos N and/or --ppo-steps N")
+    if cfg.bc_demos == 0 and not cfg.bc_data and cfg.ppo_steps == 0:
+        raise InvalidInput("nothing to train: give --bc-demos N (or --set bc_data=FILE) and/or --ppo-steps N")
     best = train(cfg, a.out, a.resume)
     print(f"best checkpoint: {best}")
     return 0
