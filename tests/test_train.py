@@ -16,6 +16,7 @@ from craneassist.policies.train import (  # noqa: E402
     behaviour_clone,
     build_model,
     env_config,
+    first_reaching,
     imitation_loss,
     main,
     make_expert,
@@ -90,6 +91,22 @@ def test_servo_labels_can_be_redone_from_the_stored_data():
     assert relabel(data, "scripted", 4.0) == 0  # a teacher with memory cannot relabel
     with pytest.raises(ValueError, match="servo"):
         make_expert("servoo")
+
+
+def test_learning_efficiency_is_the_first_evaluation_at_each_level(tmp_path, capsys):
+    evals = [{"stage": "bc", "env_steps": 100, "wall_s": 60.0, "success": 0.55},
+             {"stage": "dagger 1", "env_steps": 200, "wall_s": 120.0, "success": 0.45},
+             {"stage": "dagger 2", "env_steps": 300, "wall_s": 180.0, "success": 0.85}]
+    hits = first_reaching(evals)
+    assert hits[0.5]["env_steps"] == 100 and hits[0.8]["stage"] == "dagger 2" and hits[0.9] is None
+    import json
+
+    (tmp_path / "evals.jsonl").write_text("\n".join(json.dumps(e) for e in evals))
+    assert main(["--report", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "85.0%" in out and "not reached" in out and "300 steps" in out
+    with pytest.raises(ValueError, match="evals.jsonl"):
+        main(["--report", str(tmp_path / "nope")])
 
 
 def test_overrides_are_typed_and_checked():

@@ -593,6 +593,24 @@ def _StageEval(*a, **k):  # noqa: N802 (a class made on first use: SB3 is an opt
     return _stage_eval_class()(*a, **k)
 
 
+def first_reaching(evals: list[dict], levels=(0.5, 0.8, 0.9)) -> dict:
+    """Env steps and wall-clock of the first evaluation at or above each success level
+    (``None``: not reached), from the records of ``evals.jsonl``: the learning-efficiency table."""
+    out = {}
+    for level in levels:
+        hit = next((e for e in sorted(evals, key=lambda e: e["env_steps"]) if e["success"] >= level), None)
+        out[level] = None if hit is None else {"env_steps": hit["env_steps"], "wall_s": hit["wall_s"],
+                                               "stage": hit["stage"]}
+    return out
+
+
+def read_evals(run_dir: Path) -> list[dict]:
+    path = Path(run_dir) / "evals.jsonl"
+    if not path.exists():
+        raise InvalidInput(f"no evals.jsonl in {run_dir}")
+    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+
+
 def plot_training(out: Path) -> Path | None:
     """Training curve: evaluation success vs env steps, and the PPO reward/lesson if logged."""
     import matplotlib
@@ -652,7 +670,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a setting, e.g. ppo.learning_rate=1e-4 (repeatable)")
     ap.add_argument("--resume", type=Path, default=None, help="continue PPO from a checkpoint")
+    ap.add_argument("--report", type=Path, nargs="+", default=None, metavar="RUN",
+                    help="print the learning-efficiency table of finished runs and exit")
     a = ap.parse_args(argv)
+    if a.report:
+        print("| run | max success | " + " | ".join(f"to {int(100 * lv)} %" for lv in (0.5, 0.8, 0.9)) + " |")
+        print("|---|---|---|---|---|")
+        for run_dir in a.report:
+            evals = read_evals(run_dir)
+            cells = []
+            for hit in first_reaching(evals).values():
+                cells.append("not reached" if hit is None else
+                             f"{hit['env_steps']:,} steps, {hit['wall_s'] / 60:.0f} min ({hit['stage']})")
+            best = max(e["success"] for e in evals)
+            print(f"| {run_dir} | {best:.1%} | " + " | ".join(cells) + " |")
+        return 0
     pairs = config_from_file(a.config) if a.config else []
     for flag, key in (("seed", "seed"), ("bc_demos", "bc_demos"), ("dagger", "dagger"),
                       ("ppo_steps", "ppo_steps"), ("workers", "workers")):
