@@ -355,3 +355,86 @@ def test_matches_reference_bilinear_sampling(seed, cx, cy, z, yaw):
     np.testing.assert_allclose(
         CAM.render(recon, (cx, cy, z), yaw), reference_render(recon, cx, cy, z, yaw), atol=3e-5
     )
+
+
+def clamped_render(recon: Reconstruction, cx, cy, z, yaw, cfg: VcamConfig = CFG):
+    """The render before its shortcuts: both coordinates clamped into the padded map every
+    time, depth always clamped, one channel after the other (float32, the same operations)."""
+    n = cfg.resolution
+    c = (np.arange(n, dtype=np.float64) + 0.5) / n - 0.5
+    grid = np.stack([np.ones(n * n), np.tile(c, n), np.repeat(-c, n)]).astype(np.float32)
+    h, w = recon.shape
+    hp, wp = h + 4, w + 4
+    maps = []
+    for m, outside in (
+        (-recon.height.astype(np.float64) / cfg.depth_max, -recon.ground / cfg.depth_max),
+        (recon.grey.astype(np.float64), recon.background_grey),
+    ):
+        pad = np.full((hp + 1, wp + 1), outside)
+        pad[2 : 2 + h, 2 : 2 + w] = m
+        maps.append(pad)
+    x0, x1, y0, y1 = recon.extent
+    ix, iy = w / (x1 - x0), h / (y1 - y0)
+    s = cfg.side(z)
+    cs, sn = math.cos(yaw) * s, math.sin(yaw) * s
+    m = np.array(
+        [[(cx - x0) * ix + 1.5, cs * ix, -sn * ix], [(y1 - cy) * iy + 1.5, -sn * iy, -cs * iy]],
+        dtype=np.float32,
+    )
+    f, g = m @ grid
+    f = np.clip(f, 0, np.float32(wp - 1 - 1e-3))
+    g = np.clip(g, 0, np.float32(hp - 1 - 1e-3))
+    j, i = np.floor(f), np.floor(g)
+    fx, fy = f - j, g - i
+    j, i = j.astype(int), i.astype(int)
+    out = []
+    for pad in maps:
+        a = pad[i, j].astype(np.float32)
+        b = (pad[i, j + 1] - pad[i, j]).astype(np.float32)
+        cc = (pad[i + 1, j] - pad[i, j]).astype(np.float32)
+        d = (pad[i + 1, j + 1] - pad[i + 1, j] - pad[i, j + 1] + pad[i, j]).astype(np.float32)
+        out.append((b * fx + a) + (d * fx + cc) * fy)
+    out[0] = np.clip(out[0] + np.float32(z / cfg.depth_max), 0, 1)
+    return np.stack(out).reshape(2, n, n)
+
+
+EQUIV_RECONS = [RECON, SMOOTH, box_recon(-3, -1, 2, 4, 2.5, res=37, half=4.0)[0]]
+EQUIV_CAMS = [(CFG, CAM), (VcamConfig(resolution=17, depth_max=2.0), None)]
+
+
+@settings(max_examples=120, deadline=None)
+@given(
+    st.integers(0, len(EQUIV_RECONS) - 1),
+    st.integers(0, len(EQUIV_CAMS) - 1),
+    st.floats(-15, 15),
+    st.floats(-15, 15),
+    st.floats(-2, 12),
+    st.floats(-7, 7),
+)
+def test_shortcuts_change_nothing(k, c, cx, cy, z, yaw):
+    """Clamping only where a view leaves the map, rows read through take(mode="clip"), depth
+    clamped only when the map's heights can leave [0, 1]: the same image as clamping always,
+    for views inside, across the map's edges, beyond it and below its top."""
+    cfg, cam = EQUIV_CAMS[c]
+    cam = cam or VirtualCamera(cfg)
+    recon = EQUIV_RECONS[k]
+    np.testing.assert_allclose(
+        cam.render(recon, (cx, cy, z), yaw),
+        clamped_render(recon, cx, cy, z, yaw, cfg),
+        rtol=0,
+        atol=1e-6,
+    )
+
+
+@pytest.mark.parametrize("far", [1e5, 1e7, 1e30])
+def test_far_outside_the_map_reads_background(far):
+    """Rows far above or below the map (beyond where float32 indices stay exact) and
+    columns far beside it read the background, without a warning."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for r in ((0.3, far, 2.0), (0.3, -far, 2.0), (far, 0.3, 2.0), (-far, -far, 2.0)):
+            img = CAM.render(RECON, r, 0.7)
+            np.testing.assert_allclose(img[0], 2.0 / DMAX, atol=1e-6)
+            np.testing.assert_allclose(img[1], RECON.background_grey, atol=1e-6)

@@ -6,11 +6,12 @@ targets are judged on it), the pile library's own pile alone (``generate_pile``:
 terrain patch, flat apron, logs, captured once as the library does) in a fresh client, and a
 lighter one (logs settled on one flat box). For each: the median of
 single 64 x 64 renders of the virtual camera over random poses, and of PyBullet's
-TINY-renderer ``getCameraImage`` (64 x 64, orthographic, same poses) on that scene.
+TINY-renderer ``getCameraImage`` (64 x 64, orthographic, same poses) on that scene, each
+in its own tight loop, the two loops alternating in blocks so that both see the same load.
 If OpenCV is installed, the same render through ``cv2.warpAffine`` is timed interleaved with
-the numpy one, with its largest deviation from the exact bilinear image (OpenCV's
-fixed-point 1/32-pixel weights). ``--strip PATH`` also saves the frames of a descending approach over the pile as a PNG
-(docs/img/vcam_strip.png).
+the numpy one (both medians of that loop are printed), with its largest deviation from the
+exact bilinear image (OpenCV's fixed-point 1/32-pixel weights). ``--strip PATH`` also saves
+the frames of a descending approach over the pile as a PNG (docs/img/vcam_strip.png).
 """
 
 from __future__ import annotations
@@ -20,6 +21,9 @@ import math
 import time
 
 import numpy as np
+
+_BLOCKS = 10  # the render and PyBullet loops alternate in this many blocks
+_CV_RENDERS = 1000  # most poses of the interleaved OpenCV comparison
 
 
 def build_pile(p, n_logs: int = 5, seed: int = 0, settle_s: float = 2.0) -> int:
@@ -167,8 +171,12 @@ def main(argv: list[str] | None = None) -> int:
     origin = (0.0, 5.5, 0.0)
     world.reset(pile=pile, pile_pose=(*origin, 0.0))
     scenes = [
-        ("simulated world: crane + the library pile (what the env would render)", world.client,
-         pile.reconstruction, origin),
+        (
+            "simulated world: crane + the library pile (what the env would render)",
+            world.client,
+            pile.reconstruction,
+            origin,
+        ),
         ("pile library pile alone (terrain + apron + logs)", paper, pile.reconstruction, (0, 0, 0)),
         ("flat box + logs", flat, flat_recon, (0, 0, 0)),
     ]
@@ -181,31 +189,44 @@ def main(argv: list[str] | None = None) -> int:
     for k, (name, client, recon, (ox, oy, oz)) in enumerate(scenes):
         cam.render(recon, *poses[0])  # first call builds the per-reconstruction tables
         ours = np.empty(len(poses))
-        cv_t = np.empty(len(poses))
-        if cv_render is not None:
-            cv_render(recon, *poses[0])
-        for i, (r, yaw) in enumerate(poses):  # interleaved, so both see the same load
-            t = time.perf_counter()
-            cam.render(recon, r, yaw)
-            ours[i] = time.perf_counter() - t
-            if cv_render is not None:
-                t = time.perf_counter()
-                cv_render(recon, r, yaw)
-                cv_t[i] = time.perf_counter() - t
         theirs = np.empty(args.pybullet)
-        for i in range(args.pybullet):
-            (x, y, z), yaw = poses[i % len(poses)]
-            z = max(z, 1.5)  # above the pile, so PyBullet draws it
-            up = [-math.sin(yaw), math.cos(yaw), 0.0]
-            x, y, z = x + ox, y + oy, z + oz
-            view = p.computeViewMatrix([x, y, z], [x, y, z - 1.0], up)
-            proj = orthographic_projection(cam.side(z))
-            t = time.perf_counter()
-            p.getCameraImage(n, n, view, proj, renderer=p.ER_TINY_RENDERER, physicsClientId=client)
-            theirs[i] = time.perf_counter() - t
+        # Each contender runs in its own tight loop of single timed calls; the two loops
+        # alternate in blocks, so that both see the same (shared, drifting) machine load.
+        r_cut = np.linspace(0, len(poses), _BLOCKS + 1).astype(int)
+        p_cut = np.linspace(0, args.pybullet, _BLOCKS + 1).astype(int)
+        for b in range(_BLOCKS):
+            for i in range(r_cut[b], r_cut[b + 1]):
+                r, yaw = poses[i]
+                t = time.perf_counter()
+                cam.render(recon, r, yaw)
+                ours[i] = time.perf_counter() - t
+            for i in range(p_cut[b], p_cut[b + 1]):
+                (x, y, z), yaw = poses[i % len(poses)]
+                z = max(z, 1.5)  # above the pile, so PyBullet draws it
+                up = [-math.sin(yaw), math.cos(yaw), 0.0]
+                x, y, z = x + ox, y + oy, z + oz
+                view = p.computeViewMatrix([x, y, z], [x, y, z - 1.0], up)
+                proj = orthographic_projection(cam.side(z))
+                t = time.perf_counter()
+                p.getCameraImage(
+                    n, n, view, proj, renderer=p.ER_TINY_RENDERER, physicsClientId=client
+                )
+                theirs[i] = time.perf_counter() - t
         m_ours, m_theirs = float(np.median(ours)), float(np.median(theirs))
         cv_line = "  opencv warpAffine render: not installed (pip install opencv-python-headless)"
         if cv_render is not None:
+            # interleaved with the numpy render, so both see the same load (and each other's
+            # effect on the caches, which costs either of them more than a tight loop does)
+            n_cv = min(len(poses), _CV_RENDERS)
+            mine, cv_t = np.empty(n_cv), np.empty(n_cv)
+            cv_render(recon, *poses[0])
+            for i, (r, yaw) in enumerate(poses[:n_cv]):
+                t = time.perf_counter()
+                cam.render(recon, r, yaw)
+                mine[i] = time.perf_counter() - t
+                t = time.perf_counter()
+                cv_render(recon, r, yaw)
+                cv_t[i] = time.perf_counter() - t
             devs = np.array(
                 [
                     np.max(
@@ -214,9 +235,11 @@ def main(argv: list[str] | None = None) -> int:
                     for r, yaw in poses[:200]
                 ]
             ).max(axis=0)
+            m_cv, m_mine = float(np.median(cv_t)), float(np.median(mine))
             cv_line = (
-                f"  opencv warpAffine render {n}x{n}:   median {np.median(cv_t) * 1e6:8.1f} us "
-                f"({np.median(cv_t) / m_ours:.2f}x the numpy render's time); largest deviation "
+                f"  opencv warpAffine render {n}x{n}:   median {m_cv * 1e6:8.1f} us, interleaved "
+                f"with the numpy render (median {m_mine * 1e6:.1f} us there: "
+                f"{m_cv / m_mine:.2f}x its time); largest deviation "
                 f"from the exact bilinear render: depth {devs[0]:.1e}, grey {devs[1]:.1e}"
             )
         ratio = m_theirs / m_ours

@@ -45,7 +45,12 @@ class VcamConfig:
             )
 
     def side(self, z: float) -> float:
-        """Image side [m] at camera height ``z`` [m] above the pile frame."""
+        """Image side [m] at camera height ``z`` [m] above the pile frame.
+
+        ``VirtualCamera.render`` evaluates this same expression inline, with the constants
+        taken out once (it saves a call per frame); change both together. A subclass that
+        overrides this method is called instead.
+        """
         t = (z - self.h_near) / (self.h_far - self.h_near)
         t = min(max(t, 0.0), 1.0)
         return self.s_near + (self.s_far - self.s_near) * t
