@@ -227,15 +227,23 @@ HELP = """craneassist teleop: hold a key to move, the crane stops when you let g
 
 
 def run_operator_keyboard(tc: TransportConfig, speed: float = 0.5, hold: float = 0.25) -> int:
-    """Terminal teleop: a movement key holds the deadman for ``hold`` [s] (key repeat keeps it)."""
+    """Terminal teleop: a movement key holds the deadman for ``hold`` [s] (key repeat keeps it).
+
+    Raises:
+        InvalidInput: stdin is not a terminal (use a scripted profile there).
+    """
+    import os
     import select
     import termios
     import tty
 
     zenoh = require("zenoh", "bridge")
-    stop = _Stop().event
     fd = sys.stdin.fileno()
-    old = termios.tcgetattr(fd)
+    try:
+        old = termios.tcgetattr(fd)
+    except termios.error:
+        raise InvalidInput("keyboard teleop needs a terminal on stdin; give --profile FILE for a scripted operator") from None
+    stop = _Stop().event
     modes = ["manual", "auto", "shared"]
     print(HELP)
     try:
@@ -246,16 +254,20 @@ def run_operator_keyboard(tc: TransportConfig, speed: float = 0.5, hold: float =
             estop_pub = session.declare_publisher(tc.key("estop"))
             axes, held_until, mode_i = np.zeros(5), 0.0, 1
             while not stop.is_set():
-                r, _, _ = select.select([sys.stdin], [], [], 0.05)
+                r, _, _ = select.select([fd], [], [], 0.05)
                 now = time.monotonic()
-                if r:
-                    ch = sys.stdin.read(1)
+                # os.read, not sys.stdin.read(1): the text layer buffers what else was pending
+                # (a key burst under load, an escape sequence), and select cannot see that buffer
+                data = os.read(fd, 1024) if r else b""
+                if r and not data:  # end of input: the terminal went away
+                    break
+                for ch in data.decode("utf-8", "replace"):
                     if ch in KEYS:
                         i, sgn = KEYS[ch]
                         axes[:] = 0.0
                         axes[i] = sgn * (speed if i < 3 else 1.0)
                         held_until = now + hold
-                    elif ch in "zc":
+                    elif ch in ("z", "c"):
                         speed = float(np.clip(speed * (0.8 if ch == "z" else 1.25), 0.05, 1.5))
                         print(f"\rspeed {speed:.2f} m/s   ", end="", flush=True)
                     elif ch == "m":
@@ -621,6 +633,7 @@ def _parser() -> argparse.ArgumentParser:
     o.add_argument("--profile", help="scripted operator profile (TOML or JSON); keyboard if absent")
     o.add_argument("--loop", action="store_true", help="replay the profile forever")
     o.add_argument("--speed", type=float, default=0.5, help="keyboard tip speed [m/s]")
+    o.add_argument("--hold", type=float, default=0.25, help="keyboard: how long a key press holds the deadman [s]")
     a = sub.add_parser("agent", help="run a policy on camera + state, publish cmd/agent")
     common(a, connect_default=[DEFAULT_HUB])
     a.add_argument("--policy", default="scripted", help="registered name, checkpoint path or module:attr")
@@ -663,7 +676,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.profile:
             run_operator_profile(tc, OperatorProfile.from_file(args.profile), loop=args.loop)
         else:
-            run_operator_keyboard(tc, speed=args.speed)
+            run_operator_keyboard(tc, speed=args.speed, hold=args.hold)
     elif args.node == "agent":
         run_agent(tc, args.policy)
     elif args.node == "sim":
