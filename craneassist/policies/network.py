@@ -32,8 +32,10 @@ class NetworkConfig:
     # convolutions: "standardize" = (x - mean) / max(std, camera_std_floor), "none" = as
     # rendered. The rendered depth of a pile spans ~0.08 of its [0, 1] range and the grey
     # ~0.3, so without it the log edges the yaw must be read from are a faint signal on a
-    # large offset, and cloning did not learn to read the yaw (docs/training.md).
-    camera_norm: str = "standardize"
+    # large offset. Measured: cloning the same 564 demonstrations gave 63 % success with
+    # "none" and 8 % with "standardize" (it amplifies near-uniform views into noise), so the
+    # default is "none" (docs/training.md).
+    camera_norm: str = "none"
     camera_std_floor: float = 0.01
 
 

@@ -65,6 +65,8 @@ class TrainConfig:
     bc_batch: int = 256
     bc_lr: float = 1e-3
     bc_value_weight: float = 0.1
+    bc_yaw_weight: float = 0.5  # auxiliary loss: camera features -> (sin 2 yaw_err, cos 2 yaw_err)
+    bc_balance: float = 0.5  # weight each state by (share of its teacher phase) ** -bc_balance
     dagger: int = 0  # DAgger rounds after cloning
     dagger_episodes: int = 60  # episodes labelled per round
     dagger_beta: float = 0.5  # round k: the expert drives an episode with probability beta^k
@@ -293,6 +295,9 @@ def load_demonstrations(path: Path) -> tuple[dict, int]:
     return data, steps
 
 
+SERVO_PHASES = ("approach", "descend", "close", "lift", "reopen")
+
+
 def relabel(data: dict, expert: str, tip_speed: float) -> int:
     """Label every stored state again with the servo expert's current law (it reads only the
     state and the yaw error, both stored), so data gathered in earlier rounds or with an
@@ -303,11 +308,15 @@ def relabel(data: dict, expert: str, tip_speed: float) -> int:
     from craneassist.policies.servo import ServoExpert
 
     teacher = ServoExpert(tip_speed=tip_speed)
-    new = np.stack([action_from_command(teacher.act({"state": s}, {"target": (0, 0, 0, y), "grapple_yaw": 0.0}),
-                                        tip_speed)
-                    for s, y in zip(data["state"], data["yaw_err"])]).astype(np.float32)
+    acts, phases = [], []
+    for s, y in zip(data["state"], data["yaw_err"]):
+        acts.append(action_from_command(teacher.act({"state": s}, {"target": (0, 0, 0, y), "grapple_yaw": 0.0}),
+                                        tip_speed))
+        phases.append(SERVO_PHASES.index(teacher.phase))
+    new = np.stack(acts).astype(np.float32)
     changed = int(np.sum(np.any(np.abs(new - data["action"]) > 1e-6, axis=1)))
     data["action"] = new
+    data["phase"] = np.asarray(phases, np.int8)
     return changed
 
 
@@ -335,16 +344,42 @@ def imitation_loss(model, data: dict, batch: int = 1024) -> float:
     return tot / len(data["action"])
 
 
+def phase_weights(phase: np.ndarray, power: float) -> np.ndarray:
+    """Per-state weights (share of the state's phase) ** -power, mean 1: the rare phases (a
+    retry's re-opening, the close) count as much as the long approach does at power 1."""
+    counts = np.bincount(phase.astype(np.int64), minlength=len(SERVO_PHASES)).astype(float)
+    share = counts[phase.astype(np.int64)] / len(phase)
+    w = share ** -float(power)
+    return (w / w.mean()).astype(np.float32)
+
+
 def behaviour_clone(model, data: dict, epochs: int, batch: int, lr: float, value_weight: float,
-                    seed: int, log=None) -> list[float]:
+                    seed: int, log=None, yaw_weight: float = 0.0, balance: float = 0.0) -> list[float]:
     """Fit the policy mean to the expert's actions and the value to the returns; returns the
-    imitation loss per epoch."""
+    imitation loss per epoch (unweighted mean squared error).
+
+    ``yaw_weight`` > 0 (with a camera and ``data["yaw_err"]``) adds an auxiliary regression of
+    (sin 2e, cos 2e) of the yaw error e from the camera features by a linear probe used only
+    here: it makes the convolutions read the logs' orientation, which the rotator command needs
+    and which the action loss alone taught poorly. ``balance`` > 0 (with ``data["phase"]``)
+    weights states by :func:`phase_weights`.
+    """
     import torch
 
     policy = model.policy
     policy.set_training_mode(True)
-    opt = torch.optim.Adam(policy.parameters(), lr=lr)
     n = len(data["action"])
+    extractor = policy.features_extractor
+    use_yaw = yaw_weight > 0 and "yaw_err" in data and getattr(extractor, "has_camera", False)
+    params = list(policy.parameters())
+    if use_yaw:
+        torch.manual_seed(seed)
+        probe = torch.nn.Linear(int(extractor.features_dim - data["state"].shape[1]), 2)
+        params += list(probe.parameters())
+        yaw = np.asarray(data["yaw_err"], dtype=np.float64)
+        yaw_target = np.stack([np.sin(2 * yaw), np.cos(2 * yaw)], axis=1).astype(np.float32)
+    weights = phase_weights(data["phase"], balance) if balance > 0 and "phase" in data else None
+    opt = torch.optim.Adam(params, lr=lr)
     rng = np.random.default_rng(seed)
     losses = []
     for ep in range(epochs):
@@ -359,8 +394,14 @@ def behaviour_clone(model, data: dict, epochs: int, batch: int, lr: float, value
             latent_pi, latent_vf = policy.mlp_extractor(features)
             mean = policy.action_net(latent_pi)
             value = policy.value_net(latent_vf).squeeze(-1)
-            imit = torch.mean((mean - target) ** 2)
-            loss = imit + value_weight * torch.mean((value - ret) ** 2) / (1.0 + ret.abs().mean())
+            per_state = torch.mean((mean - target) ** 2, dim=1)
+            imit = torch.mean(per_state)
+            fit = imit if weights is None else torch.mean(per_state * torch.as_tensor(weights[idx]))
+            loss = fit + value_weight * torch.mean((value - ret) ** 2) / (1.0 + ret.abs().mean())
+            if use_yaw:
+                cam_features = features[:, : probe.in_features]
+                yaw_loss = torch.mean((probe(cam_features) - torch.as_tensor(yaw_target[idx])) ** 2)
+                loss = loss + yaw_weight * yaw_loss
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
@@ -508,7 +549,7 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             save_demonstrations(out / "demonstrations.npz", data, run.env_steps)
         relabel(data, cfg.expert, ecfg.tip_speed)
         behaviour_clone(model, data, cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr, cfg.bc_value_weight,
-                        cfg.seed, run.log)
+                        cfg.seed, run.log, cfg.bc_yaw_weight, cfg.bc_balance)
         _after_cloning(model, cfg)
         path = save_checkpoint(model, out / "bc.zip", cfg)
         consider("bc", path)
@@ -523,7 +564,8 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             if changed:
                 run.log(f"relabelled {changed} of {len(data['action'])} states with the current teacher")
             behaviour_clone(model, data, cfg.dagger_epochs or cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr,
-                            cfg.bc_value_weight, cfg.seed + k + 1, run.log)
+                            cfg.bc_value_weight, cfg.seed + k + 1, run.log, cfg.bc_yaw_weight,
+                            cfg.bc_balance)
             _after_cloning(model, cfg)
             path = save_checkpoint(model, out / f"dagger_{k + 1}.zip", cfg)
             consider(f"dagger {k + 1}", path)
