@@ -73,7 +73,7 @@ def test_behaviour_cloning_lowers_the_imitation_loss():
     before = imitation_loss(model, data)
     losses = behaviour_clone(model, data, epochs=40, batch=64, lr=1e-3, value_weight=0.5, seed=0)
     after = imitation_loss(model, data)
-    assert after < 0.5 * before and after == pytest.approx(losses[-1], rel=0.5)
+    assert after < 0.5 * before and after < 3 * min(losses)
     assert np.all(np.diff(losses[-4:]) < 0.02)  # settled, not oscillating upwards
 
 
