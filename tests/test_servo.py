@@ -59,6 +59,10 @@ def test_phases_are_read_from_the_state():
     # above it but misaligned: approach, the rotator turning towards the log's yaw
     v, rot, grip, phase = servo_command(state(rel=(0.0, 0.0, h + C.hover)), 0.5)
     assert phase == "approach" and rot > 0
+    # far from it the rotator waits (the camera cannot tell the target log yet); within
+    # rotate_near it turns, ramping in
+    assert servo_command(state(rel=(3.0, 0.0, h + 1.0)), 0.5)[1] == 0.0
+    assert 0.0 < servo_command(state(rel=(C.rotate_near - 0.2, 0.0, h + 1.0)), 0.5)[1] < 1.0
     # above it, aligned, open, calm: descend, still opening
     v, rot, grip, phase = servo_command(state(rel=(0.05, 0.0, h + C.hover)), 0.0)
     assert phase == "descend" and v[2] < 0 and grip == -1.0

@@ -14,7 +14,10 @@ The phase is read from the state:
 - jaws closing (jaw speed < 0): keep closing; jaws stalled part-open (on logs) or a load in
   the rotator: lift and keep squeezing; jaws shut on nothing: open and go back up;
 - jaws open: servo the grapple above the target (straight line, braking profile, velocity
-  damping), turn the rotator to the log's yaw, and when the grapple is above the target,
+  damping), turn the rotator to the log's yaw once within 2 m of it (where the camera shows
+  the target log; far away the yaw label would be a guess from a few pixels, and a teacher
+  that aligns early makes "near the target" look like "aligned" to the learner: 97 % against
+  95 % success on 100 d=1 episodes, and a clone that cannot hover misaligned), and when the grapple is above the target,
   aligned, open and calm, go down a funnel (the tolerances widen as it gets lower); close
   once at the target depth or resting on the logs (it stopped sinking, or the load cell
   reads the logs carrying it).
@@ -72,7 +75,9 @@ class ServoConfig:
     held_load: float = 0.15  # load above which logs hang in the grapple
     lift_speed: float = 1.5  # [m/s]
     reopen_speed: float = 0.3  # rise while the jaws open again [m/s]
-    rotate_gain: float = 3.0  # rotator command per rad of yaw error
+    rotate_gain: float = 3.0  # rotator command per rad of yaw error ...
+    rotate_near: float = 2.0  # ... only within this horizontal distance (0: everywhere) [m],
+    rotate_ramp: float = 0.5  # ... ramping in over this distance (the camera sees the target) [m]
     rotator_limit: float = math.pi  # [rad]
     rotator_margin: float = 0.25  # [rad]
 
@@ -138,11 +143,14 @@ def servo_command(state: np.ndarray, yaw_err: float, c: ServoConfig = ServoConfi
             phase = "close" if (dz < c.close_depth or resting) else "descend"
         else:
             phase = "approach"
+    gate = 1.0
+    if c.rotate_near > 0.0:
+        gate = float(np.clip((c.rotate_near - h) / c.rotate_ramp, 0.0, 1.0))
     if phase == "approach":
         v[:2] = servo()
         dz_goal = c.hover + c.hover_far * min(1.0, h / 2.0)
         v[2] = float(np.clip(c.vertical_gain * (dz_goal - dz), -c.vertical_speed, c.vertical_speed))
-        rotate = float(np.clip(c.rotate_gain * turn, -1.0, 1.0))
+        rotate = gate * float(np.clip(c.rotate_gain * turn, -1.0, 1.0))
     elif phase == "descend":
         v[:2] = servo()
         v[2] = -float(np.clip(c.descend_gain * (dz - c.close_depth) + c.descend_min_speed,
