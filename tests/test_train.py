@@ -167,3 +167,19 @@ def test_shipped_agent_loads_and_is_deterministic():
     a, _ = pol.predict(obs)
     assert a.shape == (5,) and np.all(np.abs(a) <= 1)
     env.close()
+
+
+def test_shipped_agent_grasps_from_its_own_observation():
+    # The real checkpoint on the evaluation's first fresh d = 1 piles (seed 7, the same episodes
+    # as the experts' tests): it succeeds on 82.6 % of the 1000 piles of record (README), so
+    # 8 episodes must give at least 5 (a clone that does not work, 2.9 % in session 1, fails).
+    from craneassist.policies.evaluate import episode_specs, run_episode
+
+    env = make_env()
+    try:
+        recs = [run_episode(env, load("ppo"), s) for s in episode_specs(8, 7, (2, 5), 1.0)]
+    finally:
+        env.close()
+    wins = [r for r in recs if r["success"]]
+    assert len(wins) >= 5, [(r["success"], r["n_grasped"], r["steps"]) for r in recs]
+    assert all(r["n_grasped"] >= 1 for r in wins)
