@@ -9,14 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from craneassist.kinematics.types import wrap_half_pi, wrap_pi
 from craneassist.policies.evaluate import episode_specs, run_episode
-from craneassist.policies.scripted import (
-    ScriptedExpert,
-    _wrap_half_pi,
-    _wrap_pi,
-    cylindrical_velocity,
-    rotator_goal,
-)
+from craneassist.policies.scripted import ScriptedExpert, cylindrical_velocity, rotator_goal
 
 angles = st.floats(-math.pi, math.pi)
 
@@ -27,16 +22,16 @@ def test_rotator_goal_aligns_the_grapple_and_keeps_the_rotator_in_range(target, 
     grapple = tip + rot  # the grapple yaws with the slew; rot is the rotator angle
     turn = rotator_goal(target, grapple, tip, tip + to_go)
     # aligned with the log (mod pi) ...
-    assert abs(_wrap_half_pi(grapple + turn - target)) < 1e-9
+    assert abs(wrap_half_pi(grapple + turn - target)) < 1e-9
     # ... with the rotator inside +-(pi - 0.25) now and after the remaining slew (it may
     # overrun that margin by a few centimetres rather than make an extra half turn: the
     # penalty is 100 per rad of overrun against the turn's length, at most 2 pi)
-    r = _wrap_pi(grapple - tip)
+    r = wrap_pi(grapple - tip)
     bound = math.pi - 0.25 + 2 * math.pi / 100 + 1e-9
     assert abs(r + turn) <= bound and abs(r + turn - to_go) <= bound
     # and never a longer turn than needed: no aligning turn that keeps the rotator inside the
     # margin now and after the slew is shorter
-    base = _wrap_half_pi(target - grapple)
+    base = wrap_half_pi(target - grapple)
     m = math.pi - 0.25
     for k in range(-3, 4):
         c = base + k * math.pi
@@ -56,7 +51,7 @@ def test_cylindrical_velocity_moves_round_the_axis_within_its_limits(r0, a0, r1,
     slew = float(v @ tangential) / r0
     assert abs(slew) <= 0.8 + 1e-9
     # it turns the short way round towards the goal's slew angle, and in or out towards its radius
-    dphi = _wrap_pi(a1 - a0)
+    dphi = wrap_pi(a1 - a0)
     if abs(dphi) > 1e-3 and abs(dphi) < math.pi - 1e-3:
         assert slew * dphi > 0
     if abs(r1 - r0) > 1e-3:

@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from craneassist.kinematics.types import wrap_half_pi
 from craneassist.policies import load
 from craneassist.policies.evaluate import episode_specs, run_episode
 from craneassist.policies.servo import (
@@ -20,7 +21,6 @@ from craneassist.policies.servo import (
     ServoExpert,
     rotator_turn,
     servo_command,
-    wrap_half_pi,
 )
 
 C = ServoConfig()

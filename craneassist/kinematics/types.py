@@ -10,6 +10,16 @@ import numpy as np
 from craneassist.errors import InvalidInput
 
 
+def wrap_pi(a: float) -> float:
+    """An angle folded into [-pi, pi)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def wrap_half_pi(a: float) -> float:
+    """An angle folded into [-pi/2, pi/2): a log looks the same turned by pi."""
+    return (a + math.pi / 2) % math.pi - math.pi / 2
+
+
 def as_vector(x, n: int, name: str) -> np.ndarray:
     """``x`` as a finite float64 vector of length ``n``, or :class:`InvalidInput`."""
     try:

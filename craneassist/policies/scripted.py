@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from craneassist.errors import InvalidInput
-from craneassist.kinematics.types import TipCommand
+from craneassist.kinematics.types import TipCommand, wrap_half_pi, wrap_pi
 from craneassist.policies.base import Policy
 
 PHASES = ("approach", "descend", "close", "lift")
@@ -74,12 +74,19 @@ class ScriptedConfig:
     retry_height: float = 0.5  # lifted this far with nothing held: open and try again [m]
 
 
-def _wrap_half_pi(a: float) -> float:
-    return (a + math.pi / 2) % math.pi - math.pi / 2
-
-
-def _wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
+def aligning_turn(yaw_err: float, rotator_angles, bound: float) -> float:
+    """Of the turns yaw_err + k pi [rad] that align the grapple with a log (it looks the same
+    turned by pi), the shortest, with a penalty of 100 per rad by which the rotator would end
+    up beyond +-``bound`` from any of ``rotator_angles`` (its angle now, and later ones)."""
+    base = wrap_half_pi(yaw_err)
+    best, best_cost = base, math.inf
+    for k in (-2, -1, 0, 1, 2):
+        turn = base + k * math.pi
+        over = sum(max(0.0, abs(r + turn) - bound) for r in rotator_angles)
+        cost = abs(turn) + 100.0 * over
+        if cost < best_cost:
+            best, best_cost = turn, cost
+    return best
 
 
 def rotator_goal(target_yaw: float, grapple_yaw: float, tip_angle: float, goal_angle: float,
@@ -92,19 +99,9 @@ def rotator_goal(target_yaw: float, grapple_yaw: float, tip_angle: float, goal_a
     now and also once the crane has slewed to ``goal_angle`` (the tip's slew angle above
     the target), so the rotator never runs into its end stop on the way.
     """
-    r = _wrap_pi(grapple_yaw - tip_angle)
-    base = _wrap_half_pi(target_yaw - grapple_yaw)
-    to_go = _wrap_pi(goal_angle - tip_angle)
-    bound = limit - margin
-    best, best_cost = base, math.inf
-    for k in (-2, -1, 0, 1, 2):
-        turn = base + k * math.pi
-        now, later = r + turn, r + turn - to_go
-        over = max(0.0, abs(now) - bound) + max(0.0, abs(later) - bound)
-        cost = abs(turn) + 100.0 * over
-        if cost < best_cost:
-            best, best_cost = turn, cost
-    return best
+    r = wrap_pi(grapple_yaw - tip_angle)
+    to_go = wrap_pi(goal_angle - tip_angle)
+    return aligning_turn(target_yaw - grapple_yaw, (r, r - to_go), limit - margin)
 
 
 def cylindrical_velocity(p: np.ndarray, goal: np.ndarray, speed: float, accel: float,
@@ -121,7 +118,7 @@ def cylindrical_velocity(p: np.ndarray, goal: np.ndarray, speed: float, accel: f
         s = min(speed, math.sqrt(2 * accel * n), gain * n)
         return e * (s / n) if n > 1e-9 else np.zeros(2)
     phi, phi_g = math.atan2(p[1], p[0]), math.atan2(goal[1], goal[0])
-    e = np.array([rho * _wrap_pi(phi_g - phi), rho_g - rho])
+    e = np.array([rho * wrap_pi(phi_g - phi), rho_g - rho])
     n = float(np.linalg.norm(e))
     if n < 1e-9:
         return np.zeros(2)
@@ -182,7 +179,7 @@ class ScriptedExpert(Policy):
         tip_angle = math.atan2(tip[1], tip[0])
         goal_angle = math.atan2(target[1], target[0])
         turn = rotator_goal(target[3], yaw, tip_angle, goal_angle, c.rotator_limit, c.rotator_margin)
-        yaw_err = abs(_wrap_half_pi(target[3] - yaw))
+        yaw_err = abs(wrap_half_pi(target[3] - yaw))
         horiz = float(np.hypot(*(gp[:2] - target[:2])))
 
         # -- phase transitions, from the state (memory only where the state is ambiguous) --

@@ -32,8 +32,9 @@ from typing import Any
 import numpy as np
 
 from craneassist.errors import InvalidInput
-from craneassist.kinematics.types import TipCommand
+from craneassist.kinematics.types import TipCommand, wrap_half_pi
 from craneassist.policies.base import Policy
+from craneassist.policies.scripted import aligning_turn
 
 # indices into the 16 scalars (craneassist.sim.env._observation)
 REL, VEL = slice(0, 3), slice(3, 6)
@@ -82,21 +83,13 @@ class ServoConfig:
     rotator_margin: float = 0.25  # [rad]
 
 
-def wrap_half_pi(a: float) -> float:
-    return (a + math.pi / 2) % math.pi - math.pi / 2
+#: the phases of :func:`servo_command`, in the order ``craneassist train`` numbers them
+PHASES = ("approach", "descend", "close", "lift", "reopen")
 
 
 def rotator_turn(yaw_err: float, rotator: float, limit: float = math.pi, margin: float = 0.25) -> float:
     """The smallest turn yaw_err + k pi [rad] that keeps the rotator within +-(limit - margin)."""
-    base = wrap_half_pi(yaw_err)
-    bound = limit - margin
-    best, best_cost = base, math.inf
-    for k in (-2, -1, 0, 1, 2):
-        turn = base + k * math.pi
-        cost = abs(turn) + 100.0 * max(0.0, abs(rotator + turn) - bound)
-        if cost < best_cost:
-            best, best_cost = turn, cost
-    return best
+    return aligning_turn(yaw_err, (rotator,), limit - margin)
 
 
 def servo_command(state: np.ndarray, yaw_err: float, c: ServoConfig = ServoConfig()) -> tuple[np.ndarray, float, float, str]:

@@ -173,20 +173,19 @@ def n_workers(cfg: TrainConfig) -> int:
 _W: dict = {}
 
 
-EXPERTS = {"servo": "craneassist.policies.servo:ServoExpert",
-           "scripted": "craneassist.policies.scripted:ScriptedExpert"}
+#: registry names of the policies that can teach (they label states from the env's info)
+EXPERTS = ("servo", "scripted")
 
 
 def make_expert(name: str):
-    """The teacher by name (``EXPERTS``)."""
-    import importlib
-
+    """The teacher by its registry name (one of ``EXPERTS``)."""
     if name not in EXPERTS:
         from craneassist.errors import UnknownName
 
         raise UnknownName("expert", name, list(EXPERTS))
-    module, _, attr = EXPERTS[name].partition(":")
-    return getattr(importlib.import_module(module), attr)()
+    from craneassist.policies import load
+
+    return load(name)
 
 
 def _rollout_init(env_cfg, model_path: str | None, expert: str = "servo") -> None:
@@ -270,7 +269,7 @@ def rollouts(env_cfg, seeds: list[int], difficulty: float, gamma: float, workers
 
 def stack(episodes: list[dict]) -> dict:
     keys = ["state", "action", "return", "yaw_err"]
-    keys += ["camera"] if episodes[0].get("camera") is not None else []
+    keys += [k for k in ("camera", "phase") if all(e.get(k) is not None for e in episodes)]
     return {k: np.concatenate([e[k] for e in episodes]) for k in keys}
 
 
@@ -295,24 +294,22 @@ def load_demonstrations(path: Path) -> tuple[dict, int]:
     return data, steps
 
 
-SERVO_PHASES = ("approach", "descend", "close", "lift", "reopen")
-
-
 def relabel(data: dict, expert: str, tip_speed: float) -> int:
     """Label every stored state again with the servo expert's current law (it reads only the
-    state and the yaw error, both stored), so data gathered in earlier rounds or with an
-    earlier revision of the teacher stay consistent; returns how many labels changed."""
+    state and the yaw error, both stored), so demonstrations saved with an earlier revision of
+    the teacher stay consistent, and record each state's teacher phase (``data["phase"]``, an
+    index into ``servo.PHASES``); returns how many labels changed."""
     if expert != "servo":
         return 0
     from craneassist.kinematics.types import action_from_command
-    from craneassist.policies.servo import ServoExpert
+    from craneassist.policies.servo import PHASES, ServoExpert
 
     teacher = ServoExpert(tip_speed=tip_speed)
     acts, phases = [], []
     for s, y in zip(data["state"], data["yaw_err"]):
         acts.append(action_from_command(teacher.act({"state": s}, {"target": (0, 0, 0, y), "grapple_yaw": 0.0}),
                                         tip_speed))
-        phases.append(SERVO_PHASES.index(teacher.phase))
+        phases.append(PHASES.index(teacher.phase))
     new = np.stack(acts).astype(np.float32)
     changed = int(np.sum(np.any(np.abs(new - data["action"]) > 1e-6, axis=1)))
     data["action"] = new
@@ -347,7 +344,7 @@ def imitation_loss(model, data: dict, batch: int = 1024) -> float:
 def phase_weights(phase: np.ndarray, power: float) -> np.ndarray:
     """Per-state weights (share of the state's phase) ** -power, mean 1: the rare phases (a
     retry's re-opening, the close) count as much as the long approach does at power 1."""
-    counts = np.bincount(phase.astype(np.int64), minlength=len(SERVO_PHASES)).astype(float)
+    counts = np.bincount(phase.astype(np.int64)).astype(float)
     share = counts[phase.astype(np.int64)] / len(phase)
     w = share ** -float(power)
     return (w / w.mean()).astype(np.float32)
@@ -559,10 +556,9 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             new = rollouts(ecfg, seeds, cfg.difficulty, cfg.ppo.gamma, workers, str(path),
                            desc=f"dagger {k + 1}", expert_drives=drives, expert=cfg.expert)
             run.env_steps += sum(e["steps"] for e in new)
-            data = stack([data, stack(new)]) if isinstance(data, dict) else stack(new)
-            changed = relabel(data, cfg.expert, ecfg.tip_speed)
-            if changed:
-                run.log(f"relabelled {changed} of {len(data['action'])} states with the current teacher")
+            fresh = stack(new)
+            relabel(fresh, cfg.expert, ecfg.tip_speed)  # labelled by this teacher already: the phases
+            data = stack([data, fresh])
             behaviour_clone(model, data, cfg.dagger_epochs or cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr,
                             cfg.bc_value_weight, cfg.seed + k + 1, run.log, cfg.bc_yaw_weight,
                             cfg.bc_balance)

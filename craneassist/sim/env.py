@@ -15,7 +15,12 @@ import numpy as np
 from gymnasium import spaces
 
 from craneassist.errors import InvalidInput
-from craneassist.kinematics.types import TipCommand, action_from_command, command_from_action
+from craneassist.kinematics.types import (
+    TipCommand,
+    action_from_command,
+    command_from_action,
+    wrap_half_pi,
+)
 from craneassist.sim.config import EnvConfig, ObservationConfig
 
 ENV_ID = "craneassist/MultiLogGrasp-v0"
@@ -24,11 +29,6 @@ ENV_ID = "craneassist/MultiLogGrasp-v0"
 def gaussian(x: float, sigma: float) -> float:
     """G(x; sigma) = exp(-0.5 (x / sigma)^2)."""
     return math.exp(-0.5 * (x / sigma) ** 2)
-
-
-def wrap_half_pi(a: float) -> float:
-    """An angle folded into [-pi/2, pi/2): a log looks the same turned by pi."""
-    return (a + math.pi / 2) % math.pi - math.pi / 2
 
 
 def target_reward(x_grasp: float, n_logs: int, rc) -> float:
