@@ -224,7 +224,7 @@ def test_sensitivity_shapes_zero_noise_and_refusal(tmp_path, random_checkpoint):
     # reuse of the recording: zero noise changes nothing, and more noise changes more
     import shutil
 
-    for name, noise in (("zero", 0.0), ("big", 0.8)):
+    for name in ("zero", "big"):
         shutil.copytree(tmp_path / "a" / "recording", tmp_path / name / "recording")
     z = sensitivity.run(str(random_checkpoint), tmp_path / "zero", noise=0.0, resume=True, **kw)
     assert np.all(np.array(z["mean_abs_change"]) == 0.0)

@@ -23,7 +23,7 @@ class Policy(ABC):
     #: tip speed that a full-scale action means [m/s]; matches the env's action scaling
     tip_speed: float = 1.0
 
-    def reset(self) -> None:
+    def reset(self) -> None:  # noqa: B027 (a no-op default, not abstract)
         """Forget any episode state; called at the start of every episode."""
 
     @abstractmethod

@@ -9,12 +9,11 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable
 from pathlib import Path
-from typing import Union
 
 from craneassist.errors import InvalidInput, UnknownName
 from craneassist.policies.base import Policy
 
-Factory = Union[Callable[..., Policy], str]  # a callable, or "module:attr" imported on use
+Factory = Callable[..., Policy] | str  # a callable, or "module:attr" imported on use
 
 _REGISTRY: dict[str, Factory] = {}
 ENTRY_POINT_GROUP = "craneassist.policies"
@@ -75,7 +74,9 @@ def load(name_or_path: str | Path, **kwargs) -> Policy:
         raise UnknownName("policy", key, available(), hint="Or pass a checkpoint path (*.zip).")
     policy = _resolve(_REGISTRY[key])(**kwargs)
     if not isinstance(policy, Policy):
-        raise InvalidInput(f"policy factory for {key!r} returned {type(policy).__name__}, not a Policy")
+        raise InvalidInput(
+            f"policy factory for {key!r} returned {type(policy).__name__}, not a Policy"
+        )
     policy.name = key
     return policy
 

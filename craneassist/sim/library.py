@@ -387,7 +387,7 @@ def _format_summary(lib: PileLibrary, where: str) -> str:
         lo, hi = s["relief_range"]
         lines.append(f"relief        mean {s['relief_mean']:.2f} m, range {lo:.2f}-{hi:.2f} m")
     rec = s["reconstruction"]
-    lines.append(f"reconstruction {'%d x %d' % rec if rec else 'none'}")
+    lines.append(f"reconstruction {f'{rec[0]} x {rec[1]}' if rec else 'none'}")
     if "generation_s" in lib.header and s["count"]:
         lines.append(f"generation    {lib.header['generation_s'] / s['count']:.2f} s per pile")
     return "\n".join(lines)

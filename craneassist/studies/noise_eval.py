@@ -31,7 +31,7 @@ from craneassist.errors import InvalidInput
 from craneassist.kinematics.types import TipCommand
 from craneassist.policies.base import Policy
 from craneassist.studies import recording
-from craneassist.studies.runner import ResultLog, add_common_args, check_settings, run_logged
+from craneassist.studies.runner import add_common_args, add_episode_args, check_settings, run_logged
 
 #: named groups of scalars besides the single ones (noised together)
 ALIASES: dict[str, tuple[str, ...]] = {
@@ -244,12 +244,10 @@ def run(
     for gi, g in enumerate(groups):
         for lv in levels:
             tasks += [(f"{g}/{lv}/{s.episode}", gi, g, int(lv), s) for s in specs]
-    log = ResultLog(out / "results.jsonl")
-    done = log.start(resume)
     fn = _NoisyEpisode(sigma, n_state, channels, seed)
     done = run_logged(
-        log,
-        done,
+        out / "results.jsonl",
+        resume,
         fn,
         tasks,
         lambda t: t[0],
@@ -354,10 +352,7 @@ def main(argv: list[str] | None = None) -> int:
         help="comma-separated observations (default: each scalar and camera channel; "
         "aliases rel_pos, velocity)",
     )
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--difficulty", type=float, default=1.0)
-    ap.add_argument("--logs", default="2-5")
-    ap.add_argument("--library", default=None, help="draw piles from this library (default: fresh)")
+    add_episode_args(ap)
     a = ap.parse_args(argv)
     out = a.out or Path("runs") / f"noise-eval-{Path(a.policy).stem}"
     groups = a.groups.split(",") if a.groups else None

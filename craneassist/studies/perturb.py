@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 
 from craneassist.errors import InvalidInput
-from craneassist.studies.runner import ResultLog, add_common_args, check_settings, run_logged
+from craneassist.studies.runner import add_common_args, check_settings, run_logged
 
 
 class ResetOptions(gym.Wrapper):
@@ -237,11 +237,9 @@ def run(
         (i, round(float(dx), 6), round(float(dy), 6), pile, env_seed, n_logs, difficulty)
         for i, (dx, dy) in enumerate(offsets)
     ]
-    log = ResultLog(out / "attempts.jsonl")
-    done = log.start(resume)
     done = run_logged(
-        log,
-        done,
+        out / "attempts.jsonl",
+        resume,
         _attempt,
         tasks,
         lambda t: t[0],

@@ -211,8 +211,8 @@ def check_settings(out: Path, settings: dict, resume: bool) -> None:
 
 
 def run_logged(
-    log: ResultLog,
-    done: dict,
+    path: Path,
+    resume: bool,
     fn: TaskFn,
     tasks: list,
     keyfn: Callable[[Any], Any],
@@ -223,8 +223,10 @@ def run_logged(
     desc: str,
     show: bool,
 ) -> dict:
-    """Run the tasks whose key is not in ``done``, appending each result to ``log``; returns
-    all results by key."""
+    """Run the tasks whose key is not yet in the :class:`ResultLog` at ``path`` (everything
+    unless ``resume``), appending each result as it finishes; returns all results by key."""
+    log = ResultLog(path)
+    done = log.start(resume)
     todo = [t for t in tasks if keyfn(t) not in done]
     bar = progress(len(tasks), len(tasks) - len(todo), desc, show)
     try:
@@ -235,6 +237,18 @@ def run_logged(
     finally:
         bar.close()
     return done
+
+
+def add_episode_args(
+    ap,
+    library_help: str = "draw piles from this library (default: fresh)",
+    library: str | None = None,
+) -> None:
+    """--seed, --difficulty, --logs, --library (the studies that draw evaluation episodes)."""
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--difficulty", type=float, default=1.0)
+    ap.add_argument("--logs", default="2-5", help="pile sizes, e.g. 2-5 or 3")
+    ap.add_argument("--library", default=library, help=library_help)
 
 
 def add_common_args(ap) -> None:

@@ -25,7 +25,7 @@ import numpy as np
 
 from craneassist.errors import InvalidInput
 from craneassist.studies import recording
-from craneassist.studies.runner import ResultLog, add_common_args, check_settings, run_logged
+from craneassist.studies.runner import add_common_args, add_episode_args, check_settings, run_logged
 
 ACTIONS: tuple[str, ...] = ("tip_x", "tip_y", "tip_z", "rotate", "grip")
 STAGES: tuple[int, ...] = (1, 2, 3)
@@ -234,13 +234,11 @@ def run(
         "sensitivity record",
     )
     ranges = noise_scales(index)
-    log = ResultLog(out / "changes.jsonl")
-    done = log.start(resume)
     fn = _Changes(str(folder), groups, ranges, noise, seed)
     tasks = [(r["key"], r["episode"]) for r in index]
     done = run_logged(
-        log,
-        done,
+        out / "changes.jsonl",
+        resume,
         fn,
         tasks,
         lambda t: t[0],
@@ -280,10 +278,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=1000, help="episodes to record (paper 1000)")
     ap.add_argument("--noise", type=float, default=0.2, help="sigma_i as a fraction of max - min")
     ap.add_argument("--groups", default=None, help="comma-separated observations (default: all)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--difficulty", type=float, default=1.0)
-    ap.add_argument("--logs", default="2-5")
-    ap.add_argument("--library", default=None, help="draw piles from this library (default: fresh)")
+    add_episode_args(ap)
     a = ap.parse_args(argv)
     out = a.out or Path("runs") / f"sensitivity-{Path(a.policy).stem}"
     groups = a.groups.split(",") if a.groups else None
