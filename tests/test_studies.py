@@ -278,6 +278,37 @@ def test_retrain_tiny_run_table_and_resume(tmp_path, capsys):
         retrain.run(tmp_path / "x", ["+elbow"], steps=100)
 
 
+def test_retrain_by_cloning_scores_success_with_the_variants_observations(tmp_path):
+    from craneassist.policies.ppo import read_layout
+
+    tiny = [
+        "bc_epochs=2",
+        "dagger_episodes=1",
+        "dagger_epochs=1",
+        "eval_episodes=2",
+        "pile_library=eval",
+        "difficulty=0.0",
+    ]
+    kw = dict(seeds=1, overrides=tiny, progress=False, method="clone", demos=2, dagger=1)
+    s = retrain.run(tmp_path, ["-cameras+target_angle"], **kw)
+    (run,) = s["runs"]
+    assert run["method"] == "clone" and run["lessons"] == 0  # no curriculum when cloning
+    assert run["best_stage"] in ("bc", "dagger 1") and 0.0 <= run["best_success"] <= 1.0
+    assert run["steps"] > 0  # env steps the cloning used (demos + DAgger rollouts)
+    row = s["rows"][0]
+    assert row["success_mean"] == 100.0 * run["best_success"] and row["paper_mean"] == 1.8
+    md = (tmp_path / "retrain.md").read_text()
+    assert "success at d = 1 after cloning" in md and "| 0 | -cameras+target_angle |" in md
+    layout = read_layout(tmp_path / retrain.folder_name(run["variant"]) / "seed_0" / "best.zip")
+    assert layout["variant"] == "-cameras+target_angle"
+    assert layout["channels"] == [] and layout["state"] == 17  # 16 scalars + target angle
+    assert retrain.run(tmp_path, ["-cameras+target_angle"], resume=True, **kw)["runs"] == s["runs"]
+    with pytest.raises(ValueError, match="does not go with --method clone"):
+        retrain.run(tmp_path / "p", ["-grey"], paper=True, method="clone")
+    with pytest.raises(ValueError, match="--method must be one of"):
+        retrain.run(tmp_path / "m", ["-grey"], method="sac")
+
+
 # -- CLI and Ray --------------------------------------------------------------------------
 def test_study_cli_dispatch_and_errors(capsys):
     assert study_main([]) == 0 and "noise-eval" in capsys.readouterr().out

@@ -14,6 +14,12 @@ table) and ``retrain.png``.
 Budgets: the default (``--steps 10000``, 2 envs, an evaluation of 4 episodes every 2,000
 steps, window 2) is a smoke budget for a 2-core machine; ``--paper`` is the paper's
 (20 M steps, 8 envs, 20 episodes every 50,000 steps, window 10, threshold 21).
+
+``--method clone`` asks the same question of this project's own learner: each run clones the
+servo expert (``--demos`` demonstrations, then ``--dagger`` DAgger rounds, see
+``docs/training.md``) with the variant's observations, and the score is the success rate at
+d = 1 of its best stage on held-out piles. The teacher is the same for every variant, so the
+table says which observations the learner needs to copy it, not how hard exploration is.
 """
 
 from __future__ import annotations
@@ -56,6 +62,15 @@ SMALL = [
     "eval_episodes=4",
 ]
 PAPER_BUDGET = 20_000_000
+METHODS: tuple[str, ...] = ("ppo", "clone")
+#: the default budget of ``--method clone`` (about 6 min per run on 2 cores)
+CLONE_SMALL = [
+    "bc_epochs=15",
+    "dagger_episodes=60",
+    "dagger_beta=0.3",
+    "dagger_epochs=8",
+    "eval_episodes=40",
+]
 
 
 def label(variant: str) -> str:
@@ -86,20 +101,33 @@ def lessons_passed(log: list[dict], threshold: float, window: int, full_window: 
 class _TrainRun:
     """Task function: one training run. task = (key, variant, seed)."""
 
-    def __init__(self, out: str, steps: int, overrides: list[str], workers: int):
+    def __init__(
+        self,
+        out: str,
+        steps: int,
+        overrides: list[str],
+        workers: int,
+        method: str = "ppo",
+        demos: int = 0,
+        dagger: int = 0,
+    ):
         self.out, self.steps, self.overrides, self.workers = out, steps, overrides, workers
+        self.method, self.demos, self.dagger = method, demos, dagger
 
     def __call__(self, env, policy, task) -> dict:
-        from craneassist.policies.train import TrainConfig, apply_overrides, train
+        from craneassist.policies.train import TrainConfig, apply_overrides, read_evals, train
 
         key, variant, seed = task
         cfg = apply_overrides(TrainConfig(), self.overrides)
+        clone = self.method == "clone"
         cfg = replace(
             cfg,
             obs_variant=variant,
             seed=int(seed),
-            ppo_steps=self.steps,
-            bc_demos=0,
+            ppo_steps=0 if clone else self.steps,
+            bc_demos=self.demos if clone else 0,
+            bc_data="",
+            dagger=self.dagger if clone else 0,
             workers=self.workers,
         )
         run_dir = Path(self.out) / folder_name(variant) / f"seed_{seed}"
@@ -111,31 +139,40 @@ class _TrainRun:
             if (run_dir / "curriculum.json").exists()
             else []
         )
-        evals = [json.loads(x) for x in (run_dir / "evals.jsonl").read_text().splitlines()]
+        evals = read_evals(run_dir)
+        best = max(evals, key=lambda e: e["success"]) if evals else None
         return {
             "key": key,
             "variant": variant,
             "seed": int(seed),
-            "steps": self.steps,
+            "method": self.method,
+            "steps": evals[-1]["env_steps"] if clone and evals else self.steps,
             "lessons": lessons_passed(log, cur.threshold, cur.window, cur.full_window),
             "evaluations": len(log),
             "final_difficulty": log[-1]["difficulty"] if log else cur.start,
             "final_success": evals[-1]["success"] if evals else None,
+            "best_success": best["success"] if best else None,
+            "best_stage": best["stage"] if best else None,
             "wall_s": round(time.perf_counter() - t0, 1),
             "dir": str(run_dir),
         }
 
 
 def table(runs: list[dict], variants: list[str]) -> list[dict]:
+    """One row per variant: lessons passed and best success rate, mean and std over seeds."""
     rows = []
     for v in variants:
-        ls = [r["lessons"] for r in runs if r["variant"] == v]
+        mine = [r for r in runs if r["variant"] == v]
+        ls = [r["lessons"] for r in mine]
+        ok = [100.0 * r["best_success"] for r in mine if r.get("best_success") is not None]
         rows.append(
             {
                 "variant": label(v),
                 "seeds": len(ls),
                 "mean": float(np.mean(ls)),
                 "std": float(np.std(ls)),
+                "success_mean": float(np.mean(ok)) if ok else None,
+                "success_std": float(np.std(ok)) if ok else None,
                 "paper_mean": PAPER[v][0],
                 "paper_std": PAPER[v][1],
             }
@@ -143,20 +180,29 @@ def table(runs: list[dict], variants: list[str]) -> list[dict]:
     return rows
 
 
-def markdown(rows: list[dict], steps: int) -> str:
-    lines = [
-        f"| # | case | lessons passed in {steps:,} steps, mean (std) | seeds | paper, 20 M steps |",
-        "|---|---|---|---|---|",
-    ]
+def _budget(method: str, steps: int) -> str:
+    return f"{steps:,} steps" if method == "ppo" else "cloning"
+
+
+def markdown(rows: list[dict], steps: int, method: str = "ppo") -> str:
+    if method == "clone":
+        head = "| # | case | success at d = 1 after cloning, % mean (std) | seeds | paper: lessons in 20 M steps |"
+    else:
+        head = f"| # | case | lessons passed in {steps:,} steps, mean (std) | seeds | paper, 20 M steps |"
+    lines = [head, "|---|---|---|---|---|"]
     for i, r in enumerate(rows):
+        ours = (
+            f"{r['success_mean']:.1f} ({r['success_std']:.1f})"
+            if method == "clone"
+            else f"{r['mean']:.1f} ({r['std']:.1f})"
+        )
         lines.append(
-            f"| {i} | {r['variant']} | {r['mean']:.1f} ({r['std']:.1f}) | {r['seeds']} | "
-            f"{r['paper_mean']} ({r['paper_std']}) |"
+            f"| {i} | {r['variant']} | {ours} | {r['seeds']} | {r['paper_mean']} ({r['paper_std']}) |"
         )
     return "\n".join(lines) + "\n"
 
 
-def plot(rows: list[dict], path: Path, steps: int) -> Path:
+def plot(rows: list[dict], path: Path, steps: int, method: str = "ppo") -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -164,15 +210,31 @@ def plot(rows: list[dict], path: Path, steps: int) -> Path:
 
     x = np.arange(len(rows))
     fig, ax = plt.subplots(figsize=(9, 4))
-    ax.bar(
-        x - 0.2,
-        [r["mean"] for r in rows],
-        0.4,
-        yerr=[r["std"] for r in rows],
-        capsize=3,
-        label=f"ours, {steps:,} steps",
-    )
-    ax.bar(
+    if method == "clone":
+        ax.bar(
+            x - 0.2,
+            [r["success_mean"] or 0.0 for r in rows],
+            0.4,
+            yerr=[r["success_std"] or 0.0 for r in rows],
+            capsize=3,
+            color="tab:green",
+            label="ours: success at d = 1 after cloning [%]",
+        )
+        ax.set_ylim(0, 100)
+        ax2 = ax.twinx()
+        ax2.set_ylabel("paper: lessons passed")
+        target = ax2
+    else:
+        ax.bar(
+            x - 0.2,
+            [r["mean"] for r in rows],
+            0.4,
+            yerr=[r["std"] for r in rows],
+            capsize=3,
+            label=f"ours, {steps:,} steps",
+        )
+        target = ax
+    target.bar(
         x + 0.2,
         [r["paper_mean"] for r in rows],
         0.4,
@@ -183,8 +245,8 @@ def plot(rows: list[dict], path: Path, steps: int) -> Path:
     )
     ax.set_xticks(x)
     ax.set_xticklabels([r["variant"] for r in rows], rotation=20, fontsize=8)
-    ax.set_ylabel("lessons passed")
-    ax.legend()
+    ax.set_ylabel("success [%]" if method == "clone" else "lessons passed")
+    fig.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -202,8 +264,15 @@ def run(
     ray_address: str | None = None,
     resume: bool = False,
     progress: bool = True,
+    method: str = "ppo",
+    demos: int = 150,
+    dagger: int = 2,
 ) -> dict:
     """Train every (variant, seed) not yet finished; returns the summary in ``retrain.json``.
+
+    ``method`` "ppo" is the paper's study (PPO from scratch, lessons passed); "clone" clones
+    the servo expert from ``demos`` demonstrations and ``dagger`` DAgger rounds per run
+    (success rate at d = 1; ``steps`` is then unused).
 
     Locally the runs go one after another, each using ``workers`` processes for its
     evaluations (and ``ppo.n_envs`` env processes); with ``ray_address`` each run is a Ray
@@ -215,39 +284,52 @@ def run(
     variants = list(VARIANTS if variants is None else variants)
     for v in variants:
         ObservationConfig.variant(v)
+    if method not in METHODS:
+        raise InvalidInput(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
     if seeds < 1 or steps < 1:
         raise InvalidInput(f"--seeds and --steps must be >= 1, got {seeds}, {steps}")
+    clone = method == "clone"
+    if clone and (demos < 1 or dagger < 0):
+        raise InvalidInput(f"--demos must be >= 1 and --dagger >= 0, got {demos}, {dagger}")
+    if clone and paper:
+        raise InvalidInput("--paper is the paper's PPO budget; it does not go with --method clone")
     if paper:
         steps = PAPER_BUDGET
-    pairs = ([] if paper else list(SMALL)) + list(overrides or [])
+    small = CLONE_SMALL if clone else SMALL
+    pairs = ([] if paper else list(small)) + list(overrides or [])
     apply_overrides(TrainConfig(), pairs)  # fail now on a bad --set, not after an hour
     out = Path(out)
     settings = {"study": "retrain", "variants": variants, "steps": steps, "overrides": pairs}
+    if clone:  # (a PPO run's settings stay as they were, so --resume of old runs still works)
+        settings.update(method=method, demos=demos, dagger=dagger)
     check_settings(out, settings, resume)
     log = ResultLog(out / "runs.jsonl")
     done = log.start(resume)
     tasks = [(f"{label(v)}/{s}", v, s) for v in variants for s in range(seeds)]
     todo = [t for t in tasks if t[0] not in done]
-    fn = _TrainRun(str(out), steps, pairs, 1 if ray_address else workers)
+    fn = _TrainRun(str(out), steps, pairs, 1 if ray_address else workers, method, demos, dagger)
+    budget = f"{demos} demos + {dagger} DAgger rounds" if clone else f"{steps:,} steps"
     if progress:
-        print(
-            f"retrain: {len(todo)} of {len(tasks)} runs to train, {steps:,} steps each", flush=True
-        )
+        print(f"retrain: {len(todo)} of {len(tasks)} runs to train, {budget} each", flush=True)
     for rec in map_tasks(fn, todo, None, None, workers if ray_address else 1, ray_address):
         log.append(rec)
         done[rec["key"]] = rec
         if progress:
+            score = (
+                f"best success {rec['best_success']:.1%} ({rec['best_stage']})"
+                if clone
+                else f"{rec['lessons']} lessons"
+            )
             print(
-                f"retrain: {rec['key']}: {rec['lessons']} lessons in {rec['wall_s']} s "
-                f"({len(done)}/{len(tasks)})",
+                f"retrain: {rec['key']}: {score} in {rec['wall_s']} s ({len(done)}/{len(tasks)})",
                 flush=True,
             )
     runs = [done[t[0]] for t in tasks]
     rows = table(runs, variants)
     summary = {"rows": rows, "runs": runs, "settings": {**settings, "seeds": seeds}}
     (out / "retrain.json").write_text(json.dumps(summary, indent=1))
-    (out / "retrain.md").write_text(markdown(rows, steps))
-    plot(rows, out / "retrain.png", steps)
+    (out / "retrain.md").write_text(markdown(rows, steps, method))
+    plot(rows, out / "retrain.png", steps, method)
     return summary
 
 
@@ -266,6 +348,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--paper", action="store_true", help="the paper's budget: 20 M steps, its curriculum"
     )
+    ap.add_argument(
+        "--method",
+        choices=METHODS,
+        default="ppo",
+        help="ppo: the paper's (from scratch, lessons passed); clone: BC + DAgger from the "
+        "servo expert (success at d = 1)",
+    )
+    ap.add_argument("--demos", type=int, default=150, help="clone: expert demonstrations")
+    ap.add_argument("--dagger", type=int, default=2, help="clone: DAgger rounds")
     ap.add_argument(
         "--set",
         action="append",
@@ -297,7 +388,10 @@ def main(argv: list[str] | None = None) -> int:
         a.ray,
         a.resume,
         not a.no_progress,
+        a.method,
+        a.demos,
+        a.dagger,
     )
-    print(markdown(s["rows"], s["settings"]["steps"]))
+    print(markdown(s["rows"], s["settings"]["steps"], a.method))
     print(f"wrote {a.out}/runs.jsonl, retrain.json, retrain.md, retrain.png")
     return 0
