@@ -18,8 +18,10 @@ from craneassist.policies.train import (  # noqa: E402
     env_config,
     first_reaching,
     imitation_loss,
+    load_demonstrations,
     main,
     make_expert,
+    read_evals,
     relabel,
     rollouts,
     save_checkpoint,
@@ -145,6 +147,41 @@ def test_short_training_run_and_resume(tmp_path):
     a1, a2 = pol.act(obs), pol.act(obs)
     assert a1 == a2
     env.close()
+
+
+def test_dagger_keeps_its_data_and_can_start_from_a_checkpoint(tmp_path):
+    import torch
+    from stable_baselines3 import PPO
+
+    out = tmp_path / "run"
+    args = ["--out", str(out), "--bc-demos", "2", "--set", "dagger=1"]
+    for kv in TINY:
+        args += ["--set", kv]
+    assert main(args) == 0
+    demos, steps = load_demonstrations(out / "demonstrations.npz")
+    bc, dagger = read_evals(out)
+    # the saved data are the aggregate: the expert's demos and the DAgger round's states
+    assert steps == dagger["env_steps"]
+    assert len(demos["action"]) > dagger["env_steps"] - bc["env_steps"]  # more than the round
+    assert len(demos["action"]) == len(demos["state"]) == len(demos["camera"])
+    # starting from dagger_1.zip with no cloning epochs keeps its weights exactly
+    out2 = tmp_path / "again"
+    args2 = ["--out", str(out2), "--set", f"bc_data={out / 'demonstrations.npz'}",
+             "--set", f"init_from={out / 'dagger_1.zip'}", "--set", "bc_epochs=0"]
+    for kv in TINY:
+        if not kv.startswith("bc_epochs"):
+            args2 += ["--set", kv]
+    assert main(args2) == 0
+    a = PPO.load(out / "dagger_1.zip").policy.state_dict()
+    b = PPO.load(out2 / "bc.zip").policy.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    again, _ = load_demonstrations(out2 / "demonstrations.npz")
+    assert len(again["action"]) == len(demos["action"])  # a copy of what it cloned from
+    model, cfg = _model(TrainConfig(pile_library="eval", obs_variant="-grey"))
+    other = save_checkpoint(model, tmp_path / "nogrey.zip", cfg)
+    with pytest.raises(ValueError, match="trained on observations"):
+        main(["--out", str(tmp_path / "bad"), "--bc-demos", "1", "--set", f"init_from={other}",
+              *[x for kv in TINY for x in ("--set", kv)]])
 
 
 def test_checkpoint_of_another_layout_is_refused(tmp_path):

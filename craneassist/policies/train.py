@@ -61,6 +61,7 @@ class TrainConfig:
     expert: str = "servo"  # the teacher: "servo" (memoryless, imitable) or "scripted"
     bc_demos: int = 0  # expert episodes to clone (0: no cloning)
     bc_data: str = ""  # demonstrations.npz of an earlier run to clone instead of new demos
+    init_from: str = ""  # a checkpoint whose weights the cloning starts from (same layout)
     bc_epochs: int = 25
     bc_batch: int = 256
     bc_lr: float = 1e-3
@@ -425,6 +426,16 @@ def save_checkpoint(model, path: Path, cfg: TrainConfig, extra: dict | None = No
     return path
 
 
+def init_weights(model, path: Path, cfg: TrainConfig) -> None:
+    """Load the policy (and value) weights of checkpoint ``path`` into ``model``; refuses a
+    checkpoint trained on another observation layout."""
+    from craneassist.policies.ppo import PPOPolicy
+    from craneassist.sim.env import observation_layout
+
+    src = PPOPolicy.from_checkpoint(path, expect_layout=observation_layout(env_config(cfg).obs))
+    model.policy.load_state_dict(src.model.policy.state_dict())
+
+
 def evaluate_success(model_path: Path, cfg: TrainConfig, workers: int) -> dict:
     """Success at ``cfg.difficulty`` on ``cfg.eval_episodes`` fresh held-out piles."""
     from craneassist.policies.evaluate import episode_specs, run_specs, summarize
@@ -528,7 +539,10 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
         run.log(f"resumed from {resume} at {model.num_timesteps} PPO steps")
     else:
         model = build_model(cfg, env)
-    # 1-2: cloning and DAgger
+        if cfg.init_from:
+            init_weights(model, Path(cfg.init_from), cfg)
+            run.log(f"weights from {cfg.init_from}")
+    # 1-2: cloning and DAgger (demonstrations.npz keeps the data so far after every round)
     if (cfg.bc_demos > 0 or cfg.bc_data) and resume is None:
         rng = np.random.default_rng(cfg.seed)
         seeds = [int(s) for s in rng.integers(0, 2**31 - 1, cfg.bc_demos)]
@@ -536,6 +550,8 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             data, steps = load_demonstrations(Path(cfg.bc_data))
             run.env_steps += steps
             run.log(f"{len(data['action'])} demonstrated states from {cfg.bc_data} ({steps} env steps)")
+            if Path(cfg.bc_data).resolve() != (out / "demonstrations.npz").resolve():
+                save_demonstrations(out / "demonstrations.npz", data, run.env_steps)
         else:
             eps = rollouts(ecfg, seeds, cfg.difficulty, cfg.ppo.gamma, workers, desc="expert demos",
                            expert=cfg.expert)
@@ -559,6 +575,7 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             fresh = stack(new)
             relabel(fresh, cfg.expert, ecfg.tip_speed)  # labelled by this teacher already: the phases
             data = stack([data, fresh])
+            save_demonstrations(out / "demonstrations.npz", data, run.env_steps)
             behaviour_clone(model, data, cfg.dagger_epochs or cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr,
                             cfg.bc_value_weight, cfg.seed + k + 1, run.log, cfg.bc_yaw_weight,
                             cfg.bc_balance)
