@@ -164,6 +164,11 @@ def test_noise_eval_large_noise_on_relative_position_costs_return(tmp_path):
     assert (tmp_path / "noise_eval.png").stat().st_size > 0
     n_lines = len((tmp_path / "results.jsonl").read_text().splitlines())
     assert n_lines == 2 * (1 + 2 * 2)
+    # the table ranks rel_pos (the expert's input) above the camera it never reads
+    assert [g for g, _ in noise_eval.ranking(s)] == ["rel_pos", "depth"]
+    md = (tmp_path / "noise_eval.md").read_text().splitlines()
+    assert md[3].startswith("| rel_pos |") and md[4].startswith("| depth | 0.00 |")
+    assert np.isfinite(s["return_se"][0][1])  # 2 episodes: a standard error
 
 
 def test_noisy_policy_noises_only_its_group_and_mirrors_the_target():

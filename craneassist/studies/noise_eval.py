@@ -262,6 +262,7 @@ def run(
     summary = summarize(results, groups, list(levels))
     summary.update({"sigma": sigma, "settings": settings})
     (out / "noise_eval.json").write_text(json.dumps(summary, indent=1))
+    (out / "noise_eval.md").write_text(markdown(summary))
     plot(summary, out / "noise_eval.png", f"{Path(policy).stem}: {episodes} episodes per level")
     return summary
 
@@ -270,22 +271,58 @@ def summarize(results: list[dict], groups: list[str], levels: list[int]) -> dict
     """mean_return[g][l] and success[g][l] (lists in the order of groups and levels)."""
     base = [r for r in results if r["group"] is None]
     mr = np.full((len(groups), len(levels)), np.nan)
+    se = np.full_like(mr, np.nan)
     sr = np.full_like(mr, np.nan)
     for gi, g in enumerate(groups):
         for li, lv in enumerate(levels):
             rs = [r for r in results if r["group"] == g and r["level"] == lv]
-            mr[gi, li] = np.mean([r["return"] for r in rs])
+            ret = np.array([r["return"] for r in rs], float)
+            mr[gi, li] = ret.mean()
+            se[gi, li] = ret.std(ddof=1) / np.sqrt(len(ret)) if len(ret) > 1 else np.nan
             sr[gi, li] = np.mean([r["success"] for r in rs])
     return {
         "groups": groups,
         "levels": levels,
         "mean_return": mr.round(4).tolist(),
+        "return_se": se.round(4).tolist(),  # standard error of each mean
         "success_rate": sr.round(4).tolist(),
         "baseline": {
             "mean_return": float(np.mean([r["return"] for r in base])),
             "success_rate": float(np.mean([r["success"] for r in base])),
         },
     }
+
+
+def ranking(summary: dict) -> list[tuple[str, float]]:
+    """Observations by importance: the drop of the mean return from the noise-free baseline,
+    averaged over the levels (largest first)."""
+    base = summary["baseline"]["mean_return"]
+    m = np.array(summary["mean_return"], float)
+    drops = base - m.mean(axis=1)
+    order = np.argsort(-drops, kind="stable")
+    return [(summary["groups"][i], float(drops[i])) for i in order]
+
+
+def markdown(summary: dict) -> str:
+    """The table observation x level (mean return, standard error), most important first."""
+    levels = summary["levels"]
+    se = np.array(summary.get("return_se", np.full_like(np.array(summary["mean_return"]), np.nan)))
+    m = np.array(summary["mean_return"], float)
+    head = "| observation | mean drop | " + " | ".join(f"2^{lv} σ" for lv in levels) + " |"
+    lines = [head, "|---|---|" + "---|" * len(levels)]
+    b = summary["baseline"]
+    lines.append(
+        f"| (no noise) | 0 | {b['mean_return']:.2f} (success {b['success_rate']:.0%}) |"
+        + " |" * (len(levels) - 1)
+    )
+    for g, drop in ranking(summary):
+        gi = summary["groups"].index(g)
+        cells = [
+            f"{m[gi, li]:.2f}" + (f" ± {se[gi, li]:.1f}" if np.isfinite(se[gi, li]) else "")
+            for li in range(len(levels))
+        ]
+        lines.append(f"| {g} | {drop:.2f} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def plot(summary: dict, path: Path, title: str) -> Path:
