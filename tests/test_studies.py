@@ -236,6 +236,10 @@ def test_sensitivity_shapes_zero_noise_and_refusal(tmp_path, random_checkpoint):
     b = sensitivity.run(str(random_checkpoint), tmp_path / "big", noise=0.8, resume=True, **kw)
     assert np.array(b["mean_abs_change"]).sum() > m.sum()
     assert (tmp_path / "a" / "sensitivity.png").stat().st_size > 0
+    rows = (tmp_path / "a" / "sensitivity.md").read_text().splitlines()[2:]
+    totals = [float(r.split("|")[-3]) for r in rows]  # observations ranked by their sum
+    assert len(rows) == 3 and totals == sorted(totals, reverse=True)
+    assert totals[0] == pytest.approx(m.sum(1).max(), abs=1e-3)
     with pytest.raises(InvalidInput, match="observation alone"):
         sensitivity.run("scripted", tmp_path / "s", **kw)
 

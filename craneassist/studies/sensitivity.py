@@ -143,6 +143,27 @@ def summarize(changes: list[dict], groups: list[str]) -> dict:
     }
 
 
+def markdown(summary: dict) -> str:
+    """Observation x action mean |change| over all stages, observations by their total
+    (largest first), with the stage where each one matters most."""
+    m = np.array(summary["mean_abs_change"], float)
+    names = {"1": "approach", "2": "close", "3": "lift"}
+    lines = [
+        "| observation | " + " | ".join(summary["actions"]) + " | sum | strongest in stage |",
+        "|---|" + "---|" * (len(summary["actions"]) + 2),
+    ]
+    for gi in np.argsort(-m.sum(axis=1), kind="stable"):
+        per_stage = {
+            s: sum(v for v in rows[gi] if v is not None) for s, rows in summary["by_stage"].items()
+        }
+        top = max(per_stage, key=per_stage.get) if per_stage else None
+        cells = " | ".join(f"{v:.3f}" for v in m[gi])
+        lines.append(
+            f"| {summary['groups'][gi]} | {cells} | {m[gi].sum():.3f} | {names.get(top, top)} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def plot(summary: dict, path: Path, title: str) -> Path:
     import matplotlib
 
@@ -260,6 +281,7 @@ def run(
         }
     )
     (out / "sensitivity.json").write_text(json.dumps(summary, indent=1))
+    (out / "sensitivity.md").write_text(markdown(summary))
     plot(
         summary,
         out / "sensitivity.png",
