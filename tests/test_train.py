@@ -12,6 +12,7 @@ from craneassist.policies.network import NetworkConfig  # noqa: E402
 from craneassist.policies.ppo import PPOPolicy, read_layout, shipped_checkpoint  # noqa: E402
 from craneassist.policies.train import (  # noqa: E402
     TrainConfig,
+    _batch_obs,
     apply_overrides,
     behaviour_clone,
     build_model,
@@ -77,6 +78,28 @@ def test_behaviour_cloning_lowers_the_imitation_loss():
     after = imitation_loss(model, data)
     assert after < 0.5 * before and after < 3 * min(losses)
     assert np.all(np.diff(losses[-4:]) < 0.02)  # settled, not oscillating upwards
+
+
+def test_action_weights_steer_what_cloning_fits():
+    eps = rollouts(env_config(TrainConfig(pile_library="eval")), [3], 0.0, 0.99, workers=1)
+    data = stack(eps)
+
+    def grip_error(weights):
+        model, _ = _model()
+        behaviour_clone(model, data, epochs=8, batch=64, lr=1e-3, value_weight=0.0, seed=0,
+                        action_weights=weights)
+        import torch
+
+        with torch.no_grad():
+            pol = model.policy
+            latent, _ = pol.mlp_extractor(pol.extract_features(_batch_obs(data, np.arange(len(data["action"])))))
+            mean = pol.action_net(latent).numpy()
+        return float(np.mean((mean - data["action"]) ** 2, axis=0)[4])
+
+    # all the weight on the grip fits the grip better than spreading it over the 5 actions
+    assert grip_error((0, 0, 0, 0, 1)) < grip_error(None)
+    with pytest.raises(ValueError, match="bc_action_weights must be 5 numbers"):
+        grip_error((1, 1, 1))
 
 
 def test_servo_labels_can_be_redone_from_the_stored_data():

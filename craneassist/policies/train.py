@@ -68,6 +68,8 @@ class TrainConfig:
     bc_value_weight: float = 0.1
     bc_yaw_weight: float = 0.5  # auxiliary loss: camera features -> (sin 2 yaw_err, cos 2 yaw_err)
     bc_balance: float = 0.5  # weight each state by (share of its teacher phase) ** -bc_balance
+    # weights of the 5 actions in the cloning loss (tip x, y, z, rotate, grip)
+    bc_action_weights: tuple = (1.0, 1.0, 1.0, 1.0, 1.0)
     dagger: int = 0  # DAgger rounds after cloning
     dagger_episodes: int = 60  # episodes labelled per round
     dagger_beta: float = 0.5  # round k: the expert drives an episode with probability beta^k
@@ -352,7 +354,8 @@ def phase_weights(phase: np.ndarray, power: float) -> np.ndarray:
 
 
 def behaviour_clone(model, data: dict, epochs: int, batch: int, lr: float, value_weight: float,
-                    seed: int, log=None, yaw_weight: float = 0.0, balance: float = 0.0) -> list[float]:
+                    seed: int, log=None, yaw_weight: float = 0.0, balance: float = 0.0,
+                    action_weights=None) -> list[float]:
     """Fit the policy mean to the expert's actions and the value to the returns; returns the
     imitation loss per epoch (unweighted mean squared error).
 
@@ -360,7 +363,8 @@ def behaviour_clone(model, data: dict, epochs: int, batch: int, lr: float, value
     (sin 2e, cos 2e) of the yaw error e from the camera features by a linear probe used only
     here: it makes the convolutions read the logs' orientation, which the rotator command needs
     and which the action loss alone taught poorly. ``balance`` > 0 (with ``data["phase"]``)
-    weights states by :func:`phase_weights`.
+    weights states by :func:`phase_weights`; ``action_weights`` (5 numbers, mean taken as the
+    scale) weights the actions' squared errors.
     """
     import torch
 
@@ -377,6 +381,12 @@ def behaviour_clone(model, data: dict, epochs: int, batch: int, lr: float, value
         yaw = np.asarray(data["yaw_err"], dtype=np.float64)
         yaw_target = np.stack([np.sin(2 * yaw), np.cos(2 * yaw)], axis=1).astype(np.float32)
     weights = phase_weights(data["phase"], balance) if balance > 0 and "phase" in data else None
+    aw = None
+    if action_weights is not None:
+        aw_np = np.asarray(action_weights, dtype=np.float32)
+        if aw_np.shape != (data["action"].shape[1],) or np.any(aw_np < 0) or aw_np.sum() <= 0:
+            raise InvalidInput(f"bc_action_weights must be {data['action'].shape[1]} numbers >= 0, got {action_weights}")
+        aw = torch.as_tensor(aw_np / aw_np.mean())
     opt = torch.optim.Adam(params, lr=lr)
     rng = np.random.default_rng(seed)
     losses = []
@@ -392,9 +402,10 @@ def behaviour_clone(model, data: dict, epochs: int, batch: int, lr: float, value
             latent_pi, latent_vf = policy.mlp_extractor(features)
             mean = policy.action_net(latent_pi)
             value = policy.value_net(latent_vf).squeeze(-1)
-            per_state = torch.mean((mean - target) ** 2, dim=1)
-            imit = torch.mean(per_state)
-            fit = imit if weights is None else torch.mean(per_state * torch.as_tensor(weights[idx]))
+            sq = (mean - target) ** 2
+            imit = torch.mean(sq)
+            per_state = torch.mean(sq if aw is None else sq * aw, dim=1)
+            fit = torch.mean(per_state) if weights is None else torch.mean(per_state * torch.as_tensor(weights[idx]))
             loss = fit + value_weight * torch.mean((value - ret) ** 2) / (1.0 + ret.abs().mean())
             if use_yaw:
                 cam_features = features[:, : probe.in_features]
@@ -562,7 +573,7 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             save_demonstrations(out / "demonstrations.npz", data, run.env_steps)
         relabel(data, cfg.expert, ecfg.tip_speed)
         behaviour_clone(model, data, cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr, cfg.bc_value_weight,
-                        cfg.seed, run.log, cfg.bc_yaw_weight, cfg.bc_balance)
+                        cfg.seed, run.log, cfg.bc_yaw_weight, cfg.bc_balance, cfg.bc_action_weights)
         _after_cloning(model, cfg)
         path = save_checkpoint(model, out / "bc.zip", cfg)
         consider("bc", path)
@@ -578,7 +589,7 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             save_demonstrations(out / "demonstrations.npz", data, run.env_steps)
             behaviour_clone(model, data, cfg.dagger_epochs or cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr,
                             cfg.bc_value_weight, cfg.seed + k + 1, run.log, cfg.bc_yaw_weight,
-                            cfg.bc_balance)
+                            cfg.bc_balance, cfg.bc_action_weights)
             _after_cloning(model, cfg)
             path = save_checkpoint(model, out / f"dagger_{k + 1}.zip", cfg)
             consider(f"dagger {k + 1}", path)
