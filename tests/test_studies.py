@@ -305,9 +305,10 @@ def test_retrain_by_cloning_scores_success_with_the_variants_observations(tmp_pa
     assert run["best_stage"] in ("bc", "dagger 1") and 0.0 <= run["best_success"] <= 1.0
     assert run["steps"] > 0  # env steps the cloning used (demos + DAgger rollouts)
     row = s["rows"][0]
-    assert row["success_mean"] == 100.0 * run["best_success"] and row["paper_mean"] == 1.8
+    assert row["success_mean"] == 100.0 * run["final_success"] and row["paper_mean"] == 1.8
+    assert run["best_success"] >= run["final_success"]
     md = (tmp_path / "retrain.md").read_text()
-    assert "success at d = 1 after cloning" in md and "| 0 | -cameras+target_angle |" in md
+    assert "success at d = 0 after cloning" in md and "| 0 | -cameras+target_angle |" in md
     layout = read_layout(tmp_path / retrain.folder_name(run["variant"]) / "seed_0" / "best.zip")
     assert layout["variant"] == "-cameras+target_angle"
     assert layout["channels"] == [] and layout["state"] == 17  # 16 scalars + target angle

@@ -98,8 +98,14 @@ def test_action_weights_steer_what_cloning_fits():
 
     # all the weight on the grip fits the grip better than spreading it over the 5 actions
     assert grip_error((0, 0, 0, 0, 1)) < grip_error(None)
-    with pytest.raises(ValueError, match="bc_action_weights must be 5 numbers"):
-        grip_error((1, 1, 1))
+    for bad in ((1, 1, 1), (1, 1, 1, float("nan"), 1), (0, 0, 0, 0, 0), (1, 1, 1, -1, 1)):
+        with pytest.raises(ValueError, match="bc_action_weights must be 5 finite numbers"):
+            grip_error(bad)
+    with pytest.raises(ValueError, match="a list is needed"):
+        apply_overrides(TrainConfig(), ["bc_action_weights=2"])
+    # refused before any demonstration is collected
+    with pytest.raises(ValueError, match="bc_action_weights must be"):
+        main(["--out", "/nonexistent/x", "--bc-demos", "1", "--set", "bc_action_weights=[1,2]"])
 
 
 def test_servo_labels_can_be_redone_from_the_stored_data():
@@ -200,6 +206,8 @@ def test_dagger_keeps_its_data_and_can_start_from_a_checkpoint(tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in a)
     again, _ = load_demonstrations(out2 / "demonstrations.npz")
     assert len(again["action"]) == len(demos["action"])  # a copy of what it cloned from
+    with pytest.raises(ValueError, match="this run's own demonstrations.npz"):
+        main(["--out", str(out2), "--set", f"bc_data={out2 / 'demonstrations.npz'}", "--set", "dagger=1"])
     model, cfg = _model(TrainConfig(pile_library="eval", obs_variant="-grey"))
     other = save_checkpoint(model, tmp_path / "nogrey.zip", cfg)
     with pytest.raises(ValueError, match="trained on observations"):

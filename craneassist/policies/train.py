@@ -118,7 +118,10 @@ def _set(obj, path, raw, full):
                     raise ValueError("not an integer")
                 val = int(val)
         elif isinstance(cur, tuple):
-            val = tuple(json.loads(raw))
+            val = json.loads(raw)
+            if not isinstance(val, list):
+                raise ValueError("a list is needed, e.g. [1, 2]")
+            val = tuple(val)
         else:
             raise ValueError(f"cannot set a {type(cur).__name__}")
     except (ValueError, json.JSONDecodeError) as exc:
@@ -353,6 +356,17 @@ def phase_weights(phase: np.ndarray, power: float) -> np.ndarray:
     return (w / w.mean()).astype(np.float32)
 
 
+def check_action_weights(weights, n: int = 5) -> np.ndarray:
+    """``weights`` as n finite numbers >= 0, not all 0, scaled to mean 1."""
+    try:
+        w = np.asarray(weights, dtype=np.float64)
+    except (TypeError, ValueError):
+        w = np.array([np.nan])
+    if w.shape != (n,) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+        raise InvalidInput(f"bc_action_weights must be {n} finite numbers >= 0, not all 0, got {weights}")
+    return (w / w.mean()).astype(np.float32)
+
+
 def behaviour_clone(model, data: dict, epochs: int, batch: int, lr: float, value_weight: float,
                     seed: int, log=None, yaw_weight: float = 0.0, balance: float = 0.0,
                     action_weights=None) -> list[float]:
@@ -383,10 +397,7 @@ def behaviour_clone(model, data: dict, epochs: int, batch: int, lr: float, value
     weights = phase_weights(data["phase"], balance) if balance > 0 and "phase" in data else None
     aw = None
     if action_weights is not None:
-        aw_np = np.asarray(action_weights, dtype=np.float32)
-        if aw_np.shape != (data["action"].shape[1],) or np.any(aw_np < 0) or aw_np.sum() <= 0:
-            raise InvalidInput(f"bc_action_weights must be {data['action'].shape[1]} numbers >= 0, got {action_weights}")
-        aw = torch.as_tensor(aw_np / aw_np.mean())
+        aw = torch.as_tensor(check_action_weights(action_weights, data["action"].shape[1]))
     opt = torch.optim.Adam(params, lr=lr)
     rng = np.random.default_rng(seed)
     losses = []
@@ -444,7 +455,10 @@ def init_weights(model, path: Path, cfg: TrainConfig) -> None:
     from craneassist.sim.env import observation_layout
 
     src = PPOPolicy.from_checkpoint(path, expect_layout=observation_layout(env_config(cfg).obs))
-    model.policy.load_state_dict(src.model.policy.state_dict())
+    try:
+        model.policy.load_state_dict(src.model.policy.state_dict())
+    except RuntimeError as exc:  # another network (net.* settings)
+        raise InvalidInput(f"init_from {path} has another network than this run's net settings: {exc}") from exc
 
 
 def evaluate_success(model_path: Path, cfg: TrainConfig, workers: int) -> dict:
@@ -523,6 +537,14 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
 
     from craneassist.sim.env import make_env
 
+    if resume is not None and not Path(resume).is_file():
+        raise InvalidInput(f"--resume checkpoint not found: {resume}")
+    check_action_weights(cfg.bc_action_weights)
+    if cfg.bc_data and cfg.dagger > 0 and Path(cfg.bc_data).resolve() == (Path(out) / "demonstrations.npz").resolve():
+        raise InvalidInput(
+            f"bc_data {cfg.bc_data} is this run's own demonstrations.npz, which DAgger rewrites with "
+            "the aggregate: copy it elsewhere or pick another --out"
+        )
     run = Run(out, cfg)
     workers = n_workers(cfg)
     ecfg = env_config(cfg)
@@ -535,8 +557,6 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             best["success"] = s["success_rate"]
             save_checkpoint(model, best["path"], cfg, {"stage": stage, "success": s["success_rate"]})
 
-    if resume is not None and not Path(resume).is_file():
-        raise InvalidInput(f"--resume checkpoint not found: {resume}")
     venv = None
     if cfg.ppo_steps > 0:
         n = cfg.ppo.n_envs

@@ -296,9 +296,9 @@ def summarize(results: list[dict], groups: list[str], levels: list[int]) -> dict
 def ranking(summary: dict) -> list[tuple[str, float]]:
     """Observations by importance: the drop of the mean return from the noise-free baseline,
     averaged over the levels (largest first)."""
-    base = summary["baseline"]["mean_return"]
+    base = round(summary["baseline"]["mean_return"], 4)  # as the stored means are rounded
     m = np.array(summary["mean_return"], float)
-    drops = base - m.mean(axis=1)
+    drops = np.round(base - m.mean(axis=1), 4) + 0.0  # (+ 0.0: no -0.0)
     order = np.argsort(-drops, kind="stable")
     return [(summary["groups"][i], float(drops[i])) for i in order]
 

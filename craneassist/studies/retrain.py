@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -120,17 +121,14 @@ class _TrainRun:
         key, variant, seed = task
         cfg = apply_overrides(TrainConfig(), self.overrides)
         clone = self.method == "clone"
-        cfg = replace(
-            cfg,
-            obs_variant=variant,
-            seed=int(seed),
-            ppo_steps=0 if clone else self.steps,
-            bc_demos=self.demos if clone else 0,
-            bc_data="",
-            dagger=self.dagger if clone else 0,
-            workers=self.workers,
-        )
+        cfg = replace(cfg, obs_variant=variant, seed=int(seed), workers=self.workers)
+        if clone:
+            cfg = replace(cfg, ppo_steps=0, bc_demos=self.demos, bc_data="", dagger=self.dagger)
+        else:
+            cfg = replace(cfg, ppo_steps=self.steps, bc_demos=0)
         run_dir = Path(self.out) / folder_name(variant) / f"seed_{seed}"
+        # an unfinished run starts again from nothing (its evals.jsonl would mix two attempts)
+        shutil.rmtree(run_dir, ignore_errors=True)
         t0 = time.perf_counter()
         train(cfg, run_dir)
         cur = cfg.curriculum
@@ -159,12 +157,13 @@ class _TrainRun:
 
 
 def table(runs: list[dict], variants: list[str]) -> list[dict]:
-    """One row per variant: lessons passed and best success rate, mean and std over seeds."""
+    """One row per variant: lessons passed and the final stage's success rate (not the best
+    stage's, which is selected on the same episodes), mean and std over seeds."""
     rows = []
     for v in variants:
         mine = [r for r in runs if r["variant"] == v]
         ls = [r["lessons"] for r in mine]
-        ok = [100.0 * r["best_success"] for r in mine if r.get("best_success") is not None]
+        ok = [100.0 * r["final_success"] for r in mine if r.get("final_success") is not None]
         rows.append(
             {
                 "variant": label(v),
@@ -180,13 +179,12 @@ def table(runs: list[dict], variants: list[str]) -> list[dict]:
     return rows
 
 
-def _budget(method: str, steps: int) -> str:
-    return f"{steps:,} steps" if method == "ppo" else "cloning"
-
-
-def markdown(rows: list[dict], steps: int, method: str = "ppo") -> str:
+def markdown(rows: list[dict], steps: int, method: str = "ppo", difficulty: float = 1.0) -> str:
     if method == "clone":
-        head = "| # | case | success at d = 1 after cloning, % mean (std) | seeds | paper: lessons in 20 M steps |"
+        head = (
+            f"| # | case | success at d = {difficulty:g} after cloning (last stage), % mean (std) "
+            "| seeds | paper: lessons in 20 M steps |"
+        )
     else:
         head = f"| # | case | lessons passed in {steps:,} steps, mean (std) | seeds | paper, 20 M steps |"
     lines = [head, "|---|---|---|---|---|"]
@@ -202,7 +200,9 @@ def markdown(rows: list[dict], steps: int, method: str = "ppo") -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot(rows: list[dict], path: Path, steps: int, method: str = "ppo") -> Path:
+def plot(
+    rows: list[dict], path: Path, steps: int, method: str = "ppo", difficulty: float = 1.0
+) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -218,7 +218,7 @@ def plot(rows: list[dict], path: Path, steps: int, method: str = "ppo") -> Path:
             yerr=[r["success_std"] or 0.0 for r in rows],
             capsize=3,
             color="tab:green",
-            label="ours: success at d = 1 after cloning [%]",
+            label=f"ours: success at d = {difficulty:g} after cloning [%]",
         )
         ax.set_ylim(0, 100)
         ax2 = ax.twinx()
@@ -246,7 +246,10 @@ def plot(rows: list[dict], path: Path, steps: int, method: str = "ppo") -> Path:
     ax.set_xticks(x)
     ax.set_xticklabels([r["variant"] for r in rows], rotation=20, fontsize=8)
     ax.set_ylabel("success [%]" if method == "clone" else "lessons passed")
-    fig.legend(loc="upper right", fontsize=8)
+    if method == "clone":
+        fig.legend(loc="upper right", fontsize=8)
+    else:
+        ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -326,10 +329,16 @@ def run(
             )
     runs = [done[t[0]] for t in tasks]
     rows = table(runs, variants)
-    summary = {"rows": rows, "runs": runs, "settings": {**settings, "seeds": seeds}}
+    d = apply_overrides(TrainConfig(), pairs).difficulty
+    summary = {
+        "rows": rows,
+        "runs": runs,
+        "settings": {**settings, "seeds": seeds},
+        "difficulty": d,
+    }
     (out / "retrain.json").write_text(json.dumps(summary, indent=1))
-    (out / "retrain.md").write_text(markdown(rows, steps, method))
-    plot(rows, out / "retrain.png", steps, method)
+    (out / "retrain.md").write_text(markdown(rows, steps, method, d))
+    plot(rows, out / "retrain.png", steps, method, d)
     return summary
 
 
@@ -353,7 +362,7 @@ def main(argv: list[str] | None = None) -> int:
         choices=METHODS,
         default="ppo",
         help="ppo: the paper's (from scratch, lessons passed); clone: BC + DAgger from the "
-        "servo expert (success at d = 1)",
+        "servo expert (success at the training difficulty, d = 1 unless --set)",
     )
     ap.add_argument("--demos", type=int, default=150, help="clone: expert demonstrations")
     ap.add_argument("--dagger", type=int, default=2, help="clone: DAgger rounds")
@@ -392,6 +401,6 @@ def main(argv: list[str] | None = None) -> int:
         a.demos,
         a.dagger,
     )
-    print(markdown(s["rows"], s["settings"]["steps"], a.method))
+    print(markdown(s["rows"], s["settings"]["steps"], a.method, s["difficulty"]))
     print(f"wrote {a.out}/runs.jsonl, retrain.json, retrain.md, retrain.png")
     return 0
