@@ -247,7 +247,15 @@ def plot(
     ax.set_xticklabels([r["variant"] for r in rows], rotation=20, fontsize=8)
     ax.set_ylabel("success [%]" if method == "clone" else "lessons passed")
     if method == "clone":
-        fig.legend(loc="upper right", fontsize=8)
+        target.set_ylim(bottom=0)  # both axes start at 0 (the error bars would go below)
+        ax.legend(
+            *[
+                sum(x, [])
+                for x in zip(ax.get_legend_handles_labels(), target.get_legend_handles_labels())
+            ],
+            loc="upper center",
+            fontsize=8,
+        )
     else:
         ax.legend()
     fig.tight_layout()
