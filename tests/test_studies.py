@@ -171,6 +171,29 @@ def test_noise_eval_large_noise_on_relative_position_costs_return(tmp_path):
     assert np.isfinite(s["return_se"][0][1])  # 2 episodes: a standard error
 
 
+def test_noise_eval_resumes_into_a_noisy_episode_on_a_fresh_env(tmp_path):
+    kw = dict(episodes=1, sigma_episodes=1, levels=(3,), groups=["rotator_angle"],
+              difficulty=0.0, logs=(2, 2), library=LIB, progress=False, workers=1)
+    first = noise_eval.run("scripted", tmp_path, **kw)
+    lines = (tmp_path / "results.jsonl").read_text().splitlines()
+    assert len(lines) == 2
+    # keep only the noise-free baseline: the resumed run's first task is a noisy episode on
+    # a fresh env (the noise reads the world's limits, known only after a reset)
+    (tmp_path / "results.jsonl").write_text(
+        "".join(x + "\n" for x in lines if json.loads(x)["group"] is None)
+    )
+    again = noise_eval.run("scripted", tmp_path, resume=True, **kw)
+    assert again["mean_return"] == first["mean_return"]  # the same episode, the same noise
+    from craneassist.sim.world import World
+
+    world = World()
+    try:
+        with pytest.raises(InvalidInput, match="call reset"):
+            world.limits  # noqa: B018
+    finally:
+        world.close()
+
+
 def test_noisy_policy_noises_only_its_group_and_mirrors_the_target():
     from craneassist.policies.base import Policy
 

@@ -336,6 +336,8 @@ class World:
     def limits(self) -> dict:
         """Scales of the grapple's observations: rotator angle [rad] and speed [rad/s], each swing
         angle [rad], jaw opening [rad] and jaw speed [rad/s] (the joints' limits)."""
+        if self.crane_id < 0:
+            raise InvalidInput("call reset() before limits: the crane is not loaded yet")
         return dict(self._limits)  # a copy: the env reads it several times a step
 
     def _driven_positions(self, st: WorldState) -> np.ndarray:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -63,8 +64,10 @@ class NoisyPolicy(Policy):
     """``policy`` acting on observations with Gaussian noise on some scalars / channels.
 
     ``state_sigma[i]`` and ``camera_sigma[c]`` are the noise's standard deviations (same units
-    as the observation); ``rng`` draws them, fresh every tick. ``limits`` (the world's) scale
-    the mirror onto the info fields of privileged policies (see the module docstring).
+    as the observation); ``rng`` draws them, fresh every tick. ``limits`` (the world's, or a
+    function giving them, read at the first tick: a fresh env knows them only after its first
+    reset) scale the mirror onto the info fields of privileged policies (see the module
+    docstring).
     """
 
     def __init__(
@@ -73,15 +76,21 @@ class NoisyPolicy(Policy):
         state_sigma: dict[int, float],
         camera_sigma: dict[int, float],
         rng: np.random.Generator,
-        limits: dict[str, float] | None = None,
+        limits: dict[str, float] | Callable[[], dict[str, float]] | None = None,
     ):
         self.policy = policy
         self.state_sigma = dict(state_sigma)
         self.camera_sigma = dict(camera_sigma)
         self.rng = rng
-        self.limits = limits or {}
+        self._limits = limits
         self.tip_speed = policy.tip_speed
         self.name = f"noisy-{policy.name}"
+
+    @property
+    def limits(self) -> dict[str, float]:
+        if callable(self._limits):
+            self._limits = self._limits()
+        return self._limits or {}
 
     def reset(self) -> None:
         self.policy.reset()
@@ -166,7 +175,7 @@ class _NoisyEpisode:
                 {i: k * self.sigma["state"][i] for i in si},
                 {c: k * self.sigma["camera"][c] for c in ci},
                 rng,
-                env.unwrapped.world.limits,
+                lambda: env.unwrapped.world.limits,  # after run_episode's reset
             )
         r = run_episode(env, pol, spec)
         return {
