@@ -249,10 +249,13 @@ def run(
         json.dumps({**sigma, "names": recording.state_names(n_state)}, indent=1)
     )
     specs = episode_specs(episodes, seed, logs, difficulty)
+    # episode-major order: an interrupted run has every (observation, level) cell part-filled
+    # rather than some complete and others empty (each task's noise is seeded by its key, so
+    # the order changes no result)
     tasks = [(f"baseline/{s.episode}", -1, None, 0, s) for s in specs]
-    for gi, g in enumerate(groups):
-        for lv in levels:
-            tasks += [(f"{g}/{lv}/{s.episode}", gi, g, int(lv), s) for s in specs]
+    for s in specs:
+        for gi, g in enumerate(groups):
+            tasks += [(f"{g}/{lv}/{s.episode}", gi, g, int(lv), s) for lv in levels]
     fn = _NoisyEpisode(sigma, n_state, channels, seed)
     done = run_logged(
         out / "results.jsonl",
