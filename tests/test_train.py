@@ -10,6 +10,7 @@ pytest.importorskip("stable_baselines3")
 from craneassist.policies import load  # noqa: E402
 from craneassist.policies.network import NetworkConfig  # noqa: E402
 from craneassist.policies.ppo import PPOPolicy, read_layout, shipped_checkpoint  # noqa: E402
+from craneassist.policies.servo import PHASES  # noqa: E402
 from craneassist.policies.train import (  # noqa: E402
     TrainConfig,
     _batch_obs,
@@ -122,6 +123,29 @@ def test_servo_labels_can_be_redone_from_the_stored_data():
     assert relabel(data, "scripted", 4.0) == 0  # a teacher with memory cannot relabel
     with pytest.raises(ValueError, match="servo"):
         make_expert("servoo")
+
+
+def test_a_teacher_config_relabels_the_same_states():
+    eps = rollouts(env_config(TrainConfig(pile_library="eval")), [5], 1.0, 0.99, workers=1)
+    data = stack(eps)
+    data["yaw_err"] = data["yaw_err"] + 0.5  # the same states with the grapple misaligned
+    relabel(data, "servo", 4.0)
+    base, base_phase = data["action"].copy(), data["phase"].copy()
+    wide = '{"yaw_tolerance": 3.0, "yaw_tolerance_low": 3.0}'  # descend whatever the yaw error
+    relabel(data, "servo", 4.0, wide)
+    # the same states, another law: where the default teacher hovers to turn first, the
+    # looser one already goes down
+    descend = PHASES.index("descend")
+    assert np.sum(data["phase"] == descend) > np.sum(base_phase == descend)
+    went_down = data["phase"] != base_phase
+    assert np.all(data["action"][went_down, 2] < base[went_down, 2])
+    assert make_expert("servo", wide).config.yaw_tolerance == 3.0
+    with pytest.raises(ValueError, match="ServoConfig field"):
+        make_expert("servo", '{"yaw_tolerence": 0.3}')
+    with pytest.raises(ValueError, match="for the servo expert"):
+        make_expert("scripted", wide)
+    with pytest.raises(ValueError, match="JSON object"):
+        apply_overrides(TrainConfig(), ["expert_config={yaw"]) and make_expert("servo", "{yaw")
 
 
 def test_learning_efficiency_is_the_first_evaluation_at_each_level(tmp_path, capsys):

@@ -59,6 +59,7 @@ class TrainConfig:
     difficulty: float = 1.0  # difficulty of demonstrations and evaluations
     workers: int = 0  # processes for demonstrations/evaluations (0: all cores)
     expert: str = "servo"  # the teacher: "servo" (memoryless, imitable) or "scripted"
+    expert_config: str = ""  # JSON of ServoConfig fields for the servo teacher, e.g. {"yaw_tolerance": 0.35}
     bc_demos: int = 0  # expert episodes to clone (0: no cloning)
     bc_data: str = ""  # demonstrations.npz of an earlier run to clone instead of new demos
     init_from: str = ""  # a checkpoint whose weights the cloning starts from (same layout)
@@ -183,25 +184,51 @@ _W: dict = {}
 EXPERTS = ("servo", "scripted")
 
 
-def make_expert(name: str):
-    """The teacher by its registry name (one of ``EXPERTS``)."""
+def servo_config(expert_config: str = ""):
+    """The servo teacher's :class:`ServoConfig` with the fields of the JSON ``expert_config``."""
+    from dataclasses import fields as dc_fields
+
+    from craneassist.policies.servo import ServoConfig
+
+    if not expert_config:
+        return ServoConfig()
+    try:
+        kw = json.loads(expert_config)
+    except json.JSONDecodeError as exc:
+        raise InvalidInput(f"expert_config must be a JSON object, got {expert_config!r} ({exc})") from exc
+    names = {f.name for f in dc_fields(ServoConfig)}
+    if not isinstance(kw, dict) or set(kw) - names:
+        from craneassist.errors import UnknownName
+
+        bad = sorted(set(kw) - names) if isinstance(kw, dict) else [str(kw)]
+        raise UnknownName("ServoConfig field", bad[0], sorted(names))
+    return ServoConfig(**{k: float(v) for k, v in kw.items()})
+
+
+def make_expert(name: str, expert_config: str = ""):
+    """The teacher by its registry name (one of ``EXPERTS``); ``expert_config`` (JSON) sets
+    fields of the servo expert's :class:`ServoConfig`."""
     if name not in EXPERTS:
         from craneassist.errors import UnknownName
 
         raise UnknownName("expert", name, list(EXPERTS))
     from craneassist.policies import load
 
+    if expert_config:
+        if name != "servo":
+            raise InvalidInput(f"expert_config is for the servo expert, not {name!r}")
+        return load(name, config=servo_config(expert_config))
     return load(name)
 
 
-def _rollout_init(env_cfg, model_path: str | None, expert: str = "servo") -> None:
+def _rollout_init(env_cfg, model_path: str | None, expert: str = "servo", expert_config: str = "") -> None:
     import torch
 
     torch.set_num_threads(1)
     from craneassist.sim.env import make_env
 
     _W["env"] = make_env(env_cfg)
-    _W["expert"] = make_expert(expert)
+    _W["expert"] = make_expert(expert, expert_config)
     _W["learner"] = None
     if model_path:
         from stable_baselines3 import PPO
@@ -251,15 +278,16 @@ def _rollout(job: tuple) -> dict:
 
 def rollouts(env_cfg, seeds: list[int], difficulty: float, gamma: float, workers: int,
              model_path: str | None = None, desc: str = "demos",
-             expert_drives: list[bool] | None = None, expert: str = "servo") -> list[dict]:
+             expert_drives: list[bool] | None = None, expert: str = "servo",
+             expert_config: str = "") -> list[dict]:
     from tqdm import tqdm
 
-    make_expert(expert)  # a bad name fails here, not in a worker
+    make_expert(expert, expert_config)  # a bad name fails here, not in a worker
     drives = expert_drives or [model_path is None] * len(seeds)
     jobs = [(s, difficulty, gamma, e) for s, e in zip(seeds, drives)]
     out = []
     if workers <= 1:
-        _rollout_init(env_cfg, model_path, expert)
+        _rollout_init(env_cfg, model_path, expert, expert_config)
         for j in tqdm(jobs, desc=desc, unit="ep"):
             out.append(_rollout(j))
         _W["env"].close()
@@ -267,7 +295,7 @@ def rollouts(env_cfg, seeds: list[int], difficulty: float, gamma: float, workers
     import multiprocessing as mp
 
     ctx = mp.get_context("forkserver")
-    with ctx.Pool(workers, initializer=_rollout_init, initargs=(env_cfg, model_path, expert)) as pool:
+    with ctx.Pool(workers, initializer=_rollout_init, initargs=(env_cfg, model_path, expert, expert_config)) as pool:
         for r in tqdm(pool.imap(_rollout, jobs), total=len(jobs), desc=desc, unit="ep"):
             out.append(r)
     return out
@@ -300,7 +328,7 @@ def load_demonstrations(path: Path) -> tuple[dict, int]:
     return data, steps
 
 
-def relabel(data: dict, expert: str, tip_speed: float) -> int:
+def relabel(data: dict, expert: str, tip_speed: float, expert_config: str = "") -> int:
     """Label every stored state again with the servo expert's current law (it reads only the
     state and the yaw error, both stored), so demonstrations saved with an earlier revision of
     the teacher stay consistent, and record each state's teacher phase (``data["phase"]``, an
@@ -310,7 +338,7 @@ def relabel(data: dict, expert: str, tip_speed: float) -> int:
     from craneassist.kinematics.types import action_from_command
     from craneassist.policies.servo import PHASES, ServoExpert
 
-    teacher = ServoExpert(tip_speed=tip_speed)
+    teacher = ServoExpert(servo_config(expert_config), tip_speed=tip_speed)
     acts, phases = [], []
     for s, y in zip(data["state"], data["yaw_err"]):
         acts.append(action_from_command(teacher.act({"state": s}, {"target": (0, 0, 0, y), "grapple_yaw": 0.0}),
@@ -540,6 +568,7 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
     if resume is not None and not Path(resume).is_file():
         raise InvalidInput(f"--resume checkpoint not found: {resume}")
     check_action_weights(cfg.bc_action_weights)
+    make_expert(cfg.expert, cfg.expert_config)  # a bad teacher or config fails before any work
     if cfg.bc_data and cfg.dagger > 0 and Path(cfg.bc_data).resolve() == (Path(out) / "demonstrations.npz").resolve():
         raise InvalidInput(
             f"bc_data {cfg.bc_data} is this run's own demonstrations.npz, which DAgger rewrites with "
@@ -585,13 +614,13 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
                 save_demonstrations(out / "demonstrations.npz", data, run.env_steps)
         else:
             eps = rollouts(ecfg, seeds, cfg.difficulty, cfg.ppo.gamma, workers, desc="expert demos",
-                           expert=cfg.expert)
+                           expert=cfg.expert, expert_config=cfg.expert_config)
             run.env_steps += sum(e["steps"] for e in eps)
             ok = sum(e["success"] for e in eps)
             run.log(f"{len(eps)} expert demos, {ok} successful, {run.env_steps} steps")
             data = stack([e for e in eps if e["success"]] or eps)
             save_demonstrations(out / "demonstrations.npz", data, run.env_steps)
-        relabel(data, cfg.expert, ecfg.tip_speed)
+        relabel(data, cfg.expert, ecfg.tip_speed, cfg.expert_config)
         behaviour_clone(model, data, cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr, cfg.bc_value_weight,
                         cfg.seed, run.log, cfg.bc_yaw_weight, cfg.bc_balance, cfg.bc_action_weights)
         _after_cloning(model, cfg)
@@ -601,10 +630,11 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             seeds = [int(s) for s in rng.integers(0, 2**31 - 1, cfg.dagger_episodes)]
             drives = [bool(x) for x in rng.random(cfg.dagger_episodes) < cfg.dagger_beta ** (k + 1)]
             new = rollouts(ecfg, seeds, cfg.difficulty, cfg.ppo.gamma, workers, str(path),
-                           desc=f"dagger {k + 1}", expert_drives=drives, expert=cfg.expert)
+                           desc=f"dagger {k + 1}", expert_drives=drives, expert=cfg.expert,
+                           expert_config=cfg.expert_config)
             run.env_steps += sum(e["steps"] for e in new)
             fresh = stack(new)
-            relabel(fresh, cfg.expert, ecfg.tip_speed)  # labelled by this teacher already: the phases
+            relabel(fresh, cfg.expert, ecfg.tip_speed, cfg.expert_config)  # labelled by this teacher already: the phases
             data = stack([data, fresh])
             save_demonstrations(out / "demonstrations.npz", data, run.env_steps)
             behaviour_clone(model, data, cfg.dagger_epochs or cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr,
