@@ -130,3 +130,19 @@ def test_servo_expert_grasps_and_lifts_piles_at_full_difficulty():
     for rec in wins:
         assert rec["n_grasped"] >= 1
         assert math.dist(rec["grasp_xy"], rec["target_xy"]) < 0.65
+
+
+def test_the_loose_teacher_is_registered_with_the_shipped_agents_funnel():
+    import json
+
+    from craneassist.policies import load
+    from craneassist.policies.servo import LOOSE_YAW
+
+    pol = load("servo-loose")
+    assert pol.config.yaw_tolerance == 0.35 and pol.config.yaw_tolerance_low == 0.5
+    assert pol.config.rotate_gain == load("servo").config.rotate_gain  # the rest as the default
+    from pathlib import Path
+
+    agent = Path(__file__).resolve().parents[1] / "configs" / "agent.json"
+    cfg = json.loads(json.loads(agent.read_text())["expert_config"])
+    assert cfg == LOOSE_YAW  # the training config clones exactly this teacher

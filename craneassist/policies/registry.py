@@ -84,4 +84,5 @@ def load(name_or_path: str | Path, **kwargs) -> Policy:
 register("zero", "craneassist.policies.base:ZeroPolicy")
 register("scripted", "craneassist.policies.scripted:ScriptedExpert")
 register("servo", "craneassist.policies.servo:ServoExpert")
+register("servo-loose", "craneassist.policies.servo:loose_servo")
 register("ppo", "craneassist.policies.ppo:load_shipped")

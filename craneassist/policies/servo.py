@@ -201,3 +201,17 @@ class ServoExpert(Policy):
         if peak > self.tip_speed:
             v *= self.tip_speed / peak
         return TipCommand(v_tip=v, rotate=rotate, grip=grip)
+
+
+#: the shipped agent's teacher: the yaw funnel loosened so that descending does not hinge on
+#: a yaw error the clone reads badly (docs/training.md)
+LOOSE_YAW = {"yaw_tolerance": 0.35, "yaw_tolerance_low": 0.5}
+
+
+def loose_servo(config: ServoConfig | None = None, tip_speed: float | None = None) -> ServoExpert:
+    """``load("servo-loose")``: the servo expert with :data:`LOOSE_YAW` (other fields of
+    ``config`` kept)."""
+    from dataclasses import replace
+
+    return ServoExpert(replace(config or ServoConfig(), **LOOSE_YAW), tip_speed)
+
