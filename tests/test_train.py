@@ -38,6 +38,11 @@ TINY = [
 ]
 
 
+def _cli(*args, skip: tuple[str, ...] = ()) -> list[str]:
+    """``craneassist train`` arguments: ``args`` then every TINY setting not starting with ``skip``."""
+    return [*args, *[x for kv in TINY if not kv.startswith(skip) for x in ("--set", kv)]]
+
+
 def _model(cfg=None):
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -177,10 +182,7 @@ def test_overrides_are_typed_and_checked():
 
 def test_short_training_run_and_resume(tmp_path):
     out = tmp_path / "run"
-    args = ["--out", str(out), "--bc-demos", "2", "--ppo-steps", "500"]
-    for kv in TINY:
-        args += ["--set", kv]
-    assert main(args) == 0
+    assert main(_cli("--out", str(out), "--bc-demos", "2", "--ppo-steps", "500")) == 0
     for name in ("bc.zip", "best.zip", "last.zip", "evals.jsonl", "training.png", "config.json"):
         assert (out / name).exists(), name
     lay = read_layout(out / "last.zip")
@@ -189,10 +191,7 @@ def test_short_training_run_and_resume(tmp_path):
 
     steps = PPO.load(out / "last.zip").num_timesteps
     assert steps >= 500
-    args2 = ["--out", str(out), "--ppo-steps", "500", "--resume", str(out / "last.zip")]
-    for kv in TINY:
-        args2 += ["--set", kv]
-    assert main(args2) == 0
+    assert main(_cli("--out", str(out), "--ppo-steps", "500", "--resume", str(out / "last.zip"))) == 0
     assert PPO.load(out / "last.zip").num_timesteps >= steps + 500
     pol = load(out / "best.zip")
     env = make_env(env_config(TrainConfig(pile_library="eval")))
@@ -207,10 +206,7 @@ def test_dagger_keeps_its_data_and_can_start_from_a_checkpoint(tmp_path):
     from stable_baselines3 import PPO
 
     out = tmp_path / "run"
-    args = ["--out", str(out), "--bc-demos", "2", "--set", "dagger=1"]
-    for kv in TINY:
-        args += ["--set", kv]
-    assert main(args) == 0
+    assert main(_cli("--out", str(out), "--bc-demos", "2", "--set", "dagger=1")) == 0
     demos, steps = load_demonstrations(out / "demonstrations.npz")
     bc, dagger = read_evals(out)
     # the saved data are the aggregate: the expert's demos and the DAgger round's states
@@ -219,11 +215,9 @@ def test_dagger_keeps_its_data_and_can_start_from_a_checkpoint(tmp_path):
     assert len(demos["action"]) == len(demos["state"]) == len(demos["camera"])
     # starting from dagger_1.zip with no cloning epochs keeps its weights exactly
     out2 = tmp_path / "again"
-    args2 = ["--out", str(out2), "--set", f"bc_data={out / 'demonstrations.npz'}",
-             "--set", f"init_from={out / 'dagger_1.zip'}", "--set", "bc_epochs=0"]
-    for kv in TINY:
-        if not kv.startswith("bc_epochs"):
-            args2 += ["--set", kv]
+    args2 = _cli("--out", str(out2), "--set", f"bc_data={out / 'demonstrations.npz'}",
+                 "--set", f"init_from={out / 'dagger_1.zip'}", "--set", "bc_epochs=0",
+                 skip=("bc_epochs",))
     assert main(args2) == 0
     a = PPO.load(out / "dagger_1.zip").policy.state_dict()
     b = PPO.load(out2 / "bc.zip").policy.state_dict()
@@ -235,8 +229,7 @@ def test_dagger_keeps_its_data_and_can_start_from_a_checkpoint(tmp_path):
     model, cfg = _model(TrainConfig(pile_library="eval", obs_variant="-grey"))
     other = save_checkpoint(model, tmp_path / "nogrey.zip", cfg)
     with pytest.raises(ValueError, match="trained on observations"):
-        main(["--out", str(tmp_path / "bad"), "--bc-demos", "1", "--set", f"init_from={other}",
-              *[x for kv in TINY for x in ("--set", kv)]])
+        main(_cli("--out", str(tmp_path / "bad"), "--bc-demos", "1", "--set", f"init_from={other}"))
 
 
 def test_checkpoint_of_another_layout_is_refused(tmp_path):

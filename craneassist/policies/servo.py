@@ -83,6 +83,27 @@ class ServoConfig:
     rotator_margin: float = 0.25  # [rad]
 
 
+def config_from_json(text: str = "") -> ServoConfig:
+    """A :class:`ServoConfig` with the fields of the JSON object ``text`` ("" : the default),
+    e.g. ``'{"yaw_tolerance": 0.35}'``; a malformed object or unknown field is refused."""
+    import json
+    from dataclasses import fields
+
+    if not text:
+        return ServoConfig()
+    try:
+        kw = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InvalidInput(f"expert_config must be a JSON object, got {text!r} ({exc})") from exc
+    names = {f.name for f in fields(ServoConfig)}
+    if not isinstance(kw, dict) or set(kw) - names:
+        from craneassist.errors import UnknownName
+
+        bad = sorted(set(kw) - names) if isinstance(kw, dict) else [str(kw)]
+        raise UnknownName("ServoConfig field", bad[0], sorted(names))
+    return ServoConfig(**{k: float(v) for k, v in kw.items()})
+
+
 #: the phases of :func:`servo_command`, in the order ``craneassist train`` numbers them
 PHASES = ("approach", "descend", "close", "lift", "reopen")
 

@@ -184,27 +184,6 @@ _W: dict = {}
 EXPERTS = ("servo", "scripted")
 
 
-def servo_config(expert_config: str = ""):
-    """The servo teacher's :class:`ServoConfig` with the fields of the JSON ``expert_config``."""
-    from dataclasses import fields as dc_fields
-
-    from craneassist.policies.servo import ServoConfig
-
-    if not expert_config:
-        return ServoConfig()
-    try:
-        kw = json.loads(expert_config)
-    except json.JSONDecodeError as exc:
-        raise InvalidInput(f"expert_config must be a JSON object, got {expert_config!r} ({exc})") from exc
-    names = {f.name for f in dc_fields(ServoConfig)}
-    if not isinstance(kw, dict) or set(kw) - names:
-        from craneassist.errors import UnknownName
-
-        bad = sorted(set(kw) - names) if isinstance(kw, dict) else [str(kw)]
-        raise UnknownName("ServoConfig field", bad[0], sorted(names))
-    return ServoConfig(**{k: float(v) for k, v in kw.items()})
-
-
 def make_expert(name: str, expert_config: str = ""):
     """The teacher by its registry name (one of ``EXPERTS``); ``expert_config`` (JSON) sets
     fields of the servo expert's :class:`ServoConfig`."""
@@ -217,7 +196,9 @@ def make_expert(name: str, expert_config: str = ""):
     if expert_config:
         if name != "servo":
             raise InvalidInput(f"expert_config is for the servo expert, not {name!r}")
-        return load(name, config=servo_config(expert_config))
+        from craneassist.policies.servo import config_from_json
+
+        return load(name, config=config_from_json(expert_config))
     return load(name)
 
 
@@ -336,9 +317,9 @@ def relabel(data: dict, expert: str, tip_speed: float, expert_config: str = "") 
     if expert != "servo":
         return 0
     from craneassist.kinematics.types import action_from_command
-    from craneassist.policies.servo import PHASES, ServoExpert
+    from craneassist.policies.servo import PHASES, ServoExpert, config_from_json
 
-    teacher = ServoExpert(servo_config(expert_config), tip_speed=tip_speed)
+    teacher = ServoExpert(config_from_json(expert_config), tip_speed=tip_speed)
     acts, phases = [], []
     for s, y in zip(data["state"], data["yaw_err"]):
         acts.append(action_from_command(teacher.act({"state": s}, {"target": (0, 0, 0, y), "grapple_yaw": 0.0}),

@@ -18,7 +18,8 @@ steps, window 2) is a smoke budget for a 2-core machine; ``--paper`` is the pape
 ``--method clone`` asks the same question of this project's own learner: each run clones the
 servo expert (``--demos`` demonstrations, then ``--dagger`` DAgger rounds, see
 ``docs/training.md``) with the variant's observations, and the score is the success rate at
-d = 1 of its best stage on held-out piles. The teacher is the same for every variant, so the
+d = 1 of its last stage on held-out piles (the best stage is recorded too, but it is selected
+on those same episodes). The teacher is the same for every variant, so the
 table says which observations the learner needs to copy it, not how hard exploration is.
 """
 
