@@ -157,3 +157,47 @@ def test_every_registered_policy_emits_finite_in_bounds_commands(env):
             obs, _, term, trunc, info = env.step(a)
             if term or trunc:
                 break
+
+
+def test_generated_piles_are_cached_without_changing_an_episode(monkeypatch):
+    """A fresh pile is generated once per (seed, size); replaying it (the studies do, 145
+    times per pile in noise-eval) gives the same episode as generating it again."""
+    import craneassist.sim.piles as piles
+
+    calls = []
+    real = piles.generate_pile
+
+    def counting(*a, **k):
+        calls.append(a[:2])
+        return real(*a, **k)
+
+    monkeypatch.setattr(piles, "generate_pile", counting)
+    monkeypatch.setattr("craneassist.sim.env.PILE_CACHE_SIZE", 2)
+    rng = np.random.default_rng(5)
+    actions = rng.uniform(-1, 1, (25, 5)).astype(np.float32)
+
+    def roll(e, seed, n_logs):
+        obs, _ = e.reset(seed=seed, options={"n_logs": n_logs})
+        out = [obs["state"].copy(), obs["camera"].copy()]
+        for a in actions:
+            obs, r, *_ = e.step(a)
+            out += [obs["state"].copy(), np.float32(r)]
+        return out
+
+    cached, fresh = make_env(), make_env()
+    try:
+        first = roll(cached, 21, 2)
+        again = roll(cached, 21, 2)
+        assert len(calls) == 1  # the second reset used the cache
+        for x, y in zip(first, again):
+            assert np.array_equal(x, y)
+        other = roll(cached, 22, 3)
+        assert len(calls) == 2 and not np.array_equal(other[0], first[0])
+        roll(cached, 23, 2)  # a third pile evicts the oldest (seed 21) from a cache of 2
+        roll(cached, 21, 2)
+        assert len(calls) == 4
+        for x, y in zip(first, roll(fresh, 21, 2)):  # a separate env generating it anew
+            assert np.array_equal(x, y)
+    finally:
+        cached.close()
+        fresh.close()

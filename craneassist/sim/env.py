@@ -8,6 +8,7 @@ the paper's (camera 2 x 64 x 64 + 16 scalars), the reward is r_target + r_guide 
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import replace
 
 import gymnasium as gym
@@ -24,6 +25,7 @@ from craneassist.kinematics.types import (
 from craneassist.sim.config import EnvConfig, ObservationConfig
 
 ENV_ID = "craneassist/MultiLogGrasp-v0"
+PILE_CACHE_SIZE = 8  # generated piles an env keeps (a few MB each at most)
 
 
 def gaussian(x: float, sigma: float) -> float:
@@ -86,6 +88,10 @@ class MultiLogGraspEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, (5,), np.float32)
         self._library = None
         self._pile = None
+        # generated piles by (seed, n_logs): generation is deterministic and costs ~1 s
+        # (settling + the stillness check), more than a typical episode; the studies replay
+        # one pile many times (noise-eval: every observation x level; perturb: every offset)
+        self._pile_cache: OrderedDict[tuple[int, int], object] = OrderedDict()
         self.max_steps = cfg.sim.episode.steps
 
     # -- helpers ------------------------------------------------------------------------
@@ -129,7 +135,16 @@ class MultiLogGraspEnv(gym.Env):
                 raise InvalidInput(f"library {self.config.pile_library!r} has no {n_logs}-log pile")
             return self._library[int(rng.choice(idx))]
         seed = int(rng.integers(0, 2**31 - 1))
-        return generate_pile(seed, int(n_logs), self.config.sim)
+        key = (seed, int(n_logs))
+        pile = self._pile_cache.get(key)
+        if pile is None:
+            pile = generate_pile(seed, int(n_logs), self.config.sim)
+            self._pile_cache[key] = pile
+            while len(self._pile_cache) > PILE_CACHE_SIZE:
+                self._pile_cache.popitem(last=False)
+        else:
+            self._pile_cache.move_to_end(key)
+        return pile
 
     # -- gymnasium API ------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
