@@ -48,6 +48,10 @@ GOOD = {"v_tip": [0.1, 0.2, 0.3], "rotate": 0.0, "grip": 0.0, "stamp": 1.0}
         (json.dumps({**GOOD, "v_tip": [1e300, 0, 0]}).encode(), "beyond"),
         (json.dumps({**GOOD, "v_tip": [6.0, 0, 0]}).encode(), "beyond"),
         (json.dumps({**GOOD, "v_tip": ["a", 0, 0]}).encode(), "numbers only"),
+        (json.dumps({**GOOD, "v_tip": [True, 0, 0]}).encode(), "numbers only"),
+        (json.dumps({**GOOD, "v_tip": [10**400, 0, 0]}).encode(), "beyond"),  # float() overflows
+        (json.dumps({**GOOD, "v_tip": [-7, 0, 0]}).encode(), "beyond"),
+        (b'{"v_tip": [1e999, 0, 0], "rotate": 0, "grip": 0, "stamp": 1}', "finite"),
         (json.dumps({**GOOD, "grip": 2.0}).encode(), "grip"),
         (json.dumps({**GOOD, "rotate": True}).encode(), "rotate"),
         (json.dumps({**GOOD, "stamp": 1e300}).encode(), "stamp"),

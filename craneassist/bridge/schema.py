@@ -30,13 +30,17 @@ def _reject_constant(name: str) -> Any:
     raise InvalidInput(f"non-finite number {name} in message")
 
 
+# one decoder for every message: json.loads(..., parse_constant=...) builds a new one per call
+_DECODER = json.JSONDecoder(parse_constant=_reject_constant)
+
+
 def _loads(payload: bytes, limits: WireLimits) -> Any:
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise InvalidInput(f"payload must be bytes, got {type(payload).__name__}")
     if len(payload) > limits.max_json_bytes:
         raise InvalidInput(f"message of {len(payload)} bytes exceeds {limits.max_json_bytes}")
     try:
-        return json.loads(bytes(payload), parse_constant=_reject_constant)
+        return _DECODER.decode(bytes(payload).decode("utf-8"))
     except InvalidInput:
         raise
     except (ValueError, UnicodeDecodeError, RecursionError) as exc:
@@ -69,14 +73,20 @@ def _vector(d: dict, key: str, n: int | None, bound: float) -> np.ndarray:
         raise InvalidInput(f"field {key!r} must be a list of {n} numbers, got {v!r:.80}")
     if n is None and len(v) > 64:
         raise InvalidInput(f"field {key!r} has {len(v)} entries, at most 64 accepted")
-    if any(isinstance(c, bool) or not isinstance(c, (int, float)) for c in v):
-        raise InvalidInput(f"field {key!r} must hold numbers only, got {v!r:.80}")
-    arr = np.asarray(v, dtype=float)
-    if not np.all(np.isfinite(arr)):
-        raise InvalidInput(f"field {key!r} must be finite, got {v!r:.80}")
-    if np.any(np.abs(arr) > bound):
-        raise InvalidInput(f"field {key!r} has entries beyond +-{bound}: {v!r:.80}")
-    return arr
+    # plain-Python checks: a command's 3 numbers are checked in ~1 us, numpy's ufuncs on so
+    # short a list cost ten times that (decoding is on every command's round trip)
+    for c in v:
+        if type(c) is not float:
+            if isinstance(c, bool) or not isinstance(c, int):
+                raise InvalidInput(f"field {key!r} must hold numbers only, got {v!r:.80}")
+            if abs(c) > bound:  # an int of any size (float() of a huge one overflows)
+                raise InvalidInput(f"field {key!r} has entries beyond +-{bound}: {v!r:.80}")
+            continue
+        if not math.isfinite(c):
+            raise InvalidInput(f"field {key!r} must be finite, got {v!r:.80}")
+        if abs(c) > bound:
+            raise InvalidInput(f"field {key!r} has entries beyond +-{bound}: {v!r:.80}")
+    return np.array(v, dtype=float)
 
 
 def _bool(d: dict, key: str, default: bool | None = None) -> bool | None:
