@@ -149,3 +149,32 @@ def test_killing_the_agent_mid_grasp_leaves_the_crane_stopped(hub):
     finally:
         done.set()
         stop(agent)
+
+
+def test_lowlatency_nodes_carry_commands_and_a_standard_peer_still_hears_them(tmp_path):
+    """``--lowlatency`` (zenoh's low-latency transport, QoS off) on the mixer and the
+    operator: the command reaches ``cmd/out``, and this test's standard-transport session
+    (connected to the same hub) receives both."""
+    from craneassist.bridge.config import TransportConfig
+    from craneassist.bridge.nodes import session_config
+
+    assert session_config(TransportConfig(lowlatency=True)).get_json("transport/unicast/lowlatency") == "true"
+    assert session_config(TransportConfig()).get_json("transport/unicast/lowlatency") == "false"
+    port = free_port()
+    mixer = spawn("mixer", "--listen", f"tcp/127.0.0.1:{port}", "--lowlatency")
+    prof = tmp_path / "op.toml"
+    prof.write_text("rate = 20.0\n[[segment]]\nduration = 60\nv_tip = [-0.1, 0.2, 0.0]\ndeadman = true\n")
+    op = None
+    try:
+        with zenoh.open(session_conf(port)) as session:
+            lis = Listener(session)
+            lis.wait_for("cmd/out", lambda m: m.source == "none", timeout=15)
+            op = spawn("operator", "--connect", f"tcp/127.0.0.1:{port}", "--profile", str(prof), "--lowlatency")
+            _, m = lis.wait_for("cmd/out", lambda m: m.source == "operator", timeout=15)
+            np.testing.assert_allclose(m.cmd.v_tip, [-0.1, 0.2, 0.0])
+            lis.wait_for("cmd/operator", lambda m: m.deadman is True, timeout=5)
+            del lis
+    finally:
+        if op is not None:
+            stop(op)
+        stop(mixer)

@@ -54,24 +54,25 @@ def _pct(x: list[float]) -> tuple[float, float]:
     return float(np.percentile(a, 50)), float(np.percentile(a, 99))
 
 
-def round_trip(n: int, hz: float | None, zones: Path) -> tuple[list[float], int]:
-    """Round-trip times [s] of ``n`` commands (``hz`` None: back to back), and the losses."""
+def round_trip(
+    n: int, hz: float | None, zones: Path, lowlatency: bool = False
+) -> tuple[list[float], int]:
+    """Round-trip times [s] of ``n`` commands (``hz`` None: back to back), and the losses;
+    ``lowlatency``: zenoh's low-latency transport on both ends (``--lowlatency``)."""
     import zenoh
 
     from craneassist.bridge import schema
+    from craneassist.bridge.config import TransportConfig
+    from craneassist.bridge.nodes import session_config
     from craneassist.kinematics.types import TipCommand
 
     port = _free_port()
     mixer = subprocess.Popen(
         [sys.executable, "-m", "craneassist.bridge.nodes", "mixer", "--listen", f"tcp/127.0.0.1:{port}",
-         "--zones", str(zones)],
+         "--zones", str(zones)] + (["--lowlatency"] if lowlatency else []),
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
-    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    conf = session_config(TransportConfig(connect=(f"tcp/127.0.0.1:{port}",), lowlatency=lowlatency))
     arrived: dict[float, float] = {}
     got = threading.Event()
     pending: list[float | None] = [None]
@@ -163,12 +164,18 @@ def main(argv: list[str] | None = None) -> int:
         for k, v in cost.items():
             print(f"  {k:<30} {v:8.1f} us")
         print(f"round trip operator publish -> mixer -> cmd/out received, n = {args.n} (target p50 <= 1 ms, p99 <= 3 ms):")
-        for label, hz in ((f"paced at {args.hz:g} Hz", args.hz), ("back to back", None)):
-            rtt, lost = round_trip(args.n, hz, zones)
+        runs = [(f"paced at {args.hz:g} Hz", args.hz, False), ("back to back", None, False),
+                ("paced, --lowlatency", args.hz, True)]
+        p50s = {}
+        for label, hz, ll in runs:
+            rtt, lost = round_trip(args.n, hz, zones, lowlatency=ll)
             p50, p99 = _pct(rtt)
+            p50s[label] = p50
             ok = "meets" if p50 <= 1.0 and p99 <= 3.0 else "misses"
-            print(f"  {label:<18} p50 {p50:6.3f} ms   p99 {p99:6.3f} ms   max {max(rtt) * 1e3:6.2f} ms   "
+            print(f"  {label:<27} p50 {p50:6.3f} ms   p99 {p99:6.3f} ms   max {max(rtt) * 1e3:6.2f} ms   "
                   f"lost {lost}   ({ok} target)")
+        std, low = p50s[runs[0][0]], p50s[runs[2][0]]
+        print(f"  paced p50, --lowlatency / standard transport: {low / std:.2f}")
     return 0
 
 

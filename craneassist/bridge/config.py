@@ -112,6 +112,9 @@ class TransportConfig:
     connect: tuple[str, ...] = ()
     multicast_scouting: bool = False
     tick_hz: float = CONTROL_HZ  # mixer and sim rate [Hz]
+    # zenoh's low-latency unicast transport (QoS priorities off): ``--lowlatency``; a peer
+    # with the standard transport still connects to one with it
+    lowlatency: bool = False
 
     def key(self, suffix: str) -> str:
         """The full key expression ``craneassist/<crane-id>/<suffix>``."""

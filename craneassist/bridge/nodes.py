@@ -59,6 +59,9 @@ def session_config(tc: TransportConfig):
         listen = ["tcp/127.0.0.1:0"]  # loopback only, any free port; gossip advertises it
     conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("connect/endpoints", json.dumps(list(tc.connect)))
+    if tc.lowlatency:
+        conf.insert_json5("transport/unicast/lowlatency", "true")
+        conf.insert_json5("transport/unicast/qos/enabled", "false")  # required by lowlatency
     return conf
 
 
@@ -620,6 +623,8 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--connect", action="append", default=None, help=f"endpoint to connect to (default {connect_default or 'none'})")
         sp.add_argument("--zenoh-mode", choices=["peer", "client"], default="peer")
         sp.add_argument("--rate", type=float, default=20.0, help="tick rate [Hz]")
+        sp.add_argument("--lowlatency", action="store_true",
+                        help="zenoh's low-latency unicast transport (QoS off) instead of the standard one")
         sp.set_defaults(listen_default=listen_default or [], connect_default=connect_default or [])
 
     m = sub.add_parser("mixer", help="Arbiter + GeoFence: cmd/operator, cmd/agent -> cmd/out")
@@ -667,6 +672,7 @@ def main(argv: list[str] | None = None) -> int:
         listen=tuple(args.listen if args.listen is not None else args.listen_default),
         connect=tuple(args.connect if args.connect is not None else args.connect_default),
         tick_hz=args.rate,
+        lowlatency=args.lowlatency,
     )
     if args.node == "mixer":
         fence = GeoFence.from_file(args.zones) if args.zones else None
