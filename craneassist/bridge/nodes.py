@@ -6,6 +6,12 @@ scouting off; the mixer listens on ``tcp/127.0.0.1:7447`` and the other nodes co
 (gossip over that link lets them find each other). ``--listen``/``--connect`` take other
 endpoints for nodes on separate machines.
 
+``--lowlatency`` switches a node to zenoh's low-latency unicast transport (QoS priorities
+off; a standard peer still connects). Measured here (``craneassist bench bridge``): the paced
+command round trip 0.87x the standard transport's. Opt-in, because with every node on it a
+spoke once missed another spoke's messages through the hub in the first seconds (twice in
+about eight tries; never seen with the standard transport).
+
 Keys (DESIGN.md, "Wire format") live under ``craneassist/<crane-id>/``; the mixer also
 publishes ``mixer/stats`` (JSON: dropped and accepted message counts per key) twice a second.
 
