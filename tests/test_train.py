@@ -191,8 +191,17 @@ def test_short_training_run_and_resume(tmp_path):
 
     steps = PPO.load(out / "last.zip").num_timesteps
     assert steps >= 500
-    assert main(_cli("--out", str(out), "--ppo-steps", "500", "--resume", str(out / "last.zip"))) == 0
-    assert PPO.load(out / "last.zip").num_timesteps >= steps + 500
+    with pytest.raises(ValueError, match="resume_log_std must be a number"):
+        main(_cli("--out", str(out), "--ppo-steps", "500", "--resume", str(out / "last.zip"),
+                  "--set", "resume_log_std=7"))
+    with pytest.raises(ValueError, match="applies to --resume"):
+        main(_cli("--out", str(tmp_path / "other"), "--ppo-steps", "500", "--set", "resume_log_std=-3"))
+    assert main(_cli("--out", str(out), "--ppo-steps", "500", "--resume", str(out / "last.zip"),
+                     "--set", "resume_log_std=-3")) == 0
+    resumed = PPO.load(out / "last.zip")
+    assert resumed.num_timesteps >= steps + 500
+    # the action noise was set to exp(-3) before PPO went on (an update moves it by ~ lr only)
+    assert np.allclose(resumed.policy.log_std.detach().numpy(), -3.0, atol=0.05)
     pol = load(out / "best.zip")
     env = make_env(env_config(TrainConfig(pile_library="eval")))
     obs, info = env.reset(seed=0)

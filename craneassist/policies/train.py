@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -78,6 +79,9 @@ class TrainConfig:
     ppo_steps: int = 0  # PPO environment steps after cloning (0: none)
     post_bc_log_std: float = -1.5  # action noise PPO starts with after cloning
     post_bc_learning_rate: float = 5e-5  # PPO learning rate after cloning (paper's from scratch)
+    # --resume: set the checkpoint's action noise (log std) before PPO goes on; None keeps it.
+    # A grasp tolerates far less noise than a cloned checkpoint's -1.5 (std 0.22; docs/training.md)
+    resume_log_std: float | None = None
     eval_episodes: int = 60  # evaluation episodes after each stage (at `difficulty`)
     ppo_evals: int = 4  # evaluations (and last.zip checkpoints) spread over the PPO steps
     eval_seed: int = 900_000  # evaluation pile seeds start here (disjoint from training)
@@ -549,6 +553,12 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
     if resume is not None and not Path(resume).is_file():
         raise InvalidInput(f"--resume checkpoint not found: {resume}")
     check_action_weights(cfg.bc_action_weights)
+    if cfg.resume_log_std is not None:
+        v = cfg.resume_log_std
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (-10.0 <= v <= 2.0):
+            raise InvalidInput(f"resume_log_std must be a number in [-10, 2] (a log std), got {v!r}")
+        if resume is None:
+            raise InvalidInput("resume_log_std applies to --resume CHECKPOINT only (cloning sets post_bc_log_std)")
     make_expert(cfg.expert, cfg.expert_config)  # a bad teacher or config fails before any work
     if cfg.bc_data and cfg.dagger > 0 and Path(cfg.bc_data).resolve() == (Path(out) / "demonstrations.npz").resolve():
         raise InvalidInput(
@@ -578,6 +588,10 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
 
         model = PPO.load(resume, env=env, device="cpu")
         run.log(f"resumed from {resume} at {model.num_timesteps} PPO steps")
+        if cfg.resume_log_std is not None:
+            with torch.no_grad():
+                model.policy.log_std.fill_(float(cfg.resume_log_std))
+            run.log(f"action log std set to {cfg.resume_log_std} (std {math.exp(cfg.resume_log_std):.3f})")
     else:
         model = build_model(cfg, env)
         if cfg.init_from:
