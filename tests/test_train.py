@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -196,8 +198,13 @@ def test_short_training_run_and_resume(tmp_path):
                   "--set", "resume_log_std=7"))
     with pytest.raises(ValueError, match="applies to --resume"):
         main(_cli("--out", str(tmp_path / "other"), "--ppo-steps", "500", "--set", "resume_log_std=-3"))
+    n_evals = len((out / "evals.jsonl").read_text().splitlines())
     assert main(_cli("--out", str(out), "--ppo-steps", "500", "--resume", str(out / "last.zip"),
                      "--set", "resume_log_std=-3")) == 0
+    # ppo_evals=1: one stage evaluation of the resumed 500 steps (+ "final"), not one at every
+    # step until the step count passes the checkpoint's
+    new = [json.loads(x)["stage"] for x in (out / "evals.jsonl").read_text().splitlines()[n_evals:]]
+    assert sorted(new) == ["final", f"ppo {steps + 500}"], new
     resumed = PPO.load(out / "last.zip")
     assert resumed.num_timesteps >= steps + 500
     # the action noise was set to exp(-3) before PPO went on (an update moves it by ~ lr only)
@@ -260,12 +267,19 @@ def test_shipped_agent_loads_and_is_deterministic():
     assert cmds[0] == cmds[1] == cmds[2]
     a, _ = pol.predict(obs)
     assert a.shape == (5,) and np.all(np.abs(a) <= 1)
+    # the clone it was fine-tuned from ships beside it (the studies were measured on it):
+    # same layout, other weights
+    clone = load("ppo-clone")
+    assert clone.layout["stage"] == "dagger 2" and pol.layout["stage"].startswith("ppo ")
+    assert {k: clone.layout[k] for k in ("channels", "state")} == {k: pol.layout[k] for k in ("channels", "state")}
+    ca, _ = clone.predict(obs)
+    assert not np.allclose(a, ca)
     env.close()
 
 
 def test_shipped_agent_grasps_from_its_own_observation():
     # The real checkpoint on the evaluation's first fresh d = 1 piles (seed 7, the same episodes
-    # as the experts' tests): it succeeds on 82.6 % of the 1000 piles of record (README), so
+    # as the experts' tests): it succeeds on 92.2 % of the 1000 piles of record (README), so
     # 8 episodes must give at least 5 (a clone that does not work, 2.9 % in session 1, fails).
     from craneassist.policies.evaluate import episode_specs, run_episode
 

@@ -16,12 +16,15 @@ from craneassist.policies.base import Policy
 
 #: the checkpoint shipped in the package (made by the command in docs/training.md)
 SHIPPED = "ppo_grasp.zip"
+#: the cloned agent it was fine-tuned from (BC + DAgger, session 3; the studies of
+#: docs/results.md were measured on it): ``load("ppo-clone")``
+CLONE = "ppo_clone.zip"
 #: what every checkpoint written by ``craneassist train`` records beside the SB3 model
 LAYOUT_FILE = "craneassist_layout.json"
 
 
-def shipped_checkpoint() -> Path:
-    return Path(str(resources.files("craneassist.policies") / "data" / SHIPPED))
+def shipped_checkpoint(name: str = SHIPPED) -> Path:
+    return Path(str(resources.files("craneassist.policies") / "data" / name))
 
 
 def read_layout(path: Path) -> dict | None:
@@ -97,8 +100,13 @@ class PPOPolicy(Policy):
         return np.clip(action, -1.0, 1.0).astype(np.float32), None
 
 
-def load_shipped(**kwargs) -> PPOPolicy:
-    path = shipped_checkpoint()
+def load_clone(**kwargs) -> PPOPolicy:
+    """The cloned agent the shipped one was fine-tuned from (``load("ppo-clone")``)."""
+    return load_shipped(name=CLONE, **kwargs)
+
+
+def load_shipped(name: str = SHIPPED, **kwargs) -> PPOPolicy:
+    path = shipped_checkpoint(name)
     if not path.is_file():
         raise InvalidInput(
             f"no shipped PPO checkpoint at {path}; train one with 'craneassist train' "

@@ -688,10 +688,16 @@ def _stage_eval_class():
         def __init__(self, fn, every: int, run: Run, steps0: int):
             super().__init__()
             self.fn, self.every, self.run, self.steps0 = fn, every, run, steps0
-            self._next = every
+            self._start, self._next = 0, every
+
+        def _on_training_start(self) -> None:
+            # a resumed model counts on from its checkpoint's steps: evaluate every `every`
+            # steps of *this* run (not at every step until the count catches up)
+            self._start = self.model.num_timesteps
+            self._next = self._start + self.every
 
         def _on_step(self) -> bool:
-            self.run.env_steps = self.steps0 + self.num_timesteps
+            self.run.env_steps = self.steps0 + self.num_timesteps - self._start
             if self.num_timesteps >= self._next:
                 self._next += self.every
                 self.fn()
