@@ -180,6 +180,14 @@ def test_overrides_are_typed_and_checked():
         apply_overrides(TrainConfig(), ["bc_demos=many"])
     with pytest.raises(ValueError, match="KEY=VALUE"):
         apply_overrides(TrainConfig(), ["bc_demos"])
+    # an optional setting can be set and unset again; a required one cannot be null
+    cfg = apply_overrides(TrainConfig(), ["resume_log_std=-3"])
+    assert cfg.resume_log_std == -3.0
+    assert apply_overrides(cfg, ["resume_log_std=null"]).resume_log_std is None
+    with pytest.raises(ValueError, match="bad value for bc_demos"):
+        apply_overrides(TrainConfig(), ["bc_demos=null"])
+    with pytest.raises(ValueError, match="bad value for bc_lr"):
+        apply_overrides(TrainConfig(), ["bc_lr=null"])
 
 
 def test_short_training_run_and_resume(tmp_path):

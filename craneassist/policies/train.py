@@ -111,6 +111,8 @@ def _set(obj, path, raw, full):
     cur = getattr(obj, path[0])
     if len(path) > 1:
         return replace(obj, **{path[0]: _set(cur, path[1:], raw, full)})
+    if names[path[0]].default is None and raw.lower() in ("null", "none"):
+        return replace(obj, **{path[0]: None})  # an optional setting back to "unset"
     try:
         if isinstance(cur, bool):
             val = raw.lower() in ("1", "true", "yes")
@@ -129,7 +131,7 @@ def _set(obj, path, raw, full):
             val = tuple(val)
         else:
             raise ValueError(f"cannot set a {type(cur).__name__}")
-    except (ValueError, json.JSONDecodeError) as exc:
+    except (ValueError, TypeError, json.JSONDecodeError) as exc:
         raise InvalidInput(f"bad value for {full}: {raw!r} ({exc})") from exc
     return replace(obj, **{path[0]: val})
 
