@@ -287,7 +287,7 @@ def test_shipped_agent_loads_and_is_deterministic():
 
 def test_shipped_agent_grasps_from_its_own_observation():
     # The real checkpoint on the evaluation's first fresh d = 1 piles (seed 7, the same episodes
-    # as the experts' tests): it succeeds on 92.2 % of the 1000 piles of record (README), so
+    # as the experts' tests): it succeeds on 93.1 % of the 1000 piles of record (README), so
     # 8 episodes must give at least 5 (a clone that does not work, 2.9 % in session 1, fails).
     from craneassist.policies.evaluate import episode_specs, run_episode
 
