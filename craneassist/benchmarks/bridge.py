@@ -166,16 +166,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"round trip operator publish -> mixer -> cmd/out received, n = {args.n} (target p50 <= 1 ms, p99 <= 3 ms):")
         runs = [(f"paced at {args.hz:g} Hz", args.hz, False), ("back to back", None, False),
                 ("paced, --lowlatency", args.hz, True)]
-        p50s = {}
+        p50s = []
         for label, hz, ll in runs:
             rtt, lost = round_trip(args.n, hz, zones, lowlatency=ll)
             p50, p99 = _pct(rtt)
-            p50s[label] = p50
+            p50s.append(p50)
             ok = "meets" if p50 <= 1.0 and p99 <= 3.0 else "misses"
             print(f"  {label:<27} p50 {p50:6.3f} ms   p99 {p99:6.3f} ms   max {max(rtt) * 1e3:6.2f} ms   "
                   f"lost {lost}   ({ok} target)")
-        std, low = p50s[runs[0][0]], p50s[runs[2][0]]
-        print(f"  paced p50, --lowlatency / standard transport: {low / std:.2f}")
+        print(f"  paced p50, --lowlatency / standard transport: {p50s[2] / p50s[0]:.2f}")
     return 0
 
 

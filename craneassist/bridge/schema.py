@@ -75,15 +75,13 @@ def _vector(d: dict, key: str, n: int | None, bound: float) -> np.ndarray:
         raise InvalidInput(f"field {key!r} has {len(v)} entries, at most 64 accepted")
     # plain-Python checks: a command's 3 numbers are checked in ~1 us, numpy's ufuncs on so
     # short a list cost ten times that (decoding is on every command's round trip)
+    # (abs() of an int of any size works; float() of a huge one would overflow)
     for c in v:
-        if type(c) is not float:
-            if isinstance(c, bool) or not isinstance(c, int):
-                raise InvalidInput(f"field {key!r} must hold numbers only, got {v!r:.80}")
-            if abs(c) > bound:  # an int of any size (float() of a huge one overflows)
-                raise InvalidInput(f"field {key!r} has entries beyond +-{bound}: {v!r:.80}")
-            continue
-        if not math.isfinite(c):
-            raise InvalidInput(f"field {key!r} must be finite, got {v!r:.80}")
+        if type(c) is float:
+            if not math.isfinite(c):
+                raise InvalidInput(f"field {key!r} must be finite, got {v!r:.80}")
+        elif isinstance(c, bool) or not isinstance(c, int):
+            raise InvalidInput(f"field {key!r} must hold numbers only, got {v!r:.80}")
         if abs(c) > bound:
             raise InvalidInput(f"field {key!r} has entries beyond +-{bound}: {v!r:.80}")
     return np.array(v, dtype=float)
