@@ -206,15 +206,23 @@ def test_short_training_run_and_resume(tmp_path):
                   "--set", "resume_log_std=7"))
     with pytest.raises(ValueError, match="applies to --resume"):
         main(_cli("--out", str(tmp_path / "other"), "--ppo-steps", "500", "--set", "resume_log_std=-3"))
+    with pytest.raises(ValueError, match="resume_learning_rate must be a number"):
+        main(_cli("--out", str(out), "--ppo-steps", "500", "--resume", str(out / "last.zip"),
+                  "--set", "resume_learning_rate=0"))
+    with pytest.raises(ValueError, match="applies to --resume"):
+        main(_cli("--out", str(tmp_path / "other"), "--ppo-steps", "500", "--set", "resume_learning_rate=1e-5"))
     n_evals = len((out / "evals.jsonl").read_text().splitlines())
+    # the resumed run takes its rollout size and learning rate from the config, not the checkpoint
     assert main(_cli("--out", str(out), "--ppo-steps", "500", "--resume", str(out / "last.zip"),
-                     "--set", "resume_log_std=-3")) == 0
+                     "--set", "resume_log_std=-3", "--set", "ppo.n_steps=125",
+                     "--set", "resume_learning_rate=2e-5", skip=("ppo.n_steps",))) == 0
     # ppo_evals=1: one stage evaluation of the resumed 500 steps (+ "final"), not one at every
     # step until the step count passes the checkpoint's
     new = [json.loads(x)["stage"] for x in (out / "evals.jsonl").read_text().splitlines()[n_evals:]]
     assert sorted(new) == ["final", f"ppo {steps + 500}"], new
     resumed = PPO.load(out / "last.zip")
     assert resumed.num_timesteps >= steps + 500
+    assert resumed.n_steps == 125 and resumed.batch_size == 250 and resumed.learning_rate == 2e-5
     # the action noise was set to exp(-3) before PPO went on (an update moves it by ~ lr only)
     assert np.allclose(resumed.policy.log_std.detach().numpy(), -3.0, atol=0.05)
     pol = load(out / "best.zip")

@@ -82,6 +82,8 @@ class TrainConfig:
     # --resume: set the checkpoint's action noise (log std) before PPO goes on; None keeps it.
     # A grasp tolerates far less noise than a cloned checkpoint's -1.5 (std 0.22; docs/training.md)
     resume_log_std: float | None = None
+    # --resume: the PPO learning rate from here on; None keeps the checkpoint's
+    resume_learning_rate: float | None = None
     eval_episodes: int = 60  # evaluation episodes after each stage (at `difficulty`)
     ppo_evals: int = 4  # evaluations (and last.zip checkpoints) spread over the PPO steps
     eval_seed: int = 900_000  # evaluation pile seeds start here (disjoint from training)
@@ -561,6 +563,13 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             raise InvalidInput(f"resume_log_std must be a number in [-10, 2] (a log std), got {v!r}")
         if resume is None:
             raise InvalidInput("resume_log_std applies to --resume CHECKPOINT only (cloning sets post_bc_log_std)")
+    if cfg.resume_learning_rate is not None:
+        v = cfg.resume_learning_rate
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v <= 1e-2):
+            raise InvalidInput(f"resume_learning_rate must be a number in (0, 0.01], got {v!r}")
+        if resume is None:
+            raise InvalidInput("resume_learning_rate applies to --resume CHECKPOINT only "
+                               "(cloning sets post_bc_learning_rate)")
     make_expert(cfg.expert, cfg.expert_config)  # a bad teacher or config fails before any work
     if cfg.bc_data and cfg.dagger > 0 and Path(cfg.bc_data).resolve() == (Path(out) / "demonstrations.npz").resolve():
         raise InvalidInput(
@@ -588,8 +597,15 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
     if resume is not None:
         from stable_baselines3 import PPO
 
-        model = PPO.load(resume, env=env, device="cpu")
-        run.log(f"resumed from {resume} at {model.num_timesteps} PPO steps")
+        # the rollout and update sizes are the config's (a checkpoint's own are only its history)
+        p = cfg.ppo
+        custom = {"n_steps": p.n_steps, "batch_size": min(p.batch_size, p.n_steps * env.num_envs),
+                  "n_epochs": p.n_epochs}
+        if cfg.resume_learning_rate is not None:
+            custom["learning_rate"] = float(cfg.resume_learning_rate)
+        model = PPO.load(resume, env=env, device="cpu", custom_objects=custom)
+        run.log(f"resumed from {resume} at {model.num_timesteps} PPO steps (n_steps {model.n_steps}, "
+                f"batch {model.batch_size}, epochs {model.n_epochs}, learning rate {model.learning_rate:g})")
         if cfg.resume_log_std is not None:
             with torch.no_grad():
                 model.policy.log_std.fill_(float(cfg.resume_log_std))
