@@ -220,6 +220,11 @@ def test_short_training_run_and_resume(tmp_path):
     # step until the step count passes the checkpoint's
     new = [json.loads(x)["stage"] for x in (out / "evals.jsonl").read_text().splitlines()[n_evals:]]
     assert sorted(new) == ["final", f"ppo {steps + 500}"], new
+    # the stage keeps its own checkpoint, named in its evaluation line
+    line = [json.loads(x) for x in (out / "evals.jsonl").read_text().splitlines()[n_evals:]
+            if json.loads(x)["stage"] != "final"][0]
+    stage_ckpt = out / line["checkpoint"]
+    assert stage_ckpt.name.startswith("ppo_") and PPO.load(stage_ckpt).num_timesteps >= steps + 500
     resumed = PPO.load(out / "last.zip")
     assert resumed.num_timesteps >= steps + 500
     assert resumed.n_steps == 125 and resumed.batch_size == 250 and resumed.learning_rate == 2e-5

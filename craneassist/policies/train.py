@@ -12,8 +12,8 @@ Pipeline (each stage optional, all from one seed):
 3. **PPO** (``--ppo-steps``) with the paper's hyperparameters and curriculum, starting from
    the cloned network with a small action noise.
 
-Every stage writes a checkpoint (``bc.zip``, ``dagger_K.zip``, ``lesson_K.zip``,
-``best.zip``, ``last.zip``) with the observation layout recorded inside, an evaluation line in
+Every stage writes a checkpoint (``bc.zip``, ``dagger_K.zip``, ``ppo_N.zip`` at N PPO steps,
+``lesson_K.zip``, ``best.zip``, ``last.zip``) with the observation layout recorded inside, an evaluation line in
 ``evals.jsonl`` (env steps, wall-clock, success at d=1) and the training-curve PNG.
 """
 
@@ -23,6 +23,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -682,8 +683,14 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             run.log(f"lesson {cb.lesson} (d={cb.difficulty:.1f}) at {model.num_timesteps} PPO steps: {p.name}")
 
         cur = CurriculumCallback(eval_env, cur_cfg, on_lesson=on_lesson)
-        stage_cb = _StageEval(lambda: consider(f"ppo {model.num_timesteps}",
-                                               save_checkpoint(model, out / "last.zip", cfg)),
+        def stage() -> None:
+            # every stage keeps its own checkpoint (60-episode evaluations are too noisy to
+            # pick by: the candidates get judged on more piles), and last.zip resumes
+            path = save_checkpoint(model, out / f"ppo_{model.num_timesteps}.zip", cfg)
+            shutil.copyfile(path, out / "last.zip")
+            consider(f"ppo {model.num_timesteps}", path)
+
+        stage_cb = _StageEval(stage,
                               every=max(cfg.ppo_steps // max(cfg.ppo_evals, 1), 1), run=run, steps0=steps0)
         model.learn(cfg.ppo_steps, callback=CallbackList([cur, stage_cb]), progress_bar=True,
                     reset_num_timesteps=resume is None)
