@@ -312,3 +312,36 @@ def test_shipped_agent_grasps_from_its_own_observation():
     wins = [r for r in recs if r["success"]]
     assert len(wins) >= 5, [(r["success"], r["n_grasped"], r["steps"]) for r in recs]
     assert all(r["n_grasped"] >= 1 for r in wins)
+
+
+def test_averaged_checkpoint_is_the_mean_of_the_weights(tmp_path):
+    import torch
+    from stable_baselines3 import PPO
+
+    model, cfg = _model()
+    a = save_checkpoint(model, tmp_path / "a.zip", cfg)
+    with torch.no_grad():
+        for p in model.policy.parameters():
+            p.add_(torch.randn_like(p))
+    b = save_checkpoint(model, tmp_path / "b.zip", cfg)
+    assert main(["--average", str(a), str(b), "--out", str(tmp_path / "soup.zip")]) == 0
+    wa, wb, ws = (PPO.load(x).policy.state_dict() for x in (a, b, tmp_path / "soup.zip"))
+    for k in ws:
+        assert torch.allclose(ws[k], (wa[k] + wb[k]) / 2, atol=1e-6), k
+    assert not all(torch.allclose(ws[k], wb[k]) for k in ws)  # not just the last one's weights
+    # the soup is a checkpoint like any other: layout recorded, loadable, deterministic
+    lay = read_layout(tmp_path / "soup.zip")
+    assert lay["channels"] == ["depth", "grey"] and lay["averaged"] == ["a.zip", "b.zip"]
+    pol = load(tmp_path / "soup.zip")
+    obs, _ = make_env(env_config(cfg)).reset(seed=0)
+    assert pol.act(obs) == pol.act(obs)
+    # refused: one checkpoint, a missing one, another observation layout
+    with pytest.raises(ValueError, match="2 or more"):
+        main(["--average", str(a), "--out", str(tmp_path / "x.zip")])
+    with pytest.raises(ValueError, match="not found"):
+        main(["--average", str(a), str(tmp_path / "nope.zip"), "--out", str(tmp_path / "x.zip")])
+    other, ocfg = _model(TrainConfig(pile_library="eval", obs_variant="-depth"))
+    c = save_checkpoint(other, tmp_path / "c.zip", ocfg)
+    with pytest.raises(ValueError, match="trained on observations"):
+        main(["--average", str(a), str(c), "--out", str(tmp_path / "x.zip")])
+    assert not (tmp_path / "x.zip").exists()

@@ -466,6 +466,47 @@ def save_checkpoint(model, path: Path, cfg: TrainConfig, extra: dict | None = No
     return path
 
 
+def average_checkpoints(paths: list[Path], out: Path) -> Path:
+    """Write ``out``: the checkpoints' policy and value weights averaged ("model soup", uniform
+    weight averaging of one run's PPO stages). All must share the observation layout and the
+    network; the optimizer state and settings are the last one's, so ``out`` can be resumed."""
+    import torch
+    from stable_baselines3 import PPO
+
+    from craneassist.policies.ppo import read_layout, write_layout
+
+    paths = [Path(x) for x in paths]
+    if len(paths) < 2:
+        raise InvalidInput(f"--average needs 2 or more checkpoints, got {len(paths)}")
+    missing = [str(x) for x in paths if not x.is_file()]
+    if missing:
+        raise InvalidInput(f"checkpoint not found: {', '.join(missing)}")
+    if Path(out).suffix != ".zip":
+        raise InvalidInput(f"--out of --average must be a .zip file, got {out}")
+    layouts = [read_layout(x) for x in paths]
+    keys = ("channels", "state", "tip_speed", "variant")
+    ref = {k: (layouts[0] or {}).get(k) for k in keys}
+    for x, lay in zip(paths, layouts):
+        if lay is None:
+            raise InvalidInput(f"{x} records no observation layout (not written by craneassist train)")
+        if {k: lay.get(k) for k in keys} != ref:
+            raise InvalidInput(f"{x} was trained on observations {lay} unlike {paths[0]}'s {layouts[0]}")
+    models = [PPO.load(x, device="cpu") for x in paths]
+    dicts = [m.policy.state_dict() for m in models]
+    shapes = {k: tuple(v.shape) for k, v in dicts[0].items()}
+    for x, d in zip(paths, dicts):
+        if {k: tuple(v.shape) for k, v in d.items()} != shapes:
+            raise InvalidInput(f"{x} has another network than {paths[0]}")
+    with torch.no_grad():
+        avg = {k: torch.stack([d[k].double() for d in dicts]).mean(0).to(dicts[-1][k].dtype) for k in shapes}
+    model = models[-1]
+    model.policy.load_state_dict(avg)
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    model.save(out)
+    write_layout(out, {**layouts[-1], "averaged": [x.name for x in paths]})
+    return Path(out)
+
+
 def init_weights(model, path: Path, cfg: TrainConfig) -> None:
     """Load the policy (and value) weights of checkpoint ``path`` into ``model``; refuses a
     checkpoint trained on another observation layout."""
@@ -814,7 +855,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--resume", type=Path, default=None, help="continue PPO from a checkpoint")
     ap.add_argument("--report", type=Path, nargs="+", default=None, metavar="RUN",
                     help="print the learning-efficiency table of finished runs and exit")
+    ap.add_argument("--average", type=Path, nargs="+", default=None, metavar="CKPT",
+                    help="write --out FILE.zip: the checkpoints' weights averaged, and exit")
     a = ap.parse_args(argv)
+    if a.average:
+        path = average_checkpoints(a.average, a.out)
+        print(f"averaged {len(a.average)} checkpoints: {path}")
+        return 0
     if a.report:
         print("| run | max success | " + " | ".join(f"to {int(100 * lv)} %" for lv in (0.5, 0.8, 0.9)) + " |")
         print("|---|---|---|---|---|")
