@@ -16,15 +16,14 @@ SCRIPTED_SUCCESS = 0.942
 
 
 def best_policy_name() -> str:
-    """``ppo`` when its shipped checkpoint's recorded success beats the scripted expert's,
-    else ``scripted``."""
-    from craneassist.policies.ppo import read_layout, shipped_checkpoint
+    """``ppo`` when its shipped checkpoint's recorded success (its evaluation of record if it
+    carries one, ``craneassist eval --record``) beats the scripted expert's, else ``scripted``."""
+    from craneassist.policies.ppo import read_layout, recorded_success, shipped_checkpoint
 
     path = shipped_checkpoint()
     if not path.is_file():
         return "scripted"
-    success = (read_layout(path) or {}).get("success", 0.0)
-    return "ppo" if success > SCRIPTED_SUCCESS else "scripted"
+    return "ppo" if recorded_success(read_layout(path)) > SCRIPTED_SUCCESS else "scripted"
 
 
 def _side_view(env, size=(360, 270)) -> np.ndarray:

@@ -323,7 +323,7 @@ def test_averaged_checkpoint_is_the_mean_of_the_weights(tmp_path):
     with torch.no_grad():
         for p in model.policy.parameters():
             p.add_(torch.randn_like(p))
-    b = save_checkpoint(model, tmp_path / "b.zip", cfg)
+    b = save_checkpoint(model, tmp_path / "b.zip", cfg, {"stage": "ppo 1", "success": 0.9})
     assert main(["--average", str(a), str(b), "--out", str(tmp_path / "soup.zip")]) == 0
     wa, wb, ws = (PPO.load(x).policy.state_dict() for x in (a, b, tmp_path / "soup.zip"))
     for k in ws:
@@ -345,3 +345,32 @@ def test_averaged_checkpoint_is_the_mean_of_the_weights(tmp_path):
     with pytest.raises(ValueError, match="trained on observations"):
         main(["--average", str(a), str(c), "--out", str(tmp_path / "x.zip")])
     assert not (tmp_path / "x.zip").exists()
+    assert "success" not in lay and "stage" not in lay  # the last one's evaluations are not the soup's
+
+
+def test_eval_record_writes_the_success_into_the_checkpoint(tmp_path):
+    from craneassist.demo import SCRIPTED_SUCCESS
+    from craneassist.policies.evaluate import main as eval_main
+    from craneassist.policies.ppo import recorded_success, replace_layout
+
+    model, cfg = _model()
+    ckpt = save_checkpoint(model, tmp_path / "agent.zip", cfg, {"stage": "bc", "success": 0.5})
+    before = PPOPolicy.from_checkpoint(ckpt).model.policy.state_dict()
+    with pytest.raises(ValueError, match="--record needs --policy to be a checkpoint"):
+        eval_main(["--policy", "scripted", "--episodes", "1", "--record", "--out", str(tmp_path / "e0")])
+    assert eval_main(["--policy", str(ckpt), "--episodes", "2", "--library", "eval", "--workers", "1",
+                      "--no-progress", "--record", "--out", str(tmp_path / "e")]) == 0
+    summary = json.loads((tmp_path / "e" / "summary.json").read_text())
+    lay = read_layout(ckpt)
+    assert lay["record"]["success"] == summary["success_rate"] and lay["record"]["episodes"] == 2
+    assert lay["stage"] == "bc" and lay["channels"] == ["depth", "grey"]  # the rest kept
+    # the record outranks the stage evaluation; the weights are untouched
+    assert recorded_success(lay) == summary["success_rate"]
+    assert recorded_success({"success": 0.5}) == 0.5 and recorded_success(None) == 0.0
+    after = PPOPolicy.from_checkpoint(ckpt).model.policy.state_dict()
+    assert all(np.array_equal(before[k].numpy(), after[k].numpy()) for k in before)
+    replace_layout(ckpt, {**lay, "record": {"success": SCRIPTED_SUCCESS + 0.01}})
+    assert recorded_success(read_layout(ckpt)) > SCRIPTED_SUCCESS
+    (tmp_path / "junk.zip").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not a craneassist"):
+        replace_layout(tmp_path / "junk.zip", lay)

@@ -394,10 +394,25 @@ def main(argv: list[str] | None = None) -> int:
                     help="run episode i on pile i of this library (path, or train/eval) instead of fresh piles")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--record", action="store_true",
+                    help="--policy CKPT.zip: write the finished run's success into the checkpoint "
+                         "(what `craneassist demo` compares against the scripted expert)")
     a = ap.parse_args(argv)
+    if a.record and not (Path(a.policy).suffix == ".zip" and Path(a.policy).is_file()):
+        raise InvalidInput(f"--record needs --policy to be a checkpoint file, got {a.policy!r}")
     out = a.out or Path("runs") / f"eval-{Path(a.policy).stem}-{a.seed}"
     summary = evaluate(a.policy, a.episodes, a.seed, out, a.difficulty, parse_logs(a.logs),
                        a.resume, max(1, a.workers), not a.no_progress, library=a.library)
     print(format_summary(summary))
     print(f"wrote {out}/episodes.jsonl, summary.json, success.png, targets.png")
+    if a.record:
+        from craneassist.policies.ppo import read_layout, replace_layout
+
+        layout = read_layout(Path(a.policy))
+        if layout is None:
+            raise InvalidInput(f"{a.policy} records no observation layout (not written by craneassist train)")
+        rec = {"success": summary["success_rate"], "episodes": summary["episodes"], "seed": a.seed,
+               "difficulty": a.difficulty, "logs": a.logs, "library": a.library}
+        replace_layout(Path(a.policy), {**layout, "record": rec})
+        print(f"recorded success {summary['success_rate']:.1%} over {summary['episodes']} episodes in {a.policy}")
     return 0

@@ -45,6 +45,27 @@ def write_layout(path: Path, layout: dict) -> None:
             z.writestr(LAYOUT_FILE, json.dumps(layout))
 
 
+def replace_layout(path: Path, layout: dict) -> None:
+    """Rewrite the layout record of checkpoint ``path`` (the SB3 entries are copied unchanged)."""
+    path = Path(path)
+    read_layout(path)  # a foreign file is refused before anything is written
+    tmp = path.with_name(path.name + ".tmp")
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
+        for item in src.infolist():
+            if item.filename != LAYOUT_FILE:
+                dst.writestr(item, src.read(item.filename))
+        dst.writestr(LAYOUT_FILE, json.dumps(layout))
+    tmp.replace(path)  # atomic: an interrupted rewrite leaves the checkpoint as it was
+
+
+def recorded_success(layout: dict | None) -> float:
+    """The success a checkpoint records: its evaluation of record (``craneassist eval
+    --record``) where it has one, else its training-stage evaluation, else 0."""
+    layout = layout or {}
+    rec = layout.get("record") or {}
+    return float(rec.get("success", layout.get("success", 0.0)))
+
+
 class PPOPolicy(Policy):
     """Deterministic actions of a trained PPO model."""
 

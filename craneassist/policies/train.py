@@ -503,7 +503,9 @@ def average_checkpoints(paths: list[Path], out: Path) -> Path:
     model.policy.load_state_dict(avg)
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     model.save(out)
-    write_layout(out, {**layouts[-1], "averaged": [x.name for x in paths]})
+    # the last one's evaluations describe another network: the soup carries none
+    layout = {k: v for k, v in layouts[-1].items() if k not in ("stage", "success", "record")}
+    write_layout(out, {**layout, "averaged": [x.name for x in paths]})
     return Path(out)
 
 
