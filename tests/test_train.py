@@ -291,7 +291,11 @@ def test_shipped_agent_loads_and_is_deterministic():
     # the clone it was fine-tuned from ships beside it (the studies were measured on it):
     # same layout, other weights
     clone = load("ppo-clone")
-    assert clone.layout["stage"] == "dagger 2" and pol.layout["stage"].startswith("ppo ")
+    assert clone.layout["stage"] == "dagger 2"
+    # the shipped agent is the average of one fine-tune's PPO stages, with its evaluation of
+    # record inside (what the demo compares against the scripted expert)
+    assert len(pol.layout["averaged"]) >= 2 and all("ppo" in x for x in pol.layout["averaged"])
+    assert pol.layout["record"]["episodes"] == 1000 and 0.9 < pol.layout["record"]["success"] <= 1.0
     assert {k: clone.layout[k] for k in ("channels", "state")} == {k: pol.layout[k] for k in ("channels", "state")}
     ca, _ = clone.predict(obs)
     assert not np.allclose(a, ca)
@@ -300,7 +304,7 @@ def test_shipped_agent_loads_and_is_deterministic():
 
 def test_shipped_agent_grasps_from_its_own_observation():
     # The real checkpoint on the evaluation's first fresh d = 1 piles (seed 7, the same episodes
-    # as the experts' tests): it succeeds on 93.1 % of the 1000 piles of record (README), so
+    # as the experts' tests): it succeeds on 94.6 % of the 1000 piles of record (README), so
     # 8 episodes must give at least 5 (a clone that does not work, 2.9 % in session 1, fails).
     from craneassist.policies.evaluate import episode_specs, run_episode
 
@@ -331,7 +335,7 @@ def test_averaged_checkpoint_is_the_mean_of_the_weights(tmp_path):
     assert not all(torch.allclose(ws[k], wb[k]) for k in ws)  # not just the last one's weights
     # the soup is a checkpoint like any other: layout recorded, loadable, deterministic
     lay = read_layout(tmp_path / "soup.zip")
-    assert lay["channels"] == ["depth", "grey"] and lay["averaged"] == ["a.zip", "b.zip"]
+    assert lay["channels"] == ["depth", "grey"] and lay["averaged"] == [f"{tmp_path.name}/a.zip", f"{tmp_path.name}/b.zip"]
     pol = load(tmp_path / "soup.zip")
     obs, _ = make_env(env_config(cfg)).reset(seed=0)
     assert pol.act(obs) == pol.act(obs)

@@ -412,7 +412,8 @@ def main(argv: list[str] | None = None) -> int:
         if layout is None:
             raise InvalidInput(f"{a.policy} records no observation layout (not written by craneassist train)")
         rec = {"success": summary["success_rate"], "episodes": summary["episodes"], "seed": a.seed,
-               "difficulty": a.difficulty, "logs": a.logs, "library": a.library}
+               "difficulty": a.difficulty, "logs": a.logs,
+               "library": None if a.library is None else Path(a.library).name}  # no machine's paths
         replace_layout(Path(a.policy), {**layout, "record": rec})
         print(f"recorded success {summary['success_rate']:.1%} over {summary['episodes']} episodes in {a.policy}")
     return 0

@@ -505,7 +505,7 @@ def average_checkpoints(paths: list[Path], out: Path) -> Path:
     model.save(out)
     # the last one's evaluations describe another network: the soup carries none
     layout = {k: v for k, v in layouts[-1].items() if k not in ("stage", "success", "record")}
-    write_layout(out, {**layout, "averaged": [x.name for x in paths]})
+    write_layout(out, {**layout, "averaged": [f"{x.parent.name}/{x.name}" for x in paths]})
     return Path(out)
 
 
