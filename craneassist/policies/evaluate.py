@@ -406,11 +406,9 @@ def main(argv: list[str] | None = None) -> int:
     print(format_summary(summary))
     print(f"wrote {out}/episodes.jsonl, summary.json, success.png, targets.png")
     if a.record:
-        from craneassist.policies.ppo import read_layout, replace_layout
+        from craneassist.policies.ppo import replace_layout, require_layout
 
-        layout = read_layout(Path(a.policy))
-        if layout is None:
-            raise InvalidInput(f"{a.policy} records no observation layout (not written by craneassist train)")
+        layout = require_layout(Path(a.policy))
         rec = {"success": summary["success_rate"], "episodes": summary["episodes"], "seed": a.seed,
                "difficulty": a.difficulty, "logs": a.logs,
                "library": None if a.library is None else Path(a.library).name}  # no machine's paths

@@ -38,6 +38,14 @@ def read_layout(path: Path) -> dict | None:
         raise InvalidInput(f"{path} is not a craneassist/SB3 checkpoint: {exc}") from exc
 
 
+def require_layout(path: Path) -> dict:
+    """The layout recorded in checkpoint ``path``; refuses a file without one."""
+    layout = read_layout(path)
+    if layout is None:
+        raise InvalidInput(f"{path} has no {LAYOUT_FILE}: not written by craneassist train")
+    return layout
+
+
 def write_layout(path: Path, layout: dict) -> None:
     """Record the observation layout inside an SB3 zip (so a mismatch can be refused)."""
     with zipfile.ZipFile(path, "a") as z:
@@ -87,9 +95,7 @@ class PPOPolicy(Policy):
         path = Path(path)
         if not path.is_file():
             raise InvalidInput(f"checkpoint not found: {path}")
-        layout = read_layout(path)
-        if layout is None:
-            raise InvalidInput(f"{path} has no {LAYOUT_FILE}: not written by craneassist train")
+        layout = require_layout(path)
         want = expect_layout or observation_layout(ObservationConfig())
         got = {k: layout.get(k) for k in want}
         if got != want:

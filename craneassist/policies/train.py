@@ -473,7 +473,7 @@ def average_checkpoints(paths: list[Path], out: Path) -> Path:
     import torch
     from stable_baselines3 import PPO
 
-    from craneassist.policies.ppo import read_layout, write_layout
+    from craneassist.policies.ppo import require_layout, write_layout
 
     paths = [Path(x) for x in paths]
     if len(paths) < 2:
@@ -483,12 +483,10 @@ def average_checkpoints(paths: list[Path], out: Path) -> Path:
         raise InvalidInput(f"checkpoint not found: {', '.join(missing)}")
     if Path(out).suffix != ".zip":
         raise InvalidInput(f"--out of --average must be a .zip file, got {out}")
-    layouts = [read_layout(x) for x in paths]
+    layouts = [require_layout(x) for x in paths]
     keys = ("channels", "state", "tip_speed", "variant")
-    ref = {k: (layouts[0] or {}).get(k) for k in keys}
+    ref = {k: layouts[0].get(k) for k in keys}
     for x, lay in zip(paths, layouts):
-        if lay is None:
-            raise InvalidInput(f"{x} records no observation layout (not written by craneassist train)")
         if {k: lay.get(k) for k in keys} != ref:
             raise InvalidInput(f"{x} was trained on observations {lay} unlike {paths[0]}'s {layouts[0]}")
     models = [PPO.load(x, device="cpu") for x in paths]
@@ -601,19 +599,17 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
     if resume is not None and not Path(resume).is_file():
         raise InvalidInput(f"--resume checkpoint not found: {resume}")
     check_action_weights(cfg.bc_action_weights)
-    if cfg.resume_log_std is not None:
-        v = cfg.resume_log_std
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (-10.0 <= v <= 2.0):
-            raise InvalidInput(f"resume_log_std must be a number in [-10, 2] (a log std), got {v!r}")
+    for name, ok, span, cloning in (
+        ("resume_log_std", lambda v: -10.0 <= v <= 2.0, "[-10, 2] (a log std)", "post_bc_log_std"),
+        ("resume_learning_rate", lambda v: 0.0 < v <= 1e-2, "(0, 0.01]", "post_bc_learning_rate"),
+    ):
+        v = getattr(cfg, name)
+        if v is None:
+            continue
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not ok(v):
+            raise InvalidInput(f"{name} must be a number in {span}, got {v!r}")
         if resume is None:
-            raise InvalidInput("resume_log_std applies to --resume CHECKPOINT only (cloning sets post_bc_log_std)")
-    if cfg.resume_learning_rate is not None:
-        v = cfg.resume_learning_rate
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 < v <= 1e-2):
-            raise InvalidInput(f"resume_learning_rate must be a number in (0, 0.01], got {v!r}")
-        if resume is None:
-            raise InvalidInput("resume_learning_rate applies to --resume CHECKPOINT only "
-                               "(cloning sets post_bc_learning_rate)")
+            raise InvalidInput(f"{name} applies to --resume CHECKPOINT only (cloning sets {cloning})")
     make_expert(cfg.expert, cfg.expert_config)  # a bad teacher or config fails before any work
     if cfg.bc_data and cfg.dagger > 0 and Path(cfg.bc_data).resolve() == (Path(out) / "demonstrations.npz").resolve():
         raise InvalidInput(
