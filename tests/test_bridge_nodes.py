@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import threading
 import time
@@ -178,3 +179,17 @@ def test_lowlatency_nodes_carry_commands_and_a_standard_peer_still_hears_them(tm
         if op is not None:
             stop(op)
         stop(mixer)
+
+
+def test_session_config_sets_the_shared_runtime_pool_unless_the_user_did(monkeypatch):
+    """Nodes run zenoh's runtimes on one pool of two threads; a ZENOH_RUNTIME of the user's wins.
+    The node processes of the tests above run with it, so they show that zenoh accepts it."""
+    from craneassist.bridge.config import TransportConfig
+    from craneassist.bridge.nodes import ZENOH_RUNTIME, session_config
+
+    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
+    session_config(TransportConfig())
+    assert os.environ["ZENOH_RUNTIME"] == ZENOH_RUNTIME
+    monkeypatch.setenv("ZENOH_RUNTIME", "(app: (worker_threads: 3))")
+    session_config(TransportConfig())
+    assert os.environ["ZENOH_RUNTIME"] == "(app: (worker_threads: 3))"

@@ -203,3 +203,45 @@ def test_crane_tip_never_enters_a_keepout_in_closed_loop(fence, crane_and_resolv
         p = crane.tip_position(q)
         inside = [k.name for k in fence.keepouts if k.signed_distance(p)[0] < 0]
         assert not inside, f"tip entered {inside} at {p} (q = {q})"
+
+
+@settings(max_examples=200, deadline=None)
+@given(coord, coord, st.floats(-0.5, 8.0), speed, speed, speed)
+def test_constraints_frozen_at_a_tip_filter_exactly_like_the_fence(fence, x, y, z, vx, vy, vz):
+    """``fence.at(tip)`` (what the mixer computes once per state update) gives the same
+    command, binding names and feasibility as ``fence.filter(cmd, tip)``, and its plain-Python
+    row check agrees with ``A v <= b + tolerance``."""
+    p = np.array([x, y, z])
+    cmd = TipCommand(v_tip=[vx, vy, vz], rotate=0.3, grip=-0.2)
+    at = fence.at(p)
+    A, b = fence.constraints(p)
+    np.testing.assert_array_equal(at.A, A)
+    np.testing.assert_array_equal(at.b, b)
+    assert at.admits(cmd.v_tip) == bool(np.all(A @ cmd.v_tip <= b + fence.config.tolerance))
+    mine, ref = at.filter(cmd), fence.filter(cmd, p)
+    assert (mine.limited, mine.active, mine.feasible) == (ref.limited, ref.active, ref.feasible)
+    np.testing.assert_allclose(mine.cmd.v_tip, ref.cmd.v_tip, atol=1e-9)
+
+
+def test_mixer_filters_at_the_newest_tip_and_a_new_fence_applies_at_once(fence):
+    from craneassist.bridge import Arbiter, Mixer
+
+    m = Mixer(Arbiter(), fence)
+    push = TipCommand(v_tip=[-0.8, 0.0, 0.0])  # towards the cab (x 1.8-3.4 m, z 1.3-2.7 m)
+    m.arbiter.submit("operator", push, 0.0, deadman=True)
+    assert m.output(0.0).active == ("no-state",)  # no tip yet: zero, never unchecked
+    far, near = (6.0, -3.0, 2.5), (3.6, 0.0, 2.0)
+    for i, tip in enumerate([far, near, far, near]):
+        m.update_tip(tip)
+        out = m.output(0.01 * (i + 1))
+        ref = fence.filter(push, tip)
+        assert out.limited == ref.limited
+        np.testing.assert_allclose(out.cmd.v_tip, ref.cmd.v_tip, atol=1e-9)
+    assert out.limited  # near the cab the push is cut
+    m.fence = None  # no fence: the command passes untouched
+    assert not m.output(0.06).limited
+    m.fence = fence  # back: applies at the known tip at once, without a new state
+    assert m.output(0.07).limited
+    with pytest.raises(InvalidInput):
+        m.update_tip([1.0, float("nan"), 0.0])
+    assert m.output(0.08).limited  # a bad tip is refused and the last good one stays

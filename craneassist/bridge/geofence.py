@@ -345,6 +345,18 @@ class GeoFence:
         return bad
 
     # -- the filter -----------------------------------------------------------------------
+    def at(self, tip) -> FenceAt:
+        """The fence's constraints frozen at tip position ``tip`` [m]: what a mixer computes
+        once per state update (20 Hz), so that each command costs one row check, not the
+        barriers (their terrain samples and distances) again."""
+        bars = self.barriers(tip)
+        names = tuple(n for n, _, _ in bars)
+        if not bars:
+            return FenceAt(self, names, np.zeros((0, 3)), np.zeros(0))
+        A = -np.array([g for _, _, g in bars])
+        b = self.config.gamma * np.array([h for _, h, _ in bars])
+        return FenceAt(self, names, A, b)
+
     def filter_velocity(self, v, tip) -> tuple[np.ndarray, tuple[str, ...], bool]:
         """Project tip velocity ``v`` [m/s] onto the admissible set at ``tip`` [m].
 
@@ -352,27 +364,45 @@ class GeoFence:
         satisfies every constraint; zero when the constraints admit no velocity.
         """
         u = as_vector(v, 3, "v_tip")
-        bars = self.barriers(tip)
-        if not bars:
-            return u, (), True
-        A = -np.array([g for _, _, g in bars])
-        b = self.config.gamma * np.array([h for _, h, _ in bars])
-        tol = self.config.tolerance
-        if np.all(A @ u <= b + tol):
-            return u, (), True
-        import qpsolvers
-
-        sol = qpsolvers.solve_qp(
-            2.0 * np.eye(3), -2.0 * u, A, b, solver=self.config.solver
-        )
-        if sol is None or not np.all(np.isfinite(sol)) or np.any(A @ sol > b + 1e-6):
-            return np.zeros(3), tuple(n for (n, _, _) in bars), False
-        names = tuple(n for (n, _, _), row, bi in zip(bars, A, b) if row @ sol >= bi - 1e-6)
-        return np.asarray(sol, dtype=float), names, True
+        return self.at(tip).filter_velocity(u)
 
     def filter(self, cmd: TipCommand, tip) -> FenceResult:
         """The command with its tip velocity minimally changed to respect every zone."""
-        v, active, feasible = self.filter_velocity(cmd.v_tip, tip)
+        return self.at(tip).filter(cmd)
+
+
+class FenceAt:
+    """A :class:`GeoFence`'s constraints ``A v <= b`` at one tip position (see
+    :meth:`GeoFence.at`); the filter itself, identical to the fence's at that position."""
+
+    def __init__(self, fence: GeoFence, names: tuple[str, ...], A: np.ndarray, b: np.ndarray):
+        self.fence, self.names, self.A, self.b = fence, names, A, b
+        # plain-Python rows for the check every command makes (numpy's overhead on a 3 x 5
+        # product is several times the arithmetic)
+        self._rows = tuple((float(r[0]), float(r[1]), float(r[2]), float(bi) + fence.config.tolerance)
+                           for r, bi in zip(A, b))
+
+    def admits(self, u) -> bool:
+        """Whether tip velocity ``u`` (3 finite numbers) satisfies every row (within tolerance)."""
+        x, y, z = float(u[0]), float(u[1]), float(u[2])
+        return all(a0 * x + a1 * y + a2 * z <= bt for a0, a1, a2, bt in self._rows)
+
+    def filter_velocity(self, u: np.ndarray) -> tuple[np.ndarray, tuple[str, ...], bool]:
+        """Like :meth:`GeoFence.filter_velocity` at this position; ``u`` a finite (3,) array."""
+        if self.admits(u):
+            return u, (), True
+        import qpsolvers
+
+        A, b = self.A, self.b
+        sol = qpsolvers.solve_qp(2.0 * np.eye(3), -2.0 * u, A, b, solver=self.fence.config.solver)
+        if sol is None or not np.all(np.isfinite(sol)) or np.any(A @ sol > b + 1e-6):
+            return np.zeros(3), self.names, False
+        names = tuple(n for n, row, bi in zip(self.names, A, b) if row @ sol >= bi - 1e-6)
+        return np.asarray(sol, dtype=float), names, True
+
+    def filter(self, cmd: TipCommand) -> FenceResult:
+        """The command with its tip velocity minimally changed to respect every zone."""
+        v, active, feasible = self.filter_velocity(cmd.v_tip)
         if not active and feasible:
             return FenceResult(cmd, False)
         out = TipCommand(v_tip=v, rotate=cmd.rotate, grip=cmd.grip)

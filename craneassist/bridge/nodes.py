@@ -12,6 +12,14 @@ command round trip 0.87x the standard transport's. Opt-in, because with every no
 spoke once missed another spoke's messages through the hub in the first seconds (twice in
 about eight tries; never seen with the standard transport).
 
+Every process that opens a session through :func:`session_config` runs zenoh's async
+runtimes on one shared pool of two threads (``ZENOH_RUNTIME``, set unless the environment
+already sets it): by default each runtime (rx, tx, acceptor, net, app) starts a pool of its
+own, and a command's hops between them can each cost a thread wake-up. Measured here (paced
+at 50 Hz, medians of three interleaved runs): a bare zenoh echo 0.87 ms against 1.16 ms with
+the default pools (0.74 against 0.92 ms on the low-latency transport); with the mixer in the
+loop the difference was within the host's run-to-run noise.
+
 Keys (DESIGN.md, "Wire format") live under ``craneassist/<crane-id>/``; the mixer also
 publishes ``mixer/stats`` (JSON: dropped and accepted message counts per key) twice a second.
 
@@ -31,6 +39,7 @@ import functools
 import importlib
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -51,11 +60,18 @@ from craneassist.errors import InvalidInput, require
 from craneassist.kinematics.types import TipCommand
 
 DEFAULT_HUB = "tcp/127.0.0.1:7447"
+# zenoh's runtimes on one pool of two threads (read once, when the process first opens a session)
+ZENOH_RUNTIME = ("(app: (worker_threads: 2), acc: (handover: app), tx: (handover: app), "
+                 "rx: (handover: app), net: (handover: app))")
 
 
 # -- transport ------------------------------------------------------------------------------
 def session_config(tc: TransportConfig):
-    """A zenoh.Config: peer (or client) mode, the given endpoints, multicast scouting off."""
+    """A zenoh.Config: peer (or client) mode, the given endpoints, multicast scouting off.
+
+    Also sets ``ZENOH_RUNTIME`` (one shared pool of two threads) unless it is set already;
+    zenoh reads it when the process opens its first session."""
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
     zenoh = require("zenoh", "bridge")
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(tc.mode))

@@ -47,8 +47,12 @@ def _loads(payload: bytes, limits: WireLimits) -> Any:
         raise InvalidInput(f"bad JSON: {exc}") from exc
 
 
+# one encoder too: json.dumps with any non-default option builds a JSONEncoder per call
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+
+
 def _dumps(obj: Any) -> bytes:
-    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+    return _ENCODER.encode(obj).encode()
 
 
 def _number(d: dict, key: str, lo: float = -math.inf, hi: float = math.inf) -> float:

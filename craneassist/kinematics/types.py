@@ -28,7 +28,9 @@ def as_vector(x, n: int, name: str) -> np.ndarray:
         raise InvalidInput(f"{name} must be a sequence of {n} numbers, got {x!r}") from exc
     if arr.shape != (n,):
         raise InvalidInput(f"{name} must have shape ({n},), got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    # short vectors (commands, positions) are checked in plain Python: np.all(np.isfinite())
+    # costs ~10 us, several times everything else here, on every command a node handles
+    if not (all(map(math.isfinite, arr.tolist())) if n <= 16 else np.isfinite(arr).all()):
         raise InvalidInput(f"{name} must be finite, got {arr.tolist()}")
     return arr
 
@@ -70,7 +72,7 @@ class TipCommand:
         return cls()
 
     def to_dict(self) -> dict:
-        return {"v_tip": [float(c) for c in self.v_tip], "rotate": self.rotate, "grip": self.grip}
+        return {"v_tip": self.v_tip.tolist(), "rotate": self.rotate, "grip": self.grip}
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, TipCommand):
