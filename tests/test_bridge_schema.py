@@ -23,6 +23,15 @@ def test_command_round_trip(x, y, z, r, g, stamp, dm):
     cmd = TipCommand(v_tip=(x, y, z), rotate=r, grip=g)
     msg = schema.decode_command(schema.encode_command(cmd, stamp, deadman=dm))
     assert msg.cmd == cmd and msg.stamp == stamp and msg.deadman is dm
+    # the decoder builds the command from values it validated itself: same invariants
+    assert msg.cmd.v_tip.dtype == np.float64 and not msg.cmd.v_tip.flags.writeable
+    assert type(msg.cmd.rotate) is float and type(msg.cmd.grip) is float
+
+
+def test_integer_fields_decode_to_the_floats_a_checked_command_holds():
+    msg = schema.decode_command(b'{"v_tip":[1,-2,0],"rotate":1,"grip":-1,"stamp":7}')
+    assert msg.cmd == TipCommand(v_tip=(1.0, -2.0, 0.0), rotate=1.0, grip=-1.0)
+    assert msg.cmd.v_tip.dtype == np.float64 and type(msg.cmd.rotate) is float
 
 
 def test_out_message_carries_source_and_limited():

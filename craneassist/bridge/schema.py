@@ -172,7 +172,7 @@ def decode_command(payload: bytes, limits: WireLimits = DEFAULT_LIMITS) -> Comma
     if d.get("ref") is not None:
         ref = _number(d, "ref", -limits.max_stamp, limits.max_stamp)
     return CommandMsg(
-        cmd=TipCommand(v_tip=v, rotate=rotate, grip=grip),
+        cmd=TipCommand._checked(v, rotate, grip),  # each value validated above
         stamp=stamp,
         deadman=_bool(d, "deadman"),
         source=source,
