@@ -19,6 +19,7 @@ from craneassist.policies.train import (  # noqa: E402
     apply_overrides,
     behaviour_clone,
     build_model,
+    chained_evals,
     env_config,
     first_reaching,
     imitation_loss,
@@ -169,6 +170,22 @@ def test_learning_efficiency_is_the_first_evaluation_at_each_level(tmp_path, cap
     assert "85.0%" in out and "not reached" in out and "300 steps" in out
     with pytest.raises(ValueError, match="evals.jsonl"):
         main(["--report", str(tmp_path / "nope")])
+
+
+def test_a_resumed_run_is_reported_counting_on_from_the_run_it_resumed(tmp_path, capsys):
+    import json
+
+    first, second = tmp_path / "a", tmp_path / "b"
+    for d, evals in ((first, [{"stage": "ppo 100", "env_steps": 100, "wall_s": 50.0, "success": 0.0},
+                              {"stage": "final", "env_steps": 120, "wall_s": 60.0, "success": 0.1}]),
+                     (second, [{"stage": "ppo 200", "env_steps": 80, "wall_s": 40.0, "success": 0.6}])):
+        d.mkdir()
+        (d / "evals.jsonl").write_text("\n".join(json.dumps(e) for e in evals))
+    chain = chained_evals([first, second])
+    assert [e["env_steps"] for e in chain] == [100, 120, 200]
+    assert chain[-1]["wall_s"] == 100.0 and chain[-1]["stage"] == "ppo 200"
+    assert main(["--report", f"{first}+{second}"]) == 0
+    assert "200 steps, 2 min (ppo 200)" in capsys.readouterr().out
 
 
 def test_overrides_are_typed_and_checked():

@@ -792,6 +792,20 @@ def read_evals(run_dir: Path) -> list[dict]:
     return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
 
 
+def chained_evals(run_dirs: list[Path]) -> list[dict]:
+    """The records of runs each resumed from the one before (``--report A+B``): a later run's
+    env steps and wall-clock counted on from the end of the runs before it."""
+    out: list[dict] = []
+    steps0 = wall0 = 0.0
+    for run_dir in run_dirs:
+        evals = read_evals(run_dir)
+        if not evals:
+            raise InvalidInput(f"no evaluation records in {run_dir}/evals.jsonl")
+        out += [{**e, "env_steps": int(steps0 + e["env_steps"]), "wall_s": wall0 + e["wall_s"]} for e in evals]
+        steps0, wall0 = out[-1]["env_steps"], max(e["wall_s"] for e in out)
+    return out
+
+
 def plot_training(out: Path) -> Path | None:
     """Training curve: evaluation success vs env steps, and the PPO reward/lesson if logged."""
     import matplotlib
@@ -851,8 +865,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a setting, e.g. ppo.learning_rate=1e-4 (repeatable)")
     ap.add_argument("--resume", type=Path, default=None, help="continue PPO from a checkpoint")
-    ap.add_argument("--report", type=Path, nargs="+", default=None, metavar="RUN",
-                    help="print the learning-efficiency table of finished runs and exit")
+    ap.add_argument("--report", nargs="+", default=None, metavar="RUN",
+                    help="print the learning-efficiency table of finished runs and exit; "
+                         "RUN1+RUN2 counts a run resumed from RUN1 on from RUN1's end")
     ap.add_argument("--average", type=Path, nargs="+", default=None, metavar="CKPT",
                     help="write --out FILE.zip: the checkpoints' weights averaged, and exit")
     a = ap.parse_args(argv)
@@ -864,7 +879,7 @@ def main(argv: list[str] | None = None) -> int:
         print("| run | max success | " + " | ".join(f"to {int(100 * lv)} %" for lv in (0.5, 0.8, 0.9)) + " |")
         print("|---|---|---|---|---|")
         for run_dir in a.report:
-            evals = read_evals(run_dir)
+            evals = chained_evals([Path(x) for x in run_dir.split("+")])
             cells = []
             for hit in first_reaching(evals).values():
                 cells.append("not reached" if hit is None else
