@@ -193,3 +193,16 @@ def test_session_config_sets_the_shared_runtime_pool_unless_the_user_did(monkeyp
     monkeypatch.setenv("ZENOH_RUNTIME", "(app: (worker_threads: 3))")
     session_config(TransportConfig())
     assert os.environ["ZENOH_RUNTIME"] == "(app: (worker_threads: 3))"
+
+
+@pytest.mark.parametrize("echo", [False, True])
+def test_bench_round_trip_answers_every_command(tmp_path, echo):
+    """``craneassist bench bridge``'s measurement: every command comes back (through the mixer
+    node, or the bare echo node of its baseline), each matched to its own stamp."""
+    from craneassist.benchmarks.bridge import ZONES, round_trip
+
+    zones = tmp_path / "zones.toml"
+    zones.write_text(ZONES)
+    rtt, lost = round_trip(30, None, zones, echo=echo)
+    assert lost == 0 and len(rtt) == 30
+    assert all(0.0 < t < 0.5 for t in rtt)

@@ -5,6 +5,9 @@ separate process (Arbiter + GeoFence) passes it on, and this process receives th
 ``cmd/out`` that carries the command's stamp (``ref``). Loopback, peer mode, multicast
 scouting off. Measured paced (``--hz``, like a real teleop) and back to back.
 
+Baseline, same run: a bare echo node in place of the mixer (zenoh and JSON only), paced the
+same way: what the transport and the host's wake-ups cost without the mixer.
+
 Mixer cost: Arbiter + GeoFence per command, in-process, in microseconds, with the tip far
 from every zone (the fence is the identity) and pressed against the cab (the QP runs).
 """
@@ -54,11 +57,38 @@ def _pct(x: list[float]) -> tuple[float, float]:
     return float(np.percentile(a, 50)), float(np.percentile(a, 99))
 
 
+def echo_node(endpoint: str, lowlatency: bool = False) -> None:
+    """The transport floor: a node that answers every ``cmd/operator`` on ``cmd/out`` with
+    ``{"ref": stamp}``, parsing only the stamp (no Arbiter, no GeoFence, no validation), from
+    the subscriber's callback like the mixer. Runs until SIGTERM."""
+    import signal
+
+    import zenoh
+
+    from craneassist.bridge.config import TransportConfig
+    from craneassist.bridge.nodes import session_config
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    with zenoh.open(session_config(TransportConfig(listen=(endpoint,), lowlatency=lowlatency))) as session:
+        out = session.declare_publisher("craneassist/crane1/cmd/out", express=True,
+                                        allowed_destination=zenoh.Locality.REMOTE)
+
+        def cb(sample) -> None:
+            out.put(json.dumps({"ref": json.loads(sample.payload.to_bytes())["stamp"]}).encode())
+
+        sub = session.declare_subscriber("craneassist/crane1/cmd/operator",
+                                         zenoh.handlers.Callback(cb, indirect=False))
+        stop.wait()
+        sub.undeclare()
+
+
 def round_trip(
-    n: int, hz: float | None, zones: Path, lowlatency: bool = False
+    n: int, hz: float | None, zones: Path, lowlatency: bool = False, echo: bool = False
 ) -> tuple[list[float], int]:
     """Round-trip times [s] of ``n`` commands (``hz`` None: back to back), and the losses;
-    ``lowlatency``: zenoh's low-latency transport on both ends (``--lowlatency``)."""
+    ``lowlatency``: zenoh's low-latency transport on both ends (``--lowlatency``); ``echo``:
+    through :func:`echo_node` instead of the mixer (the transport alone)."""
     import zenoh
 
     from craneassist.bridge import schema
@@ -67,9 +97,10 @@ def round_trip(
     from craneassist.kinematics.types import TipCommand
 
     port = _free_port()
+    node = (["-m", "craneassist.benchmarks.bridge", "--echo-node", f"tcp/127.0.0.1:{port}"] if echo else
+            ["-m", "craneassist.bridge.nodes", "mixer", "--listen", f"tcp/127.0.0.1:{port}", "--zones", str(zones)])
     mixer = subprocess.Popen(
-        [sys.executable, "-m", "craneassist.bridge.nodes", "mixer", "--listen", f"tcp/127.0.0.1:{port}",
-         "--zones", str(zones)] + (["--lowlatency"] if lowlatency else []),
+        [sys.executable] + node + (["--lowlatency"] if lowlatency else []),
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )
     conf = session_config(TransportConfig(connect=(f"tcp/127.0.0.1:{port}",), lowlatency=lowlatency))
@@ -151,7 +182,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("-n", type=int, default=500, help="commands per round-trip run")
     p.add_argument("--hz", type=float, default=50.0, help="pace of the paced run [Hz]")
     p.add_argument("--zones", type=Path, default=None, help="zone file (default: the DESIGN.md example)")
+    p.add_argument("--echo-node", metavar="ENDPOINT", help=argparse.SUPPRESS)  # the baseline's node
+    p.add_argument("--lowlatency", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.echo_node:
+        echo_node(args.echo_node, args.lowlatency)
+        return 0
     with tempfile.TemporaryDirectory() as d:
         zones = args.zones
         if zones is None:
@@ -164,17 +200,20 @@ def main(argv: list[str] | None = None) -> int:
         for k, v in cost.items():
             print(f"  {k:<30} {v:8.1f} us")
         print(f"round trip operator publish -> mixer -> cmd/out received, n = {args.n} (target p50 <= 1 ms, p99 <= 3 ms):")
-        runs = [(f"paced at {args.hz:g} Hz", args.hz, False), ("back to back", None, False),
-                ("paced, --lowlatency", args.hz, True)]
+        runs = [(f"paced at {args.hz:g} Hz", args.hz, False, False), ("back to back", None, False, False),
+                ("paced, --lowlatency", args.hz, True, False),
+                ("baseline: bare echo, paced", args.hz, False, True)]
         p50s = []
-        for label, hz, ll in runs:
-            rtt, lost = round_trip(args.n, hz, zones, lowlatency=ll)
+        for label, hz, ll, echo in runs:
+            rtt, lost = round_trip(args.n, hz, zones, lowlatency=ll, echo=echo)
             p50, p99 = _pct(rtt)
             p50s.append(p50)
-            ok = "meets" if p50 <= 1.0 and p99 <= 3.0 else "misses"
+            ok = "" if echo else f"   ({'meets' if p50 <= 1.0 and p99 <= 3.0 else 'misses'} target)"
             print(f"  {label:<27} p50 {p50:6.3f} ms   p99 {p99:6.3f} ms   max {max(rtt) * 1e3:6.2f} ms   "
-                  f"lost {lost}   ({ok} target)")
+                  f"lost {lost}{ok}")
         print(f"  paced p50, --lowlatency / standard transport: {p50s[2] / p50s[0]:.2f}")
+        print(f"  paced p50, mixer / bare echo (the same transport, no Arbiter, GeoFence or "
+              f"validation): {p50s[0] / p50s[3]:.2f} (+{p50s[0] - p50s[3]:.3f} ms)")
     return 0
 
 
