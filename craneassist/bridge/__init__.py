@@ -14,7 +14,7 @@ from craneassist.bridge.config import (
     TransportConfig,
     WireLimits,
 )
-from craneassist.bridge.geofence import Box, Cylinder, FenceResult, GeoFence
+from craneassist.bridge.geofence import Box, Cylinder, FenceAt, FenceResult, GeoFence
 from craneassist.bridge.mixer import Mixer, MixerOutput
 
 __all__ = [
@@ -23,6 +23,7 @@ __all__ = [
     "Arbitration",
     "Box",
     "Cylinder",
+    "FenceAt",
     "FenceConfig",
     "FenceResult",
     "GeoFence",

@@ -8,7 +8,8 @@ endpoints for nodes on separate machines.
 
 ``--lowlatency`` switches a node to zenoh's low-latency unicast transport (QoS priorities
 off; a standard peer still connects). Measured here (``craneassist bench bridge``): the paced
-command round trip 0.87x the standard transport's. Opt-in, because with every node on it a
+command round trip 0.76-0.90x the standard transport's in session 5, 0.85-1.10x in session 6
+once the mixer's own cost was cut (both near 0.8 ms on an idle host). Opt-in, because with every node on it a
 spoke once missed another spoke's messages through the hub in the first seconds (twice in
 about eight tries; never seen with the standard transport).
 
