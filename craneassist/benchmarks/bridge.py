@@ -61,24 +61,21 @@ def echo_node(endpoint: str, lowlatency: bool = False) -> None:
     """The transport floor: a node that answers every ``cmd/operator`` on ``cmd/out`` with
     ``{"ref": stamp}``, parsing only the stamp (no Arbiter, no GeoFence, no validation), from
     the subscriber's callback like the mixer. Runs until SIGTERM."""
-    import signal
-
     import zenoh
 
     from craneassist.bridge.config import TransportConfig
-    from craneassist.bridge.nodes import session_config
+    from craneassist.bridge.nodes import _Stop, session_config
 
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    with zenoh.open(session_config(TransportConfig(listen=(endpoint,), lowlatency=lowlatency))) as session:
-        out = session.declare_publisher("craneassist/crane1/cmd/out", express=True,
+    stop = _Stop().event  # SIGTERM/SIGINT, as every node
+    tc = TransportConfig(listen=(endpoint,), lowlatency=lowlatency)
+    with zenoh.open(session_config(tc)) as session:
+        out = session.declare_publisher(tc.key("cmd/out"), express=True,
                                         allowed_destination=zenoh.Locality.REMOTE)
 
         def cb(sample) -> None:
             out.put(json.dumps({"ref": json.loads(sample.payload.to_bytes())["stamp"]}).encode())
 
-        sub = session.declare_subscriber("craneassist/crane1/cmd/operator",
-                                         zenoh.handlers.Callback(cb, indirect=False))
+        sub = session.declare_subscriber(tc.key("cmd/operator"), zenoh.handlers.Callback(cb, indirect=False))
         stop.wait()
         sub.undeclare()
 
@@ -103,7 +100,8 @@ def round_trip(
         [sys.executable] + node + (["--lowlatency"] if lowlatency else []),
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )
-    conf = session_config(TransportConfig(connect=(f"tcp/127.0.0.1:{port}",), lowlatency=lowlatency))
+    tc = TransportConfig(connect=(f"tcp/127.0.0.1:{port}",), lowlatency=lowlatency)
+    conf = session_config(tc)
     arrived: dict[float, float] = {}
     got = threading.Event()
     pending: list[float | None] = [None]
@@ -120,10 +118,10 @@ def round_trip(
         with zenoh.open(conf) as session:
             # indirect=False: stamp the arrival on zenoh's network thread, not after a hop to
             # a Python thread (the default), which would add a wake-up to every measurement
-            sub = session.declare_subscriber("craneassist/crane1/cmd/out",
+            sub = session.declare_subscriber(tc.key("cmd/out"),
                                              zenoh.handlers.Callback(on_out, indirect=False))
-            pub = session.declare_publisher("craneassist/crane1/cmd/operator", express=True)
-            state = session.declare_publisher("craneassist/crane1/state")
+            pub = session.declare_publisher(tc.key("cmd/operator"), express=True)
+            state = session.declare_publisher(tc.key("state"))
             st = schema.StateMsg(0.0, np.zeros(4), np.zeros(4), np.array([5.0, 0.0, 2.0]))
             end = time.monotonic() + 20
             while not arrived and time.monotonic() < end:  # wait for the link and the first tick

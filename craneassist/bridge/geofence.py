@@ -328,12 +328,8 @@ class GeoFence:
 
     def constraints(self, tip) -> tuple[np.ndarray, np.ndarray]:
         """Linear tip-velocity constraints ``A v <= b`` [m/s] at tip ``tip`` (rows per barrier)."""
-        bars = self.barriers(tip)
-        if not bars:
-            return np.zeros((0, 3)), np.zeros(0)
-        A = -np.array([g for _, _, g in bars])
-        b = self.config.gamma * np.array([h for _, h, _ in bars])
-        return A, b
+        at = self.at(tip)
+        return at.A, at.b
 
     def violations(self, tip) -> list[str]:
         """Names of the constraints the tip breaks now (keep-outs as declared, no margin)."""
