@@ -1,0 +1,136 @@
+"""Refit a checkpoint to its teacher on chosen phases only, to itself everywhere else.
+
+The experiment of docs/training.md (session 7): the learned agent drives episodes on the
+training piles, the servo teacher labels every state it visits (DAgger with the learner
+alone driving), and the network is refitted from its own weights with the teacher's action
+as the target on the states whose teacher phase is one of ``--phases`` and its own former
+action on all the others (so what it does elsewhere is kept). Usage (the two variants
+measured):
+
+``python tools/refit_phases.py --policy craneassist/policies/data/ppo_grasp.zip --phases close lift --out runs/refit-close-lift.zip``
+``python tools/refit_phases.py --policy craneassist/policies/data/ppo_grasp.zip --phases descend close lift --out runs/refit-descend-close-lift.zip``
+
+then ``craneassist eval --policy runs/refit-....zip --episodes 1000 --library runs/piles_eval1000.npz --seed 1``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+LOOSE = json.dumps(
+    {"yaw_tolerance": 0.35, "yaw_tolerance_low": 0.5}
+)  # servo-loose, the agent's teacher
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--policy", type=Path, required=True, help="checkpoint to refit")
+    ap.add_argument("--phases", nargs="+", default=["close", "lift"])
+    ap.add_argument("--episodes", type=int, default=400)
+    ap.add_argument("--seed", type=int, default=20000, help="first episode seed (training piles)")
+    ap.add_argument("--library", default="runs/piles_train300.npz")
+    ap.add_argument("--epochs", type=int, default=6)
+    ap.add_argument("--lr", type=float, default=1e-4)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, required=True)
+    a = ap.parse_args()
+
+    import torch
+    from stable_baselines3 import PPO
+
+    from craneassist.errors import InvalidInput
+    from craneassist.policies import train as T
+    from craneassist.policies.servo import PHASES
+    from craneassist.sim.config import EnvConfig
+
+    bad = sorted(set(a.phases) - set(PHASES))
+    if bad:
+        raise InvalidInput(f"unknown phase {bad[0]!r}; the teacher's phases are {list(PHASES)}")
+    cfg = T.TrainConfig(pile_library=a.library)
+    eps = T.rollouts(
+        T.env_config(cfg),
+        list(range(a.seed, a.seed + a.episodes)),
+        cfg.difficulty,
+        cfg.ppo.gamma,
+        a.workers,
+        model_path=str(a.policy),
+        desc="learner drives",
+        expert_drives=[False] * a.episodes,
+        expert="servo",
+        expert_config=LOOSE,
+    )
+    print(
+        f"learner success on its {a.episodes} episodes: {np.mean([e['success'] for e in eps]):.3f}"
+    )
+    data = T.stack(eps)
+    T.relabel(data, "servo", EnvConfig().tip_speed, LOOSE)
+
+    torch.manual_seed(0)
+    model = PPO.load(a.policy, device="cpu")
+    pol = model.policy
+    with torch.no_grad():
+        own = np.concatenate(
+            [
+                pol.action_net(
+                    pol.mlp_extractor(
+                        pol.extract_features(
+                            T._batch_obs(data, np.arange(i, min(i + 2048, len(data["state"]))))
+                        )
+                    )[0]
+                ).numpy()
+                for i in range(0, len(data["state"]), 2048)
+            ]
+        )
+    sel = np.isin(data["phase"], [PHASES.index(p) for p in a.phases])
+    target = np.where(sel[:, None], np.clip(data["action"], -1.0, 1.0), own).astype(np.float32)
+    print(
+        f"states {len(sel)}, teacher-labelled {int(sel.sum())}; mean |own - teacher| there per action "
+        f"{np.abs(own[sel] - data['action'][sel]).mean(0).round(3).tolist()}"
+    )
+    params = [
+        p for n, p in pol.named_parameters() if not n.startswith("value_net") and "log_std" not in n
+    ]
+    opt = torch.optim.Adam(params, lr=a.lr)
+    rng = np.random.default_rng(0)
+    pol.set_training_mode(True)
+    for ep in range(a.epochs):
+        order = rng.permutation(len(target))
+        err = np.zeros(len(target))
+        for i in range(0, len(order), 256):
+            idx = order[i : i + 256]
+            mean = pol.action_net(
+                pol.mlp_extractor(pol.extract_features(T._batch_obs(data, idx)))[0]
+            )
+            sq = torch.mean((mean - torch.as_tensor(target[idx])) ** 2, dim=1)
+            loss = torch.mean(sq)
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(params, 1.0)
+            opt.step()
+            err[idx] = sq.detach().numpy()
+        print(
+            f"epoch {ep + 1}/{a.epochs}: mse on teacher-labelled states {err[sel].mean():.5f}, on the others {err[~sel].mean():.6f}"
+        )
+    pol.set_training_mode(False)
+    T.save_checkpoint(
+        model,
+        a.out,
+        T.TrainConfig(),
+        {
+            "refit": {
+                "from": str(a.policy),
+                "phases": a.phases,
+                "episodes": a.episodes,
+                "seed": a.seed,
+            }
+        },
+    )
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()
