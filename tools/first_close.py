@@ -14,29 +14,13 @@ Usage (the figures of docs/training.md):
 from __future__ import annotations
 
 import argparse
-import json
-import multiprocessing as mp
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-_W: dict = {}
 
-
-def _init(policy: str, library: str) -> None:
-    import torch
-
-    torch.set_num_threads(1)
-    from craneassist.policies import load
-    from craneassist.sim.config import EnvConfig
-    from craneassist.sim.env import make_env
-
-    _W["env"] = make_env(replace(EnvConfig(), pile_library=library))
-    _W["policy"] = load(policy)
-
-
-def _episode(spec) -> dict:
+def _episode(env, policy, spec) -> dict:
     from craneassist.kinematics.types import wrap_half_pi
     from craneassist.policies.evaluate import run_episode
 
@@ -53,10 +37,11 @@ def _episode(spec) -> dict:
             )
         )
 
-    out = run_episode(_W["env"], _W["policy"], spec, recorder=rec)
+    out = run_episode(env, policy, spec, recorder=rec)
     a = np.array(rows)
     on = [k for k in range(1, len(a)) if a[k, 3] > 0.5 and a[k - 1, 3] <= 0.5]
     return {
+        "key": spec.episode,
         "episode": spec.episode,
         "n_logs": out["n_logs"],
         "success": bool(out["success"]),
@@ -115,23 +100,29 @@ def main() -> None:
     ap.add_argument("--library", default="runs/piles_eval1000.npz")
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--out", type=Path, required=True, help="JSON lines, one per episode")
+    ap.add_argument("--resume", action="store_true", help="run only the episodes --out lacks")
     a = ap.parse_args()
-    from tqdm import tqdm
-
     from craneassist.policies.evaluate import episode_specs
+    from craneassist.sim.config import EnvConfig
+    from craneassist.studies.runner import run_logged
 
     specs = [replace(s, pile=s.episode) for s in episode_specs(a.episodes, 1, (2, 5), 1.0)]
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    recs = []
-    with (
-        a.out.open("w") as f,
-        mp.get_context("forkserver").Pool(a.workers, _init, (a.policy, a.library)) as pool,
-    ):
-        for r in tqdm(pool.imap(_episode, specs), total=len(specs), unit="ep"):
-            recs.append(r)
-            f.write(json.dumps(r) + "\n")
-            f.flush()
+    env_kwargs = {"config": replace(EnvConfig(), pile_library=a.library)}
+    done = run_logged(
+        a.out,
+        a.resume,
+        _episode,
+        specs,
+        lambda s: s.episode,
+        a.policy,
+        env_kwargs,
+        a.workers,
+        None,
+        "first close",
+        True,
+    )
+    recs = [done[k] for k in sorted(done)]
     print(summarise(recs))
 
 

@@ -21,10 +21,6 @@ from pathlib import Path
 
 import numpy as np
 
-LOOSE = json.dumps(
-    {"yaw_tolerance": 0.35, "yaw_tolerance_low": 0.5}
-)  # servo-loose, the agent's teacher
-
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -39,13 +35,14 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args()
 
-    import torch
     from stable_baselines3 import PPO
 
     from craneassist.errors import InvalidInput
     from craneassist.policies import train as T
-    from craneassist.policies.servo import PHASES
+    from craneassist.policies.servo import LOOSE_YAW, PHASES
     from craneassist.sim.config import EnvConfig
+
+    loose = json.dumps(LOOSE_YAW)  # the servo-loose teacher, the agent's
 
     bad = sorted(set(a.phases) - set(PHASES))
     if bad:
@@ -61,61 +58,27 @@ def main() -> None:
         desc="learner drives",
         expert_drives=[False] * a.episodes,
         expert="servo",
-        expert_config=LOOSE,
+        expert_config=loose,
     )
     print(
         f"learner success on its {a.episodes} episodes: {np.mean([e['success'] for e in eps]):.3f}"
     )
     data = T.stack(eps)
-    T.relabel(data, "servo", EnvConfig().tip_speed, LOOSE)
+    T.relabel(data, "servo", EnvConfig().tip_speed, loose)
 
-    torch.manual_seed(0)
     model = PPO.load(a.policy, device="cpu")
-    pol = model.policy
-    with torch.no_grad():
-        own = np.concatenate(
-            [
-                pol.action_net(
-                    pol.mlp_extractor(
-                        pol.extract_features(
-                            T._batch_obs(data, np.arange(i, min(i + 2048, len(data["state"]))))
-                        )
-                    )[0]
-                ).numpy()
-                for i in range(0, len(data["state"]), 2048)
-            ]
-        )
+    own = T.mean_actions(model, data)
     sel = np.isin(data["phase"], [PHASES.index(p) for p in a.phases])
-    target = np.where(sel[:, None], np.clip(data["action"], -1.0, 1.0), own).astype(np.float32)
     print(
         f"states {len(sel)}, teacher-labelled {int(sel.sum())}; mean |own - teacher| there per action "
         f"{np.abs(own[sel] - data['action'][sel]).mean(0).round(3).tolist()}"
     )
-    params = [
-        p for n, p in pol.named_parameters() if not n.startswith("value_net") and "log_std" not in n
-    ]
-    opt = torch.optim.Adam(params, lr=a.lr)
-    rng = np.random.default_rng(0)
-    pol.set_training_mode(True)
-    for ep in range(a.epochs):
-        order = rng.permutation(len(target))
-        err = np.zeros(len(target))
-        for i in range(0, len(order), 256):
-            idx = order[i : i + 256]
-            mean = pol.action_net(
-                pol.mlp_extractor(pol.extract_features(T._batch_obs(data, idx)))[0]
-            )
-            sq = torch.mean((mean - torch.as_tensor(target[idx])) ** 2, dim=1)
-            loss = torch.mean(sq)
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(params, 1.0)
-            opt.step()
-            err[idx] = sq.detach().numpy()
-        print(
-            f"epoch {ep + 1}/{a.epochs}: mse on teacher-labelled states {err[sel].mean():.5f}, on the others {err[~sel].mean():.6f}"
-        )
-    pol.set_training_mode(False)
+    data["action"] = np.where(sel[:, None], np.clip(data["action"], -1.0, 1.0), own).astype(
+        np.float32
+    )
+    # the cloning stage's fit with nothing but the action loss: no value loss (the value head
+    # and the action noise stay as they are), no yaw probe, no phase balancing
+    T.behaviour_clone(model, data, a.epochs, 256, a.lr, value_weight=0.0, seed=0, log=print)
     T.save_checkpoint(
         model,
         a.out,

@@ -350,19 +350,24 @@ def _batch_obs(data: dict, idx):
     return obs
 
 
-def imitation_loss(model, data: dict, batch: int = 1024) -> float:
-    """Mean squared error of the policy's mean action against ``data["action"]``."""
+def mean_actions(model, data: dict, batch: int = 1024) -> np.ndarray:
+    """The policy's mean (deterministic) action for every stored state of ``data``, (n, 5)."""
     import torch
 
     policy = model.policy
-    tot = 0.0
+    out = []
     with torch.no_grad():
-        for i in range(0, len(data["action"]), batch):
-            idx = np.arange(i, min(i + batch, len(data["action"])))
+        for i in range(0, len(data["state"]), batch):
+            idx = np.arange(i, min(i + batch, len(data["state"])))
             latent_pi, _ = policy.mlp_extractor(policy.extract_features(_batch_obs(data, idx)))
-            mean = policy.action_net(latent_pi)
-            tot += float(torch.sum((mean - torch.as_tensor(data["action"][idx])) ** 2)) / 5
-    return tot / len(data["action"])
+            out.append(policy.action_net(latent_pi).numpy())
+    return np.concatenate(out)
+
+
+def imitation_loss(model, data: dict, batch: int = 1024) -> float:
+    """Mean squared error of the policy's mean action against ``data["action"]``."""
+    err = mean_actions(model, data, batch) - data["action"]
+    return float(np.mean(np.square(err, dtype=np.float64)))
 
 
 def phase_weights(phase: np.ndarray, power: float) -> np.ndarray:
