@@ -232,7 +232,8 @@ def test_short_training_run_and_resume(tmp_path):
     # the resumed run takes its rollout size and learning rate from the config, not the checkpoint
     assert main(_cli("--out", str(out), "--ppo-steps", "500", "--resume", str(out / "last.zip"),
                      "--set", "resume_log_std=-3", "--set", "ppo.n_steps=125",
-                     "--set", "resume_learning_rate=2e-5", skip=("ppo.n_steps",))) == 0
+                     "--set", "resume_learning_rate=2e-5", "--set", "ppo.gamma=0.999",
+                     "--set", "ppo.gae_lambda=0.98", skip=("ppo.n_steps",))) == 0
     # ppo_evals=1: one stage evaluation of the resumed 500 steps (+ "final"), not one at every
     # step until the step count passes the checkpoint's
     new = [json.loads(x)["stage"] for x in (out / "evals.jsonl").read_text().splitlines()[n_evals:]]
@@ -245,6 +246,8 @@ def test_short_training_run_and_resume(tmp_path):
     resumed = PPO.load(out / "last.zip")
     assert resumed.num_timesteps >= steps + 500
     assert resumed.n_steps == 125 and resumed.batch_size == 250 and resumed.learning_rate == 2e-5
+    assert resumed.gamma == 0.999 and resumed.gae_lambda == 0.98
+    assert resumed.rollout_buffer.gamma == 0.999  # the advantages use it, not the checkpoint's 0.99
     # the action noise was set to exp(-3) before PPO went on (an update moves it by ~ lr only)
     assert np.allclose(resumed.policy.log_std.detach().numpy(), -3.0, atol=0.05)
     pol = load(out / "best.zip")

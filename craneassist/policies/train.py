@@ -642,15 +642,17 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
     if resume is not None:
         from stable_baselines3 import PPO
 
-        # the rollout and update sizes are the config's (a checkpoint's own are only its history)
+        # the rollout and update sizes and the discount are the config's (a checkpoint's own
+        # are only its history; every run before session 8 used the paper's gamma and lambda)
         p = cfg.ppo
         custom = {"n_steps": p.n_steps, "batch_size": min(p.batch_size, p.n_steps * env.num_envs),
-                  "n_epochs": p.n_epochs}
+                  "n_epochs": p.n_epochs, "gamma": p.gamma, "gae_lambda": p.gae_lambda}
         if cfg.resume_learning_rate is not None:
             custom["learning_rate"] = float(cfg.resume_learning_rate)
         model = PPO.load(resume, env=env, device="cpu", custom_objects=custom)
         run.log(f"resumed from {resume} at {model.num_timesteps} PPO steps (n_steps {model.n_steps}, "
-                f"batch {model.batch_size}, epochs {model.n_epochs}, learning rate {model.learning_rate:g})")
+                f"batch {model.batch_size}, epochs {model.n_epochs}, learning rate {model.learning_rate:g}, "
+                f"gamma {model.gamma:g}, lambda {model.gae_lambda:g})")
         if cfg.resume_log_std is not None:
             with torch.no_grad():
                 model.policy.log_std.fill_(float(cfg.resume_log_std))
