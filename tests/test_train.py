@@ -22,6 +22,7 @@ from craneassist.policies.train import (  # noqa: E402
     chained_evals,
     env_config,
     first_reaching,
+    fit_value,
     imitation_loss,
     load_demonstrations,
     main,
@@ -87,6 +88,24 @@ def test_behaviour_cloning_lowers_the_imitation_loss():
     after = imitation_loss(model, data)
     assert after < 0.5 * before and after < 3 * min(losses)
     assert np.all(np.diff(losses[-4:]) < 0.02)  # settled, not oscillating upwards
+
+
+def test_value_warm_up_fits_the_returns_and_leaves_the_policy_alone():
+    import torch
+
+    model, cfg = _model()
+    data = stack(rollouts(env_config(cfg), [1, 2], 0.0, 0.999, workers=1))
+    obs = _batch_obs(data, np.arange(0, len(data["state"]), 7))
+    with torch.no_grad():
+        mean_before = model.policy.get_distribution(obs).distribution.mean.clone()
+    feats_before = [p.detach().clone() for p in model.policy.features_extractor.parameters()]
+    before, after = fit_value(model, data, epochs=150, batch=64, lr=3e-3, seed=0)
+    assert after > 0.5 and after > before + 0.3, (before, after)
+    with torch.no_grad():
+        mean_after = model.policy.get_distribution(obs).distribution.mean
+    assert torch.equal(mean_before, mean_after)  # the policy's actions are exactly as they were
+    for a, b in zip(feats_before, model.policy.features_extractor.parameters()):
+        assert torch.equal(a, b)
 
 
 def test_action_weights_steer_what_cloning_fits():
@@ -228,12 +247,23 @@ def test_short_training_run_and_resume(tmp_path):
                   "--set", "resume_learning_rate=0"))
     with pytest.raises(ValueError, match="applies to --resume"):
         main(_cli("--out", str(tmp_path / "other"), "--ppo-steps", "500", "--set", "resume_learning_rate=1e-5"))
+    with pytest.raises(ValueError, match="resume_value_warmup applies to --resume"):
+        main(_cli("--out", str(tmp_path / "other"), "--ppo-steps", "500", "--set", "resume_value_warmup=5"))
+    with pytest.raises(ValueError, match="resume_value_warmup must be a whole number >= 0"):
+        main(_cli("--out", str(out), "--ppo-steps", "500", "--resume", str(out / "last.zip"),
+                  "--set", "resume_value_warmup=-1"))
+    with pytest.raises(ValueError, match="ppo.target_kl must be a positive number"):
+        main(_cli("--out", str(out), "--ppo-steps", "500", "--resume", str(out / "last.zip"),
+                  "--set", "ppo.target_kl=0"))
     n_evals = len((out / "evals.jsonl").read_text().splitlines())
     # the resumed run takes its rollout size and learning rate from the config, not the checkpoint
     assert main(_cli("--out", str(out), "--ppo-steps", "500", "--resume", str(out / "last.zip"),
                      "--set", "resume_log_std=-3", "--set", "ppo.n_steps=125",
                      "--set", "resume_learning_rate=2e-5", "--set", "ppo.gamma=0.999",
-                     "--set", "ppo.gae_lambda=0.98", skip=("ppo.n_steps",))) == 0
+                     "--set", "ppo.gae_lambda=0.98", "--set", "resume_value_warmup=1",
+                     "--set", "resume_value_epochs=2", "--set", "ppo.target_kl=0.05",
+                     skip=("ppo.n_steps",))) == 0
+    assert "value warm-up on" in (out / "train.log").read_text()
     # ppo_evals=1: one stage evaluation of the resumed 500 steps (+ "final"), not one at every
     # step until the step count passes the checkpoint's
     new = [json.loads(x)["stage"] for x in (out / "evals.jsonl").read_text().splitlines()[n_evals:]]
@@ -246,7 +276,7 @@ def test_short_training_run_and_resume(tmp_path):
     resumed = PPO.load(out / "last.zip")
     assert resumed.num_timesteps >= steps + 500
     assert resumed.n_steps == 125 and resumed.batch_size == 250 and resumed.learning_rate == 2e-5
-    assert resumed.gamma == 0.999 and resumed.gae_lambda == 0.98
+    assert resumed.gamma == 0.999 and resumed.gae_lambda == 0.98 and resumed.target_kl == 0.05
     assert resumed.rollout_buffer.gamma == 0.999  # the advantages use it, not the checkpoint's 0.99
     # the action noise was set to exp(-3) before PPO went on (an update moves it by ~ lr only)
     assert np.allclose(resumed.policy.log_std.detach().numpy(), -3.0, atol=0.05)

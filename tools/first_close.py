@@ -91,6 +91,14 @@ def summarise(recs: list[dict]) -> str:
             lines.append(
                 f"  close number {k}: {len(tried)} episodes got to it, {len(won) / len(tried):.1%} held"
             )
+    # what PPO maximises: the success reward discounted by gamma^steps (session 8: at the
+    # paper's 0.99 a fast, less reliable agent beats a slower, more reliable one)
+    succ = np.array([r["success"] for r in recs], dtype=float)
+    steps = np.array([r["steps"] for r in recs], dtype=float)
+    lines.append(
+        "  discounted success E[success * gamma^steps]: "
+        + ", ".join(f"gamma {g:g} {np.mean(succ * g**steps):.4f}" for g in (0.99, 0.995, 0.999, 1.0))
+    )
     return "\n".join(lines)
 
 

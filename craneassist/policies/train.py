@@ -50,6 +50,9 @@ class PPOConfig:
     max_grad_norm: float = 0.5
     gae_lambda: float = 0.95
     clip_range: float = 0.2
+    # stop an update's epochs once the approximate KL passes 1.5 x this (SB3's target_kl);
+    # None: the paper's PPO (no limit)
+    target_kl: float | None = None
     log_std_init: float = 0.0  # initial log std of the Gaussian policy (-1.5 after cloning)
 
 
@@ -85,6 +88,12 @@ class TrainConfig:
     resume_log_std: float | None = None
     # --resume: the PPO learning rate from here on; None keeps the checkpoint's
     resume_learning_rate: float | None = None
+    # --resume: before PPO goes on, the checkpoint drives this many training-pile episodes and
+    # its value head alone (features and policy untouched) is refitted to their returns at
+    # ppo.gamma. A value trained at another discount makes PPO's first updates large and noisy
+    # at a small action noise (session 8: approx. KL 0.15-1.5 per update at gamma 0.999)
+    resume_value_warmup: int = 0
+    resume_value_epochs: int = 20
     eval_episodes: int = 60  # evaluation episodes after each stage (at `difficulty`)
     ppo_evals: int = 4  # evaluations (and last.zip checkpoints) spread over the PPO steps
     eval_seed: int = 900_000  # evaluation pile seeds start here (disjoint from training)
@@ -364,6 +373,50 @@ def mean_actions(model, data: dict, batch: int = 1024) -> np.ndarray:
     return np.concatenate(out)
 
 
+def fit_value(model, data: dict, epochs: int, batch: int, lr: float, seed: int, log=None) -> tuple[float, float]:
+    """Refit the value head alone (its own MLP and output layer; the shared camera features and
+    the policy are untouched) to ``data["return"]``. Returns the explained variance of the
+    returns before and after, on the fitted states."""
+    import torch
+
+    policy = model.policy
+    params = list(policy.mlp_extractor.value_net.parameters()) + list(policy.value_net.parameters())
+    opt = torch.optim.Adam(params, lr=lr)
+    n = len(data["return"])
+    ret = np.asarray(data["return"], dtype=np.float32)
+
+    def values() -> np.ndarray:
+        out = []
+        with torch.no_grad():
+            for i in range(0, n, 1024):
+                idx = np.arange(i, min(i + 1024, n))
+                out.append(policy.predict_values(_batch_obs(data, idx)).squeeze(-1).numpy())
+        return np.concatenate(out)
+
+    def explained(v: np.ndarray) -> float:
+        return float(1.0 - np.var(ret - v) / max(np.var(ret), 1e-12))
+
+    before = explained(values())
+    rng = np.random.default_rng(seed)
+    with torch.no_grad():  # the features are fixed: compute them once
+        feats = torch.cat([policy.extract_features(_batch_obs(data, np.arange(i, min(i + 1024, n))))
+                           for i in range(0, n, 1024)])
+    target = torch.as_tensor(ret)
+    for ep in range(epochs):
+        order = rng.permutation(n)
+        for i in range(0, n, batch):
+            idx = torch.as_tensor(order[i : i + batch])
+            v = policy.value_net(policy.mlp_extractor.forward_critic(feats[idx])).squeeze(-1)
+            loss = torch.mean((v - target[idx]) ** 2)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    after = explained(values())
+    if log:
+        log(f"value warm-up on {n} states, {epochs} epochs: explained variance {before:.3f} -> {after:.3f}")
+    return before, after
+
+
 def imitation_loss(model, data: dict, batch: int = 1024) -> float:
     """Mean squared error of the policy's mean action against ``data["action"]``."""
     err = mean_actions(model, data, batch) - data["action"]
@@ -587,7 +640,7 @@ def build_model(cfg: TrainConfig, env, log_std: float | None = None):
         "MultiInputPolicy", env, n_steps=p.n_steps, batch_size=batch,
         learning_rate=p.learning_rate, gamma=p.gamma, n_epochs=p.n_epochs, ent_coef=p.ent_coef,
         vf_coef=p.vf_coef, max_grad_norm=p.max_grad_norm, gae_lambda=p.gae_lambda,
-        clip_range=p.clip_range, policy_kwargs=kw, seed=cfg.seed, device="cpu", verbose=0,
+        clip_range=p.clip_range, target_kl=p.target_kl, policy_kwargs=kw, seed=cfg.seed, device="cpu", verbose=0,
     )
 
 
@@ -615,6 +668,15 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             raise InvalidInput(f"{name} must be a number in {span}, got {v!r}")
         if resume is None:
             raise InvalidInput(f"{name} applies to --resume CHECKPOINT only (cloning sets {cloning})")
+    for name in ("resume_value_warmup", "resume_value_epochs"):
+        v = getattr(cfg, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < (0 if name == "resume_value_warmup" else 1):
+            raise InvalidInput(f"{name} must be a whole number >= {0 if name == 'resume_value_warmup' else 1}, got {v!r}")
+    if cfg.resume_value_warmup > 0 and resume is None:
+        raise InvalidInput("resume_value_warmup applies to --resume CHECKPOINT only")
+    tk = cfg.ppo.target_kl
+    if tk is not None and (isinstance(tk, bool) or not isinstance(tk, (int, float)) or not tk > 0):
+        raise InvalidInput(f"ppo.target_kl must be a positive number or null, got {tk!r}")
     make_expert(cfg.expert, cfg.expert_config)  # a bad teacher or config fails before any work
     if cfg.bc_data and cfg.dagger > 0 and Path(cfg.bc_data).resolve() == (Path(out) / "demonstrations.npz").resolve():
         raise InvalidInput(
@@ -646,7 +708,8 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
         # are only its history; every run before session 8 used the paper's gamma and lambda)
         p = cfg.ppo
         custom = {"n_steps": p.n_steps, "batch_size": min(p.batch_size, p.n_steps * env.num_envs),
-                  "n_epochs": p.n_epochs, "gamma": p.gamma, "gae_lambda": p.gae_lambda}
+                  "n_epochs": p.n_epochs, "gamma": p.gamma, "gae_lambda": p.gae_lambda,
+                  "target_kl": p.target_kl}
         if cfg.resume_learning_rate is not None:
             custom["learning_rate"] = float(cfg.resume_learning_rate)
         model = PPO.load(resume, env=env, device="cpu", custom_objects=custom)
@@ -657,6 +720,12 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             with torch.no_grad():
                 model.policy.log_std.fill_(float(cfg.resume_log_std))
             run.log(f"action log std set to {cfg.resume_log_std} (std {math.exp(cfg.resume_log_std):.3f})")
+        if cfg.resume_value_warmup > 0:
+            wrng = np.random.default_rng(cfg.seed + 7919)
+            seeds = [int(x) for x in wrng.integers(0, 2**31 - 1, cfg.resume_value_warmup)]
+            eps = rollouts(ecfg, seeds, cfg.difficulty, cfg.ppo.gamma, workers, str(resume), desc="value warm-up")
+            run.env_steps += sum(e["steps"] for e in eps)
+            fit_value(model, stack(eps), cfg.resume_value_epochs, cfg.bc_batch, 1e-3, cfg.seed, run.log)
     else:
         model = build_model(cfg, env)
         if cfg.init_from:
