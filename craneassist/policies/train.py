@@ -402,7 +402,7 @@ def fit_value(model, data: dict, epochs: int, batch: int, lr: float, seed: int, 
         feats = torch.cat([policy.extract_features(_batch_obs(data, np.arange(i, min(i + 1024, n))))
                            for i in range(0, n, 1024)])
     target = torch.as_tensor(ret)
-    for ep in range(epochs):
+    for _ in range(epochs):
         order = rng.permutation(n)
         for i in range(0, n, batch):
             idx = torch.as_tensor(order[i : i + batch])
