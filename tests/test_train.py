@@ -94,13 +94,19 @@ def test_value_warm_up_fits_the_returns_and_leaves_the_policy_alone():
     import torch
 
     model, cfg = _model()
-    data = stack(rollouts(env_config(cfg), [1, 2], 0.0, 0.999, workers=1))
+    eps = rollouts(env_config(cfg), [1, 2, 3, 4, 5], 0.0, 0.999, workers=1)
+    data, held = stack(eps[1:]), stack(eps[:1])
     obs = _batch_obs(data, np.arange(0, len(data["state"]), 7))
     with torch.no_grad():
         mean_before = model.policy.get_distribution(obs).distribution.mean.clone()
     feats_before = [p.detach().clone() for p in model.policy.features_extractor.parameters()]
-    before, after = fit_value(model, data, epochs=150, batch=64, lr=3e-3, seed=0)
-    assert after > 0.5 and after > before + 0.3, (before, after)
+    before, after = fit_value(model, data, held, epochs=60, batch=64, lr=3e-3, seed=0)
+    assert after < 0.2 * before, (before, after)  # on the episode it did not see
+    # and a fit that cannot help is not kept: a head fitted to other returns keeps its weights
+    state = {k: v.clone() for k, v in model.policy.value_net.state_dict().items()}
+    wrong = {**data, "return": -data["return"]}
+    b2, a2 = fit_value(model, wrong, held, epochs=5, batch=64, lr=3e-3, seed=0)
+    assert a2 == b2 and all(torch.equal(v, model.policy.value_net.state_dict()[k]) for k, v in state.items())
     with torch.no_grad():
         mean_after = model.policy.get_distribution(obs).distribution.mean
     assert torch.equal(mean_before, mean_after)  # the policy's actions are exactly as they were

@@ -90,8 +90,9 @@ class TrainConfig:
     resume_learning_rate: float | None = None
     # --resume: before PPO goes on, the checkpoint drives this many training-pile episodes and
     # its value head alone (features and policy untouched) is refitted to their returns at
-    # ppo.gamma. A value trained at another discount makes PPO's first updates large and noisy
-    # at a small action noise (session 8: approx. KL 0.15-1.5 per update at gamma 0.999)
+    # ppo.gamma (the epoch that predicts a held-out fifth of them best). A value trained at
+    # another discount makes PPO's first updates large and noisy at a small action noise
+    # (session 8: approx. KL 0.15-1.5 per update at gamma 0.999)
     resume_value_warmup: int = 0
     resume_value_epochs: int = 20
     eval_episodes: int = 60  # evaluation episodes after each stage (at `difficulty`)
@@ -373,48 +374,63 @@ def mean_actions(model, data: dict, batch: int = 1024) -> np.ndarray:
     return np.concatenate(out)
 
 
-def fit_value(model, data: dict, epochs: int, batch: int, lr: float, seed: int, log=None) -> tuple[float, float]:
+def fit_value(model, data: dict, held: dict, epochs: int, batch: int, lr: float, seed: int,
+              log=None) -> tuple[float, float]:
     """Refit the value head alone (its own MLP and output layer; the shared camera features and
-    the policy are untouched) to ``data["return"]``. Returns the explained variance of the
-    returns before and after, on the fitted states."""
+    the policy are untouched) to ``data["return"]``, keeping the epoch (0: the head as it was)
+    that predicts the returns of the held-out episodes ``held`` best (mean squared error): the
+    outcome of a grasp is close to a coin toss, so a head fitted to the seen episodes memorises
+    them (session 8: 0.63 of the variance explained on the fitted states, worse than before on
+    new ones). Returns the held-out mean squared error before and after."""
     import torch
 
     policy = model.policy
-    params = list(policy.mlp_extractor.value_net.parameters()) + list(policy.value_net.parameters())
+    head = [policy.mlp_extractor.value_net, policy.value_net]
+    params = [p for m in head for p in m.parameters()]
     opt = torch.optim.Adam(params, lr=lr)
-    n = len(data["return"])
-    ret = np.asarray(data["return"], dtype=np.float32)
 
-    def values() -> np.ndarray:
-        out = []
+    def features(d: dict):
+        n = len(d["return"])
+        with torch.no_grad():  # the features are fixed: computed once
+            return torch.cat([policy.extract_features(_batch_obs(d, np.arange(i, min(i + 1024, n))))
+                              for i in range(0, n, 1024)])
+
+    def value(f):
+        return policy.value_net(policy.mlp_extractor.forward_critic(f)).squeeze(-1)
+
+    fit_f, held_f = features(data), features(held)
+    fit_r = torch.as_tensor(np.asarray(data["return"], dtype=np.float32))
+    held_r = np.asarray(held["return"], dtype=np.float64)
+
+    def held_error() -> tuple[float, float]:  # mean squared error, explained variance
         with torch.no_grad():
-            for i in range(0, n, 1024):
-                idx = np.arange(i, min(i + 1024, n))
-                out.append(policy.predict_values(_batch_obs(data, idx)).squeeze(-1).numpy())
-        return np.concatenate(out)
+            v = value(held_f).numpy()
+        return float(np.mean((held_r - v) ** 2)), float(1.0 - np.var(held_r - v) / max(np.var(held_r), 1e-12))
 
-    def explained(v: np.ndarray) -> float:
-        return float(1.0 - np.var(ret - v) / max(np.var(ret), 1e-12))
-
-    before = explained(values())
+    before = best = held_error()
+    best_state = [{k: v.clone() for k, v in m.state_dict().items()} for m in head]
+    best_epoch = 0
     rng = np.random.default_rng(seed)
-    with torch.no_grad():  # the features are fixed: compute them once
-        feats = torch.cat([policy.extract_features(_batch_obs(data, np.arange(i, min(i + 1024, n))))
-                           for i in range(0, n, 1024)])
-    target = torch.as_tensor(ret)
-    for _ in range(epochs):
+    n = len(fit_r)
+    for ep in range(1, epochs + 1):
         order = rng.permutation(n)
         for i in range(0, n, batch):
             idx = torch.as_tensor(order[i : i + batch])
-            v = policy.value_net(policy.mlp_extractor.forward_critic(feats[idx])).squeeze(-1)
-            loss = torch.mean((v - target[idx]) ** 2)
+            loss = torch.mean((value(fit_f[idx]) - fit_r[idx]) ** 2)
             opt.zero_grad()
             loss.backward()
             opt.step()
-    after = explained(values())
+        err = held_error()
+        if err[0] < best[0]:
+            best, best_epoch = err, ep
+            best_state = [{k: v.clone() for k, v in m.state_dict().items()} for m in head]
+    for m, st in zip(head, best_state):
+        m.load_state_dict(st)
     if log:
-        log(f"value warm-up on {n} states, {epochs} epochs: explained variance {before:.3f} -> {after:.3f}")
-    return before, after
+        log(f"value warm-up on {n} states, {len(held_r)} held out: their mean squared error "
+            f"{before[0]:.3f} -> {best[0]:.3f}, explained variance {before[1]:.3f} -> {best[1]:.3f} "
+            f"(epoch {best_epoch} of {epochs})")
+    return before[0], best[0]
 
 
 def imitation_loss(model, data: dict, batch: int = 1024) -> float:
@@ -725,7 +741,9 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             seeds = [int(x) for x in wrng.integers(0, 2**31 - 1, cfg.resume_value_warmup)]
             eps = rollouts(ecfg, seeds, cfg.difficulty, cfg.ppo.gamma, workers, str(resume), desc="value warm-up")
             run.env_steps += sum(e["steps"] for e in eps)
-            fit_value(model, stack(eps), cfg.resume_value_epochs, cfg.bc_batch, 1e-3, cfg.seed, run.log)
+            k = max(1, len(eps) // 5)  # a fifth of the episodes judges the fit
+            fit_value(model, stack(eps[k:] or eps), stack(eps[:k]), cfg.resume_value_epochs, cfg.bc_batch,
+                      1e-3, cfg.seed, run.log)
     else:
         model = build_model(cfg, env)
         if cfg.init_from:
