@@ -90,9 +90,10 @@ class TrainConfig:
     resume_learning_rate: float | None = None
     # --resume: before PPO goes on, the checkpoint drives this many training-pile episodes and
     # its value head alone (features and policy untouched) is refitted to their returns at
-    # ppo.gamma (the epoch that predicts a held-out fifth of them best). A value trained at
-    # another discount makes PPO's first updates large and noisy at a small action noise
-    # (session 8: approx. KL 0.15-1.5 per update at gamma 0.999)
+    # ppo.gamma (the epoch that predicts a held-out fifth of them best): a value trained at
+    # another discount is off in level. Session 8 at gamma 0.999 (with ppo.target_kl, which is
+    # what kept the updates small): it fixed the level, not more; the returns there are
+    # unpredictable from the observation (docs/training.md)
     resume_value_warmup: int = 0
     resume_value_epochs: int = 20
     eval_episodes: int = 60  # evaluation episodes after each stage (at `difficulty`)
