@@ -11,6 +11,10 @@ measured):
 ``python tools/refit_phases.py --policy craneassist/policies/data/ppo_grasp.zip --phases descend close lift --out runs/refit-descend-close-lift.zip``
 
 then ``craneassist eval --policy runs/refit-....zip --episodes 1000 --library runs/piles_eval1000.npz --seed 1``.
+Session 8's, on the same 400 episodes (session 7 kept them as ``runs/onpol400.npz``; ``--save-data`` writes such a file):
+
+``python tools/refit_phases.py --policy craneassist/policies/data/ppo_grasp.zip --phases descend close lift --epochs 20 --lr 3e-4 --out runs/refit-dcl-strong.zip``
+``python tools/refit_phases.py --policy craneassist/policies/data/ppo_grasp.zip --data runs/onpol400.npz --phases approach descend close lift --near 0.6 --epochs 10 --lr 3e-4 --out runs/refit-near06.zip``
 """
 
 from __future__ import annotations
@@ -32,10 +36,14 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=6)
     ap.add_argument("--lr", type=float, default=1e-4)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--near", type=float, default=None,
+                    help="teacher-label the states of --phases only where the grapple is within this "
+                         "many metres of the target horizontally (session 8)")
+    ap.add_argument("--save-data", type=Path, default=None, help="keep the labelled rollouts (.npz)")
+    ap.add_argument("--data", type=Path, default=None,
+                    help="refit on rollouts kept by --save-data instead of driving new ones")
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args()
-
-    from stable_baselines3 import PPO
 
     from craneassist.errors import InvalidInput
     from craneassist.policies import train as T
@@ -47,6 +55,20 @@ def main() -> None:
     bad = sorted(set(a.phases) - set(PHASES))
     if bad:
         raise InvalidInput(f"unknown phase {bad[0]!r}; the teacher's phases are {list(PHASES)}")
+    if a.near is not None and not a.near > 0:
+        raise InvalidInput(f"--near must be a positive distance in metres, got {a.near}")
+    if a.data is not None:
+        data, _ = T.load_demonstrations(a.data)
+        T.relabel(data, "servo", EnvConfig().tip_speed, loose)  # the teacher's labels and phases
+        print(f"{len(data['action'])} states from {a.data}")
+    else:
+        data = _drive(a, T, loose)
+    _refit(a, T, data, PHASES)
+
+
+def _drive(a, T, loose) -> dict:
+    from craneassist.sim.config import EnvConfig
+
     cfg = T.TrainConfig(pile_library=a.library)
     eps = T.rollouts(
         T.env_config(cfg),
@@ -65,10 +87,19 @@ def main() -> None:
     )
     data = T.stack(eps)
     T.relabel(data, "servo", EnvConfig().tip_speed, loose)
+    if a.save_data is not None:
+        T.save_demonstrations(a.save_data, data, sum(e["steps"] for e in eps))
+    return data
+
+
+def _refit(a, T, data: dict, PHASES) -> None:
+    from stable_baselines3 import PPO
 
     model = PPO.load(a.policy, device="cpu")
     own = T.mean_actions(model, data)
     sel = np.isin(data["phase"], [PHASES.index(p) for p in a.phases])
+    if a.near is not None:
+        sel &= np.hypot(data["state"][:, 0], data["state"][:, 1]) < a.near
     print(
         f"states {len(sel)}, teacher-labelled {int(sel.sum())}; mean |own - teacher| there per action "
         f"{np.abs(own[sel] - data['action'][sel]).mean(0).round(3).tolist()}"
@@ -87,6 +118,7 @@ def main() -> None:
             "refit": {
                 "from": str(a.policy),
                 "phases": a.phases,
+                "near": a.near,
                 "episodes": a.episodes,
                 "seed": a.seed,
             }
