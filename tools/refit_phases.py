@@ -119,8 +119,8 @@ def _refit(a, T, data: dict, PHASES) -> None:
                 "from": str(a.policy),
                 "phases": a.phases,
                 "near": a.near,
-                "episodes": a.episodes,
-                "seed": a.seed,
+                # the rollouts: kept ones (--data) or the --episodes driven from --seed
+                **({"data": str(a.data)} if a.data is not None else {"episodes": a.episodes, "seed": a.seed}),
             }
         },
     )
