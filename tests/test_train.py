@@ -243,24 +243,19 @@ def test_short_training_run_and_resume(tmp_path):
 
     steps = PPO.load(out / "last.zip").num_timesteps
     assert steps >= 500
-    with pytest.raises(ValueError, match="resume_log_std must be a number"):
-        main(_cli("--out", str(out), "--ppo-steps", "500", "--resume", str(out / "last.zip"),
-                  "--set", "resume_log_std=7"))
-    with pytest.raises(ValueError, match="applies to --resume"):
-        main(_cli("--out", str(tmp_path / "other"), "--ppo-steps", "500", "--set", "resume_log_std=-3"))
-    with pytest.raises(ValueError, match="resume_learning_rate must be a number"):
-        main(_cli("--out", str(out), "--ppo-steps", "500", "--resume", str(out / "last.zip"),
-                  "--set", "resume_learning_rate=0"))
-    with pytest.raises(ValueError, match="applies to --resume"):
-        main(_cli("--out", str(tmp_path / "other"), "--ppo-steps", "500", "--set", "resume_learning_rate=1e-5"))
-    with pytest.raises(ValueError, match="resume_value_warmup applies to --resume"):
-        main(_cli("--out", str(tmp_path / "other"), "--ppo-steps", "500", "--set", "resume_value_warmup=5"))
-    with pytest.raises(ValueError, match="resume_value_warmup must be a whole number >= 0"):
-        main(_cli("--out", str(out), "--ppo-steps", "500", "--resume", str(out / "last.zip"),
-                  "--set", "resume_value_warmup=-1"))
-    with pytest.raises(ValueError, match="ppo.target_kl must be a positive number"):
-        main(_cli("--out", str(out), "--ppo-steps", "500", "--resume", str(out / "last.zip"),
-                  "--set", "ppo.target_kl=0"))
+    # refused settings: (message, resumed?, setting)
+    for match, resumed, kv in (
+        ("resume_log_std must be a number", True, "resume_log_std=7"),
+        ("applies to --resume", False, "resume_log_std=-3"),
+        ("resume_learning_rate must be a number", True, "resume_learning_rate=0"),
+        ("applies to --resume", False, "resume_learning_rate=1e-5"),
+        ("resume_value_warmup applies to --resume", False, "resume_value_warmup=5"),
+        ("resume_value_warmup must be a whole number >= 0", True, "resume_value_warmup=-1"),
+        ("ppo.target_kl must be a positive number", True, "ppo.target_kl=0"),
+    ):
+        where = ["--out", str(out), "--resume", str(out / "last.zip")] if resumed else ["--out", str(tmp_path / "other")]
+        with pytest.raises(ValueError, match=match):
+            main(_cli(*where, "--ppo-steps", "500", "--set", kv))
     n_evals = len((out / "evals.jsonl").read_text().splitlines())
     # the resumed run takes its rollout size and learning rate from the config, not the checkpoint
     assert main(_cli("--out", str(out), "--ppo-steps", "500", "--resume", str(out / "last.zip"),

@@ -62,11 +62,12 @@ def main() -> None:
         T.relabel(data, "servo", EnvConfig().tip_speed, loose)  # the teacher's labels and phases
         print(f"{len(data['action'])} states from {a.data}")
     else:
-        data = _drive(a, T, loose)
-    _refit(a, T, data, PHASES)
+        data = _drive(a, loose)
+    _refit(a, data)
 
 
-def _drive(a, T, loose) -> dict:
+def _drive(a, loose: str) -> dict:
+    from craneassist.policies import train as T
     from craneassist.sim.config import EnvConfig
 
     cfg = T.TrainConfig(pile_library=a.library)
@@ -92,8 +93,11 @@ def _drive(a, T, loose) -> dict:
     return data
 
 
-def _refit(a, T, data: dict, PHASES) -> None:
+def _refit(a, data: dict) -> None:
     from stable_baselines3 import PPO
+
+    from craneassist.policies import train as T
+    from craneassist.policies.servo import PHASES
 
     model = PPO.load(a.policy, device="cpu")
     own = T.mean_actions(model, data)

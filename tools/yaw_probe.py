@@ -41,16 +41,18 @@ def report(name: str, pred: np.ndarray, e: np.ndarray) -> dict:
     return r
 
 
-def encoder(filters: tuple[int, int, int], features: int = 64):
+def encoder(filters: int):
+    """The paper's camera feature extractor (:class:`CraneCNN`, ``filters`` per conv layer) and a
+    linear (sin 2e, cos 2e) head on its 64 camera features."""
     import torch
+    from gymnasium import spaces
 
-    layers, prev = [], 2
-    for f, k, s in zip(filters, (8, 4, 3), (4, 2, 1)):
-        layers += [torch.nn.Conv2d(prev, f, k, s), torch.nn.ReLU()]
-        prev = f
-    cnn = torch.nn.Sequential(*layers, torch.nn.Flatten())
-    n = cnn(torch.zeros(1, 2, 64, 64)).shape[1]
-    return torch.nn.Sequential(cnn, torch.nn.Linear(n, features), torch.nn.ReLU(), torch.nn.Linear(features, 2))
+    from craneassist.policies.network import CraneCNN, NetworkConfig
+
+    space = spaces.Dict({"camera": spaces.Box(0.0, 1.0, (2, 64, 64), np.float32),
+                         "state": spaces.Box(-np.inf, np.inf, (16,), np.float32)})
+    cnn = CraneCNN(space, NetworkConfig(conv_filters=(filters,) * 3))
+    return torch.nn.Sequential(cnn.cnn, cnn.linear, torch.nn.Linear(cnn.linear[0].out_features, 2))
 
 
 def main() -> None:
@@ -92,7 +94,7 @@ def main() -> None:
     w = np.linalg.lstsq(np.c_[ftr, np.ones(len(tr))], tgt[tr], rcond=None)[0]
     report(f"{a.policy}: linear probe on its frozen features", np.c_[fte, np.ones(len(te))] @ w, e[te])
     target = torch.as_tensor(tgt)
-    for filters in ((8, 8, 8), (32, 32, 32)):
+    for filters in (8, 32):
         torch.manual_seed(a.seed)
         net = encoder(filters)
         n_par = sum(p.numel() for p in net.parameters())
@@ -110,7 +112,7 @@ def main() -> None:
                 sched.step()
         with torch.no_grad():
             pred = np.concatenate([net(camf(te[i : i + 2048])).numpy() for i in range(0, len(te), 2048)])
-        report(f"CNN {filters[0]} filters ({n_par} parameters), yaw only, {a.epochs} epochs, {time.time() - t0:.0f} s",
+        report(f"CNN {filters} filters ({n_par} parameters), yaw only, {a.epochs} epochs, {time.time() - t0:.0f} s",
                pred, e[te])
 
 

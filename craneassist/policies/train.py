@@ -361,18 +361,24 @@ def _batch_obs(data: dict, idx):
     return obs
 
 
+def _features(policy, data: dict, batch: int = 1024):
+    """The policy's features (camera features and scaled scalars) of every stored state, (n, F)."""
+    import torch
+
+    n = len(data["state"])
+    with torch.no_grad():
+        return torch.cat([policy.extract_features(_batch_obs(data, np.arange(i, min(i + batch, n))))
+                          for i in range(0, n, batch)])
+
+
 def mean_actions(model, data: dict, batch: int = 1024) -> np.ndarray:
     """The policy's mean (deterministic) action for every stored state of ``data``, (n, 5)."""
     import torch
 
     policy = model.policy
-    out = []
     with torch.no_grad():
-        for i in range(0, len(data["state"]), batch):
-            idx = np.arange(i, min(i + batch, len(data["state"])))
-            latent_pi, _ = policy.mlp_extractor(policy.extract_features(_batch_obs(data, idx)))
-            out.append(policy.action_net(latent_pi).numpy())
-    return np.concatenate(out)
+        latent_pi = policy.mlp_extractor.forward_actor(_features(policy, data, batch))
+        return policy.action_net(latent_pi).numpy()
 
 
 def fit_value(model, data: dict, held: dict, epochs: int, batch: int, lr: float, seed: int,
@@ -390,16 +396,10 @@ def fit_value(model, data: dict, held: dict, epochs: int, batch: int, lr: float,
     params = [p for m in head for p in m.parameters()]
     opt = torch.optim.Adam(params, lr=lr)
 
-    def features(d: dict):
-        n = len(d["return"])
-        with torch.no_grad():  # the features are fixed: computed once
-            return torch.cat([policy.extract_features(_batch_obs(d, np.arange(i, min(i + 1024, n))))
-                              for i in range(0, n, 1024)])
-
     def value(f):
         return policy.value_net(policy.mlp_extractor.forward_critic(f)).squeeze(-1)
 
-    fit_f, held_f = features(data), features(held)
+    fit_f, held_f = _features(policy, data), _features(policy, held)  # fixed: computed once
     fit_r = torch.as_tensor(np.asarray(data["return"], dtype=np.float32))
     held_r = np.asarray(held["return"], dtype=np.float64)
 
@@ -685,10 +685,10 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             raise InvalidInput(f"{name} must be a number in {span}, got {v!r}")
         if resume is None:
             raise InvalidInput(f"{name} applies to --resume CHECKPOINT only (cloning sets {cloning})")
-    for name in ("resume_value_warmup", "resume_value_epochs"):
+    for name, least in (("resume_value_warmup", 0), ("resume_value_epochs", 1)):
         v = getattr(cfg, name)
-        if isinstance(v, bool) or not isinstance(v, int) or v < (0 if name == "resume_value_warmup" else 1):
-            raise InvalidInput(f"{name} must be a whole number >= {0 if name == 'resume_value_warmup' else 1}, got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, int) or v < least:
+            raise InvalidInput(f"{name} must be a whole number >= {least}, got {v!r}")
     if cfg.resume_value_warmup > 0 and resume is None:
         raise InvalidInput("resume_value_warmup applies to --resume CHECKPOINT only")
     tk = cfg.ppo.target_kl
