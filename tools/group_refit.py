@@ -132,6 +132,7 @@ def update(model, mixed: dict, anchor: dict | None, a: argparse.Namespace, log) 
     stats = {"epochs": 0}
     stop = False
     kl = 0.0
+    step = 0
     for epoch in range(a.epochs):
         perm = rng.permutation(n)
         kls, clips, losses = [], [], []
@@ -155,11 +156,14 @@ def update(model, mixed: dict, anchor: dict | None, a: argparse.Namespace, log) 
             if kl > 1.5 * a.target_kl:  # SB3's early stop: this minibatch is already too far
                 stop = True
                 break
+            for g in opt.param_groups:  # warm-up: Adam's first steps move every weight by lr
+                g["lr"] = a.lr * min(1.0, (step + 1) / a.warmup)
             opt.step()
+            step += 1
             kls.append(kl)
             clips.append(float(((ratio - 1).abs() > a.clip).float().mean()))
             losses.append(loss.item())
-        stats = {"epochs": epoch + 1, "steps": len(losses) + epoch * math.ceil(n / a.batch),
+        stats = {"epochs": epoch + 1, "steps": step,
                  "kl": float(np.mean(kls)) if kls else kl,
                  "clip_frac": float(np.mean(clips)) if clips else 0.0,
                  "loss": float(np.mean(losses)) if losses else float("nan")}
@@ -199,6 +203,7 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--lr", type=float, default=3e-5)
     ap.add_argument("--clip", type=float, default=0.2)
+    ap.add_argument("--warmup", type=int, default=20, help="minibatches of linear learning-rate warm-up")
     ap.add_argument("--target-kl", type=float, default=0.02)
     ap.add_argument("--anchor", type=float, default=1.0, help="weight of the KL anchor on uniform groups")
     ap.add_argument("--anchor-states", type=int, default=30000)
