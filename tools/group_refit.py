@@ -276,6 +276,7 @@ def main() -> None:
             "noise": a.noise, "first_seed": a.first_seed}})
         rec = {"iteration": it + 1, "episodes": len(succ), "success": float(succ.mean()),
                "mixed_groups": float(np.mean((gm > 0) & (gm < 1))), "seconds": time.time() - t0,
+               "lr": a.lr, "max_epochs": a.epochs, "target_kl": a.target_kl,
                **stats}
         with open(a.out / "log.jsonl", "a") as f:
             f.write(json.dumps(rec) + "\n")
