@@ -58,23 +58,34 @@ def _init(env_cfg, model_path: str, noise: float) -> None:
 
 
 def _episode(job: tuple) -> dict:
-    """One episode on placement ``seed`` with the noise drawn from ``noise_seed``."""
-    seed, noise_seed = job
+    """One episode on placement ``seed`` with the noise drawn from ``noise_seed``, added only at
+    the steps in [lo, hi) when a window is given (and only those steps are returned); the step
+    of the first close (grip output above 0.5) is returned as ``t_close`` (-1: none)."""
+    seed, noise_seed, lo, hi = (*job, None, None)[:4]
     env, model, std = _W["env"], _W["model"], _W["noise"]
     rng = np.random.default_rng(noise_seed)
     obs, info = env.reset(seed=seed, options={"difficulty": 1.0})
     cams, states, acts = [], [], []
     done = False
+    t, t_close = 0, -1
     while not done:
         mean, _ = model.predict(obs, deterministic=True)
-        a = (mean + std * rng.standard_normal(mean.shape)).astype(np.float32)
-        cams.append(np.round(obs["camera"] * 255).astype(np.uint8))
-        states.append(obs["state"].astype(np.float32))
-        acts.append(a)
+        noisy = noise_seed is not None and (lo is None or lo <= t < hi)
+        a = (mean + std * rng.standard_normal(mean.shape)).astype(np.float32) if noisy else mean
+        if t_close < 0 and a[4] > 0.5:
+            t_close = t
+        if noisy:
+            cams.append(np.round(obs["camera"] * 255).astype(np.uint8))
+            states.append(obs["state"].astype(np.float32))
+            acts.append(a)
         obs, _, term, trunc, info = env.step(np.clip(a, -1.0, 1.0))
         done = term or trunc
-    return {"camera": np.stack(cams), "state": np.stack(states), "action": np.stack(acts),
-            "success": bool(info.get("is_success", False)), "seed": seed}
+        t += 1
+    empty = (np.zeros((0, *obs["camera"].shape), np.uint8), np.zeros((0, len(obs["state"])), np.float32),
+             np.zeros((0, 5), np.float32))
+    return {"camera": np.stack(cams) if cams else empty[0], "state": np.stack(states) if states else empty[1],
+            "action": np.stack(acts) if acts else empty[2],
+            "success": bool(info.get("is_success", False)), "seed": seed, "t_close": t_close}
 
 
 def drive(env_cfg, model_path: Path, jobs: list[tuple], noise: float, workers: int, desc: str):
@@ -184,7 +195,7 @@ def _stack(eps: list[dict], adv: np.ndarray | None = None) -> dict:
     if adv is not None:
         out["adv"] = np.concatenate([np.full(len(e["state"]), v, np.float32) for e, v in zip(eps, adv)])
         mean_len = np.mean([len(e["state"]) for e in eps])
-        out["weight"] = np.concatenate([np.full(len(e["state"]), mean_len / len(e["state"]), np.float32)
+        out["weight"] = np.concatenate([np.full(len(e["state"]), mean_len / max(len(e["state"]), 1), np.float32)
                                         for e in eps])
     return out
 
@@ -207,6 +218,10 @@ def main() -> None:
     ap.add_argument("--target-kl", type=float, default=0.02)
     ap.add_argument("--anchor", type=float, default=1.0, help="weight of the KL anchor on uniform groups")
     ap.add_argument("--anchor-states", type=int, default=30000)
+    ap.add_argument("--window", type=int, nargs=2, default=None, metavar=("BEFORE", "AFTER"),
+                    help="noise only from BEFORE steps before to AFTER steps after the deterministic "
+                         "policy's first close on each placement; the rest of each branch is "
+                         "deterministic and only the window's steps are credited")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
@@ -242,8 +257,17 @@ def main() -> None:
     for it in range(start, a.iters):
         t0 = time.time()
         base = a.first_seed + it * a.piles
-        jobs = [(base + p, 10_000_000 * (it + 1) + p * a.group + g)
-                for p in range(a.piles) for g in range(a.group)]
+        if a.window is None:
+            jobs = [(base + p, 10_000_000 * (it + 1) + p * a.group + g)
+                    for p in range(a.piles) for g in range(a.group)]
+        else:  # branch around the deterministic policy's first close on each placement
+            probes = drive(env_cfg, current, [(base + p, None) for p in range(a.piles)], a.noise,
+                           a.workers, f"iteration {it + 1} first closes")
+            jobs = [(e["seed"], 10_000_000 * (it + 1) + p * a.group + g,
+                     max(0, e["t_close"] - a.window[0]), e["t_close"] + a.window[1])
+                    for p, e in enumerate(probes) if e["t_close"] >= 0 for g in range(a.group)]
+            log(f"iteration {it + 1}: deterministic success {np.mean([e['success'] for e in probes]):.4f}, "
+                f"first close at step {np.median([e['t_close'] for e in probes]):.0f} (median)")
         eps = drive(env_cfg, current, jobs, a.noise, a.workers, f"iteration {it + 1} rollouts")
         succ = np.array([e["success"] for e in eps], float)
         grp = np.array([e["seed"] for e in eps])
@@ -273,10 +297,10 @@ def main() -> None:
         out = a.out / f"iter_{it + 1}.zip"
         T.save_checkpoint(model, out, T.TrainConfig(), {"group_refit": {
             "from": str(a.policy), "iteration": it + 1, "piles": a.piles, "group": a.group,
-            "noise": a.noise, "first_seed": a.first_seed}})
+            "noise": a.noise, "first_seed": a.first_seed, "window": a.window}})
         rec = {"iteration": it + 1, "episodes": len(succ), "success": float(succ.mean()),
                "mixed_groups": float(np.mean((gm > 0) & (gm < 1))), "seconds": time.time() - t0,
-               "lr": a.lr, "max_epochs": a.epochs, "target_kl": a.target_kl,
+               "lr": a.lr, "max_epochs": a.epochs, "target_kl": a.target_kl, "window": a.window,
                **stats}
         with open(a.out / "log.jsonl", "a") as f:
             f.write(json.dumps(rec) + "\n")
