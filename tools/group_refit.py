@@ -13,7 +13,14 @@ the action noise and the value head are left as they are. A checkpoint is writte
 iteration (``OUT/iter_K.zip``) and a line of figures to ``OUT/log.jsonl``, so an interrupted run
 keeps what it did.
 
+The two runs of session 9 (docs/training.md): whole episodes at std 0.05 (iterations 1-4 at
+the defaults, then ``--lr 1e-4 --epochs 6 --target-kl 0.03``)
+
 ``python tools/group_refit.py --policy craneassist/policies/data/ppo_grasp.zip --out runs/grpo1``
+
+and branches around the first close, noise only in that window:
+
+``python tools/group_refit.py --policy craneassist/policies/data/ppo_grasp.zip --out runs/grpo2-window --window 15 10 --noise 0.1 --lr 1e-4 --epochs 6 --target-kl 0.03 --batch 512 --warmup 10 --iters 8``
 
 then ``craneassist eval --policy runs/grpo1/iter_K.zip --episodes 1000 --library runs/piles_eval1000.npz --seed 1``.
 """
