@@ -112,20 +112,12 @@ def _actor_mean(policy, obs):
     return policy.action_net(policy.mlp_extractor.forward_actor(policy.extract_features(obs)))
 
 
-def _obs(data: dict, idx):
+def _means(model, data: dict):
     import torch
 
-    return {"state": torch.as_tensor(data["state"][idx]),
-            "camera": torch.as_tensor(data["camera"][idx], dtype=torch.float32) / 255.0}
+    from craneassist.policies.train import mean_actions
 
-
-def _means(policy, data: dict, batch: int = 2048):
-    import torch
-
-    n = len(data["state"])
-    with torch.no_grad():
-        return torch.cat([_actor_mean(policy, _obs(data, np.arange(i, min(i + batch, n))))
-                          for i in range(0, n, batch)])
+    return torch.as_tensor(mean_actions(model, data))
 
 
 def update(model, mixed: dict, anchor: dict | None, a: argparse.Namespace, log) -> dict:
@@ -133,15 +125,17 @@ def update(model, mixed: dict, anchor: dict | None, a: argparse.Namespace, log) 
     ``a.anchor`` x KL(old || new) on ``anchor``'s states; the actor only, the noise fixed."""
     import torch
 
+    from craneassist.policies.train import _batch_obs as _obs
+
     policy = model.policy
     std = float(a.noise)
-    old_mu = _means(policy, mixed)
+    old_mu = _means(model, mixed)
     act = torch.as_tensor(mixed["action"])
     # every episode weighs the same, whatever its length (a failure runs all 200 steps)
     adv = torch.as_tensor(mixed["adv"] * mixed["weight"], dtype=torch.float32)
     adv = adv / (adv.abs().mean() + 1e-8)
     old_logp = torch.distributions.Normal(old_mu, std).log_prob(act).sum(-1)
-    anc_mu = _means(policy, anchor) if anchor is not None else None
+    anc_mu = _means(model, anchor) if anchor is not None else None
     params = [p for n, p in policy.named_parameters()
               if not n.startswith(("value_net", "mlp_extractor.value_net", "log_std"))]
     opt = torch.optim.Adam(params, lr=a.lr)
@@ -192,7 +186,7 @@ def update(model, mixed: dict, anchor: dict | None, a: argparse.Namespace, log) 
                 f"> 1.5 x {a.target_kl}")
             break
     with torch.no_grad():
-        shift = (_means(policy, mixed) - old_mu).abs().mean(0).numpy()
+        shift = (_means(model, mixed) - old_mu).abs().mean(0).numpy()
     stats["mean_abs_shift"] = shift.round(4).tolist()
     return stats
 
