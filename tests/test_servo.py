@@ -146,3 +146,29 @@ def test_the_loose_teacher_is_registered_with_the_shipped_agents_funnel():
     agent = Path(__file__).resolve().parents[1] / "configs" / "agent.json"
     cfg = json.loads(json.loads(agent.read_text())["expert_config"])
     assert cfg == LOOSE_YAW  # the training config clones exactly this teacher
+
+
+def test_the_fast_teacher_descends_faster_and_otherwise_is_the_loose_one():
+    import json
+    from dataclasses import asdict
+    from pathlib import Path
+
+    from craneassist.policies.servo import FAST_DESCENT, LOOSE_YAW
+
+    fast, loose = load("servo-fast"), load("servo-loose")
+    diff = {k: v for k, v in asdict(fast.config).items() if asdict(loose.config)[k] != v}
+    assert diff == FAST_DESCENT  # only the descent differs from the agent's teacher
+    h = C.grasp_offset
+    for above in (0.05, 0.2, 0.4):  # the grasp point this far above the target's close depth
+        s = state(rel=(0.02, 0.0, h + C.close_depth + above), vel=(0.0, 0.0, -0.5))  # still sinking
+        vf, _, _, pf = servo_command(s, 0.0, fast.config)
+        vl, _, _, pl = servo_command(s, 0.0, loose.config)
+        assert pf == pl == "descend"
+        assert vf[2] < vl[2] < 0  # down, and faster
+        assert -vf[2] <= FAST_DESCENT["descend_speed"] + 1e-12
+    # it closes where the loose teacher closes
+    s = state(rel=(0.0, 0.0, h + 0.02), vel=(0, 0, -0.3))
+    assert servo_command(s, 0.0, fast.config)[3] == servo_command(s, 0.0, loose.config)[3] == "close"
+    agent = Path(__file__).resolve().parents[1] / "configs" / "agent_fast.json"
+    cfg = json.loads(json.loads(agent.read_text())["expert_config"])
+    assert cfg == {**LOOSE_YAW, **FAST_DESCENT}  # the training config clones exactly this teacher
