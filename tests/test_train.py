@@ -12,7 +12,7 @@ pytest.importorskip("stable_baselines3")
 from craneassist.policies import load  # noqa: E402
 from craneassist.policies.network import NetworkConfig  # noqa: E402
 from craneassist.policies.ppo import PPOPolicy, read_layout, shipped_checkpoint  # noqa: E402
-from craneassist.policies.servo import PHASES  # noqa: E402
+from craneassist.policies.servo import PHASES, ServoExpert  # noqa: E402
 from craneassist.policies.train import (  # noqa: E402
     TrainConfig,
     _batch_obs,
@@ -343,9 +343,10 @@ def test_shipped_agent_loads_and_is_deterministic():
     # same layout, other weights
     clone = load("ppo-clone")
     assert clone.layout["stage"] == "dagger 2"
-    # the shipped agent is the average of one fine-tune's PPO stages, with its evaluation of
-    # record inside (what the demo compares against the scripted expert)
-    assert len(pol.layout["averaged"]) >= 2 and all("ppo" in x for x in pol.layout["averaged"])
+    # the shipped agent (session 10) is a clone of a registered teacher, with its DAgger stage
+    # and its evaluation of record inside (what the demo compares against the scripted expert)
+    assert pol.layout["teacher"] == "servo-fast" and pol.layout["stage"].startswith("dagger")
+    assert isinstance(load(pol.layout["teacher"]), ServoExpert)
     assert pol.layout["record"]["episodes"] == 1000 and 0.9 < pol.layout["record"]["success"] <= 1.0
     assert {k: clone.layout[k] for k in ("channels", "state")} == {k: pol.layout[k] for k in ("channels", "state")}
     ca, _ = clone.predict(obs)
@@ -355,7 +356,7 @@ def test_shipped_agent_loads_and_is_deterministic():
 
 def test_shipped_agent_grasps_from_its_own_observation():
     # The real checkpoint on the evaluation's first fresh d = 1 piles (seed 7, the same episodes
-    # as the experts' tests): it succeeds on 94.6 % of the 1000 piles of record (README), so
+    # as the experts' tests): it succeeds on 96 % of the 1000 piles of record (README), so
     # 8 episodes must give at least 5 (a clone that does not work, 2.9 % in session 1, fails).
     from craneassist.policies.evaluate import episode_specs, run_episode
 
