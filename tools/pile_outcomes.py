@@ -13,17 +13,18 @@ solved, and on how many more than half of them succeeded.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
 
 def outcomes(run: Path) -> dict[int, bool]:
+    from craneassist.policies.evaluate import read_records
+
     path = run / "episodes.jsonl"
     if not path.is_file():
         raise SystemExit(f"{run}: no episodes.jsonl (an evaluation folder of craneassist eval --out)")
-    return {int(r["episode"]): bool(r["success"]) for r in map(json.loads, path.read_text().splitlines())}
+    return {int(r["episode"]): bool(r["success"]) for r in read_records(path)}
 
 
 def poisson_binomial(p: np.ndarray) -> np.ndarray:

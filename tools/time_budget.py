@@ -13,7 +13,6 @@ of record on the same piles.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 
@@ -30,13 +29,13 @@ def main() -> None:
     if a.steps < 1 or a.episodes < 1:
         raise SystemExit("--steps and --episodes must be at least 1")
 
-    from craneassist.policies.evaluate import evaluate
+    from craneassist.policies.evaluate import evaluate, read_records
     from craneassist.sim.config import EnvConfig, EpisodeConfig, SimConfig
 
     cfg = EnvConfig(sim=SimConfig(episode=EpisodeConfig(steps=a.steps)))
     evaluate(a.policy, episodes=a.episodes, seed=a.seed, out=a.out, workers=a.workers, progress=True,
              env_kwargs={"config": cfg}, library=a.library)
-    rows = [json.loads(line) for line in (a.out / "episodes.jsonl").read_text().splitlines()]
+    rows = read_records(a.out / "episodes.jsonl")
     control_hz = cfg.sim.machine.control_hz
     budgets = sorted({b for b in (100, 150, 200, 250, 300, 400) if b <= a.steps} | {a.steps})
     print(f"{a.policy}: {len(rows)} piles of {a.library}, successes within")

@@ -237,7 +237,6 @@ def loose_servo(config: ServoConfig | None = None, tip_speed: float | None = Non
     return ServoExpert(replace(config or ServoConfig(), **LOOSE_YAW), tip_speed)
 
 
-
 #: session 10: the loose teacher descending faster (2 m/s, never below 0.6 m/s, gain 4 /s, against
 #: 0.8, 0.25 and 2): 97.4 % of the 1000 piles of record against servo-loose's 95.1 % (won 36,
 #: lost 13), the first teacher above 95.3 %; the time saved goes to the retry (docs/training.md)
@@ -249,4 +248,4 @@ def fast_servo(config: ServoConfig | None = None, tip_speed: float | None = None
     ``config`` kept)."""
     from dataclasses import replace
 
-    return ServoExpert(replace(config or ServoConfig(), **LOOSE_YAW, **FAST_DESCENT), tip_speed)
+    return loose_servo(replace(config or ServoConfig(), **FAST_DESCENT), tip_speed)
