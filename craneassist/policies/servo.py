@@ -81,6 +81,12 @@ class ServoConfig:
     rotate_ramp: float = 0.5  # ... ramping in over this distance (the camera sees the target) [m]
     rotator_limit: float = math.pi  # [rad]
     rotator_margin: float = 0.25  # [rad]
+    # a close begun in the wrong place (jaws still wider than abort_open, no load, and the grapple
+    # farther than abort_h from the target or higher than abort_dz): open again and re-approach.
+    # The teacher never begins one; the label is for the learner's states (DAgger). 0: off
+    abort_open: float = 0.0
+    abort_h: float = 0.4  # [m]
+    abort_dz: float = 0.45  # grasp point above the target [m]
 
 
 def config_from_json(text: str = "") -> ServoConfig:
@@ -139,14 +145,17 @@ def servo_command(state: np.ndarray, yaw_err: float, c: ServoConfig = ServoConfi
     rotate, grip = 0.0, -1.0
     closing = jaw_speed < -c.jaw_moving
     opening = jaw_speed > c.jaw_moving
+    misplaced = (c.abort_open > 0.0 and open_frac > c.abort_open and load < c.held_load
+                 and (h > c.abort_h or dz > c.abort_dz))
     if closing:
-        phase = "close"
+        phase = "approach" if misplaced else "close"
     elif open_frac < c.shut:
         # shut: logs may still sit in the closed jaws; lift, and open again only once it is
         # clear of the pile with nothing in the load cell
         phase = "lift" if (dz < c.empty_height or load > c.held_load) else "reopen"
     elif open_frac < c.open_fraction:
-        phase = "reopen" if opening else "lift"  # stalled part-open: on the logs
+        # stalled part-open: on the logs (or, misplaced, a close that should not have begun)
+        phase = "reopen" if opening else ("approach" if misplaced else "lift")
     else:
         low = float(np.clip(1.0 - dz / c.hover, 0.0, 1.0))  # 0 at hover height, 1 at the target
         xy_tol = c.xy_tolerance + low * (c.xy_tolerance_low - c.xy_tolerance)
