@@ -172,3 +172,28 @@ def test_the_fast_teacher_descends_faster_and_otherwise_is_the_loose_one():
     agent = Path(__file__).resolve().parents[1] / "configs" / "agent_fast.json"
     cfg = json.loads(json.loads(agent.read_text())["expert_config"])
     assert cfg == {**LOOSE_YAW, **FAST_DESCENT}  # the training config clones exactly this teacher
+
+
+def test_a_misplaced_close_is_labelled_open_again_and_a_placed_one_is_not():
+    from dataclasses import replace
+
+    on = replace(load("servo-fast").config, abort_open=0.7)
+    off = load("servo-fast").config
+    h = C.grasp_offset
+    closing = dict(jaw=0.9, jaw_speed=-0.8)  # the jaws just began to close
+    # begun 0.8 m beside the target, or 0.7 m above it: open again and re-approach
+    for rel in ((0.8, 0.0, h + 0.1), (0.05, 0.0, h + 0.7)):
+        v, _, grip, phase = servo_command(state(rel=rel, **closing), 0.0, on)
+        assert (phase, grip) == ("approach", -1.0)
+        assert servo_command(state(rel=rel, **closing), 0.0, off)[2] == 1.0  # without: keep closing
+        # stalled part-open there with nothing in the load cell: not "on the logs" either
+        assert servo_command(state(rel=rel, jaw=0.75), 0.0, on)[2] == -1.0
+        assert servo_command(state(rel=rel, jaw=0.75), 0.0, off)[3] == "lift"
+    # begun over the target at the bottom, or already past abort_open, or with logs hanging in
+    # the jaws: the close goes on as before
+    for s in (state(rel=(0.1, 0.0, h + 0.1), **closing),
+              state(rel=(0.8, 0.0, h + 0.1), jaw=0.6, jaw_speed=-0.8),
+              state(rel=(0.05, 0.0, h + 0.7), load=1.0, **closing)):
+        (v1, *rest1), (v0, *rest0) = servo_command(s, 0.0, on), servo_command(s, 0.0, off)
+        assert np.array_equal(v1, v0) and rest1 == rest0
+        assert rest1[1] == 1.0  # gripping
