@@ -20,7 +20,11 @@ The phase is read from the state:
   95 % success on 100 d=1 episodes, and a clone that cannot hover misaligned), and when the grapple is above the target,
   aligned, open and calm, go down a funnel (the tolerances widen as it gets lower); close
   once at the target depth or resting on the logs (it stopped sinking, or the load cell
-  reads the logs carrying it).
+  reads the logs carrying it);
+- optionally (``abort_open`` > 0, off by default): a close begun far beside or above the target,
+  the jaws still wide and nothing in the load cell, is labelled "open again and approach". The
+  teacher itself never begins one; the label is for the learner's own states under DAgger
+  (session 11: it relabelled 0.02 % of them and changed nothing measurable, docs/training.md).
 """
 
 from __future__ import annotations
