@@ -23,6 +23,7 @@ from craneassist.policies.train import (  # noqa: E402
     env_config,
     first_reaching,
     fit_value,
+    grip_disagreement,
     imitation_loss,
     load_demonstrations,
     main,
@@ -112,6 +113,31 @@ def test_value_warm_up_fits_the_returns_and_leaves_the_policy_alone():
     assert torch.equal(mean_before, mean_after)  # the policy's actions are exactly as they were
     for a, b in zip(feats_before, model.policy.features_extractor.parameters()):
         assert torch.equal(a, b)
+
+
+def test_hard_weight_fits_the_states_whose_grip_the_model_gets_wrong():
+    eps = rollouts(env_config(TrainConfig(pile_library="eval")), [3], 0.0, 0.99, workers=1)
+    data = stack(eps)
+    model, _ = _model()
+    behaviour_clone(model, data, epochs=2, batch=64, lr=1e-3, value_weight=0.0, seed=0)
+    wrong = grip_disagreement(model, data)
+    # the law: 1 exactly where the model's grip and the label's lie on opposite sides of 0
+    from craneassist.policies.train import mean_actions
+
+    pred = mean_actions(model, data)[:, -1]
+    assert np.array_equal(wrong == 1.0, (pred > 0) != (data["action"][:, -1] > 0))
+    assert 0 < wrong.sum() < len(wrong)  # a short fit leaves some grip decisions wrong
+    state = {k: v.clone() for k, v in model.policy.state_dict().items()}
+
+    def still_wrong(hard):
+        model.policy.load_state_dict(state)
+        behaviour_clone(model, data, epochs=3, batch=64, lr=1e-3, value_weight=0.0, seed=1, hard_weight=hard)
+        return float(np.sum(grip_disagreement(model, data) * wrong))
+
+    # weighting those states 20x puts more of them right than the unweighted fit does
+    assert still_wrong(20.0) < still_wrong(0.0)
+    with pytest.raises(ValueError, match="bc_hard_weight must be a finite number >= 0"):
+        main(["--out", "/nonexistent/x", "--bc-demos", "1", "--set", "bc_hard_weight=-1"])
 
 
 def test_action_weights_steer_what_cloning_fits():

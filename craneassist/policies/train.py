@@ -76,6 +76,9 @@ class TrainConfig:
     bc_balance: float = 0.5  # weight each state by (share of its teacher phase) ** -bc_balance
     # weights of the 5 actions in the cloning loss (tip x, y, z, rotate, grip)
     bc_action_weights: tuple = (1.0, 1.0, 1.0, 1.0, 1.0)
+    # each fit: a state where the model's grip (close / open) has the other sign than its label
+    # counts (1 + bc_hard_weight) times (the learner's own wrong close decisions; 0: off)
+    bc_hard_weight: float = 0.0
     dagger: int = 0  # DAgger rounds after cloning
     dagger_episodes: int = 60  # episodes labelled per round
     dagger_beta: float = 0.5  # round k: the expert drives an episode with probability beta^k
@@ -449,6 +452,13 @@ def phase_weights(phase: np.ndarray, power: float) -> np.ndarray:
     return (w / w.mean()).astype(np.float32)
 
 
+def grip_disagreement(model, data: dict, batch: int = 1024) -> np.ndarray:
+    """1.0 where the model's mean grip (the last action) and the label's lie on opposite sides
+    of 0 (one closes, the other opens), else 0.0; (n,) float32."""
+    pred = mean_actions(model, data, batch)[:, -1]
+    return ((pred > 0) != (data["action"][:, -1] > 0)).astype(np.float32)
+
+
 def check_action_weights(weights, n: int = 5) -> np.ndarray:
     """``weights`` as n finite numbers >= 0, not all 0, scaled to mean 1."""
     try:
@@ -462,7 +472,7 @@ def check_action_weights(weights, n: int = 5) -> np.ndarray:
 
 def behaviour_clone(model, data: dict, epochs: int, batch: int, lr: float, value_weight: float,
                     seed: int, log=None, yaw_weight: float = 0.0, balance: float = 0.0,
-                    action_weights=None) -> list[float]:
+                    action_weights=None, hard_weight: float = 0.0) -> list[float]:
     """Fit the policy mean to the expert's actions and the value to the returns; returns the
     imitation loss per epoch (unweighted mean squared error).
 
@@ -471,7 +481,9 @@ def behaviour_clone(model, data: dict, epochs: int, batch: int, lr: float, value
     here: it makes the convolutions read the logs' orientation, which the rotator command needs
     and which the action loss alone taught poorly. ``balance`` > 0 (with ``data["phase"]``)
     weights states by :func:`phase_weights`; ``action_weights`` (5 numbers, mean taken as the
-    scale) weights the actions' squared errors.
+    scale) weights the actions' squared errors. ``hard_weight`` > 0 weights (1 + hard_weight)
+    times the states where the model's grip, before this fit, has the other sign than the label
+    (see :func:`grip_disagreement`).
     """
     import torch
 
@@ -488,6 +500,12 @@ def behaviour_clone(model, data: dict, epochs: int, batch: int, lr: float, value
         yaw = np.asarray(data["yaw_err"], dtype=np.float64)
         yaw_target = np.stack([np.sin(2 * yaw), np.cos(2 * yaw)], axis=1).astype(np.float32)
     weights = phase_weights(data["phase"], balance) if balance > 0 and "phase" in data else None
+    if hard_weight > 0:
+        wrong = grip_disagreement(model, data)
+        w = (np.ones(n, np.float32) if weights is None else weights) * (1.0 + float(hard_weight) * wrong)
+        weights = (w / w.mean()).astype(np.float32)
+        if log:
+            log(f"hard states: {int(wrong.sum())} of {n} with the grip's sign wrong, weighted {1 + hard_weight:g}x")
     aw = None
     if action_weights is not None:
         aw = torch.as_tensor(check_action_weights(action_weights, data["action"].shape[1]))
@@ -674,6 +692,8 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
     if resume is not None and not Path(resume).is_file():
         raise InvalidInput(f"--resume checkpoint not found: {resume}")
     check_action_weights(cfg.bc_action_weights)
+    if not (math.isfinite(cfg.bc_hard_weight) and cfg.bc_hard_weight >= 0):
+        raise InvalidInput(f"bc_hard_weight must be a finite number >= 0, got {cfg.bc_hard_weight}")
     for name, ok, span, cloning in (
         ("resume_log_std", lambda v: -10.0 <= v <= 2.0, "[-10, 2] (a log std)", "post_bc_log_std"),
         ("resume_learning_rate", lambda v: 0.0 < v <= 1e-2, "(0, 0.01]", "post_bc_learning_rate"),
@@ -770,7 +790,8 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             save_demonstrations(out / "demonstrations.npz", data, run.env_steps)
         relabel(data, cfg.expert, ecfg.tip_speed, cfg.expert_config)
         behaviour_clone(model, data, cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr, cfg.bc_value_weight,
-                        cfg.seed, run.log, cfg.bc_yaw_weight, cfg.bc_balance, cfg.bc_action_weights)
+                        cfg.seed, run.log, cfg.bc_yaw_weight, cfg.bc_balance, cfg.bc_action_weights,
+                        cfg.bc_hard_weight)
         _after_cloning(model, cfg)
         path = save_checkpoint(model, out / "bc.zip", cfg)
         consider("bc", path)
@@ -787,7 +808,7 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             save_demonstrations(out / "demonstrations.npz", data, run.env_steps)
             behaviour_clone(model, data, cfg.dagger_epochs or cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr,
                             cfg.bc_value_weight, cfg.seed + k + 1, run.log, cfg.bc_yaw_weight,
-                            cfg.bc_balance, cfg.bc_action_weights)
+                            cfg.bc_balance, cfg.bc_action_weights, cfg.bc_hard_weight)
             _after_cloning(model, cfg)
             path = save_checkpoint(model, out / f"dagger_{k + 1}.zip", cfg)
             consider(f"dagger {k + 1}", path)
