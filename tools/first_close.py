@@ -6,6 +6,13 @@ height above the target log's centre, its horizontal distance and the yaw error.
 "held" when the episode succeeded without another close. Prints the first-close hold rate by
 height and by yaw error, and the success of the retries; writes one JSON line per episode.
 
+Session 12 added, at every close: what the teacher ``servo-fast`` would do in that state (its
+phase: "close" where it would close too, "approach" or "descend" where it would not yet), what
+the jaws touch (the target log T, another log L, the ground G, per jaw), and how far the target
+log has moved from where the observation places it (the target is fixed at reset). Printed for
+all closes that time did not cut: hold rate by the teacher's phase, by jaw contacts, and for
+retries by how far the target log had moved.
+
 Usage (the figures of docs/training.md):
 ``python tools/first_close.py --policy ppo --library runs/piles_eval1000.npz --out runs/first-close-ppo.jsonl``
 ``python tools/first_close.py --policy servo-loose --library runs/piles_eval1000.npz --out runs/first-close-servo.jsonl``
@@ -20,11 +27,33 @@ from pathlib import Path
 import numpy as np
 
 
+def _teacher_config():
+    from craneassist.policies import servo
+
+    return replace(servo.ServoConfig(), **servo.LOOSE_YAW, **servo.FAST_DESCENT)
+
+
+def _jaw_contacts(world) -> str:
+    """What each jaw touches: "T" the target log, "L" another log, "G" anything else (the
+    ground), "-" nothing; e.g. "L/G" (left jaw / right jaw)."""
+    p, c = world._p, world.client
+    _, jl, jr = world._idx.grapple_links
+    logs, tid = set(world.log_ids), world.pile.target_id
+    seen = {jl: set(), jr: set()}
+    for cp in p.getContactPoints(bodyA=world.crane_id, physicsClientId=c):
+        if cp[3] in seen:
+            seen[cp[3]].add("T" if cp[2] == tid else ("L" if cp[2] in logs else "G"))
+    return "/".join("".join(sorted(seen[j])) or "-" for j in (jl, jr))
+
+
 def _episode(env, policy, spec) -> dict:
     from craneassist.kinematics.types import wrap_half_pi
     from craneassist.policies.evaluate import run_episode
+    from craneassist.policies.servo import servo_command
 
-    rows = []
+    rows, extra = [], []
+    world = env.unwrapped.world
+    cfg = _teacher_config()
 
     def rec(obs, action, info):
         t, gp = np.asarray(info["target"]), np.asarray(info["grasp_point"])
@@ -36,6 +65,10 @@ def _episode(env, policy, spec) -> dict:
                 float(action[4]),
             )
         )
+        if len(rows) >= 2 and rows[-1][3] > 0.5 and rows[-2][3] <= 0.5:  # a close begins
+            phase = servo_command(obs["state"], float(t[3]) - float(info["grapple_yaw"]), cfg)[3]
+            pos = world._p.getBasePositionAndOrientation(world.pile.target_id, physicsClientId=world.client)[0]
+            extra.append((phase, _jaw_contacts(world), round(float(np.linalg.norm(np.subtract(pos, t[:3]))), 3)))
 
     out = run_episode(env, policy, spec, recorder=rec)
     a = np.array(rows)
@@ -50,7 +83,39 @@ def _episode(env, policy, spec) -> dict:
         "height": [round(float(a[k, 0]), 4) for k in on],
         "distance": [round(float(a[k, 1]), 4) for k in on],
         "yaw": [round(float(a[k, 2]), 4) for k in on],
+        "teacher_phase": [e[0] for e in extra],
+        "jaws": [e[1] for e in extra],
+        "target_moved": [e[2] for e in extra],
     }
+
+
+def close_table(recs: list[dict]) -> str:
+    """Every close that time did not cut (a failure's last close is left out), held or not
+    (held: the episode's last close, in a success): by the teacher's phase in that state, by
+    what the jaws touch, and the retries by how far the target log had moved."""
+    rows = []  # (phase, jaws, moved, index, held)
+    for r in recs:
+        if "teacher_phase" not in r:
+            continue
+        n = len(r["closes"])
+        for i in range(n if r["success"] else n - 1):
+            rows.append((r["teacher_phase"][i], r["jaws"][i], r["target_moved"][i], i, r["success"] and i == n - 1))
+    if not rows:
+        return ""
+    lines = [f"  {len(rows)} closes not cut by time, {np.mean([x[4] for x in rows]):.1%} held"]
+
+    def group(name, key, subset=rows):
+        out = {}
+        for x in subset:
+            out.setdefault(key(x), []).append(x[4])
+        for k, v in sorted(out.items(), key=lambda kv: -len(kv[1])):
+            lines.append(f"    {name}: {k:12} {len(v):5d} closes, held {np.mean(v):5.1%}")
+
+    group("teacher's phase", lambda x: x[0])
+    group("jaws touch", lambda x: "".join(sorted(set(x[1].replace("/", "")) - {"-"})) or "nothing")
+    group("retries, target log moved", lambda x: "over 0.25 m" if x[2] > 0.25 else "under 0.25 m",
+          [x for x in rows if x[3] >= 1])
+    return "\n".join(lines)
 
 
 def summarise(recs: list[dict]) -> str:
@@ -132,6 +197,7 @@ def main() -> None:
     )
     recs = [done[k] for k in sorted(done)]
     print(summarise(recs))
+    print(close_table(recs))
 
 
 if __name__ == "__main__":
