@@ -16,6 +16,8 @@ retries by how far the target log had moved.
 Usage (the figures of docs/training.md):
 ``python tools/first_close.py --policy ppo --library runs/piles_eval1000.npz --out runs/first-close-ppo.jsonl``
 ``python tools/first_close.py --policy servo-loose --library runs/piles_eval1000.npz --out runs/first-close-servo.jsonl``
+(session 12: ``--policy servo-fast --out runs/first-close-servo-fast.jsonl`` and ``--policy ppo
+--out runs/first-close-ppo-s10.jsonl``)
 """
 
 from __future__ import annotations
@@ -25,12 +27,6 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-
-
-def _teacher_config():
-    from craneassist.policies import servo
-
-    return replace(servo.ServoConfig(), **servo.LOOSE_YAW, **servo.FAST_DESCENT)
 
 
 def _jaw_contacts(world) -> str:
@@ -49,11 +45,11 @@ def _jaw_contacts(world) -> str:
 def _episode(env, policy, spec) -> dict:
     from craneassist.kinematics.types import wrap_half_pi
     from craneassist.policies.evaluate import run_episode
-    from craneassist.policies.servo import servo_command
+    from craneassist.policies.servo import fast_servo, servo_command
 
     rows, extra = [], []
     world = env.unwrapped.world
-    cfg = _teacher_config()
+    cfg = fast_servo().config  # the shipped agent's teacher
 
     def rec(obs, action, info):
         t, gp = np.asarray(info["target"]), np.asarray(info["grasp_point"])
