@@ -47,7 +47,7 @@ def _episode(env, policy, spec) -> dict:
     from craneassist.policies.evaluate import run_episode
     from craneassist.policies.servo import fast_servo, servo_command
 
-    rows, extra = [], []
+    rows, on, extra = [], [], []  # per step; the steps where a close begins; what each close saw
     world = env.unwrapped.world
     cfg = fast_servo().config  # the shipped agent's teacher
 
@@ -62,13 +62,13 @@ def _episode(env, policy, spec) -> dict:
             )
         )
         if len(rows) >= 2 and rows[-1][3] > 0.5 and rows[-2][3] <= 0.5:  # a close begins
+            on.append(len(rows) - 1)
             phase = servo_command(obs["state"], float(t[3]) - float(info["grapple_yaw"]), cfg)[3]
             pos = world._p.getBasePositionAndOrientation(world.pile.target_id, physicsClientId=world.client)[0]
             extra.append((phase, _jaw_contacts(world), round(float(np.linalg.norm(np.subtract(pos, t[:3]))), 3)))
 
     out = run_episode(env, policy, spec, recorder=rec)
     a = np.array(rows)
-    on = [k for k in range(1, len(a)) if a[k, 3] > 0.5 and a[k - 1, 3] <= 0.5]
     return {
         "key": spec.episode,
         "episode": spec.episode,
