@@ -252,6 +252,10 @@ def test_overrides_are_typed_and_checked():
     cfg = apply_overrides(TrainConfig(), ["resume_log_std=-3"])
     assert cfg.resume_log_std == -3.0
     assert apply_overrides(cfg, ["resume_log_std=null"]).resume_log_std is None
+    # an optional setting whose default is set (the training piles) can be unset too: fresh piles
+    assert TrainConfig().pile_library is not None
+    assert apply_overrides(TrainConfig(), ["pile_library=null"]).pile_library is None
+    assert apply_overrides(TrainConfig(), ["pile_library=runs/x.npz"]).pile_library == "runs/x.npz"
     with pytest.raises(ValueError, match="bad value for bc_demos"):
         apply_overrides(TrainConfig(), ["bc_demos=null"])
     with pytest.raises(ValueError, match="bad value for bc_lr"):

@@ -128,7 +128,8 @@ def _set(obj, path, raw, full):
     cur = getattr(obj, path[0])
     if len(path) > 1:
         return replace(obj, **{path[0]: _set(cur, path[1:], raw, full)})
-    if names[path[0]].default is None and raw.lower() in ("null", "none"):
+    optional = names[path[0]].default is None or "None" in str(names[path[0]].type)
+    if optional and raw.lower() in ("null", "none"):
         return replace(obj, **{path[0]: None})  # an optional setting back to "unset"
     try:
         if isinstance(cur, bool):
