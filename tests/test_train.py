@@ -384,6 +384,56 @@ def test_shipped_agent_loads_and_is_deterministic():
     env.close()
 
 
+_MEAN_SCRIPT = """
+import sys, numpy as np, torch
+torch.backends.mkldnn.enabled = sys.argv[1] == "1"
+from craneassist.policies import load
+from craneassist.sim.env import make_env
+env = make_env()
+obs, _ = env.reset(seed=4, options={"difficulty": 1.0})
+pol = load("ppo")
+sys.stdout.write(pol.mean_action(obs).tobytes().hex() + " ")
+sys.stdout.write(np.asarray(pol.model.predict(obs, deterministic=True)[0], np.float32).tobytes().hex())
+"""
+
+
+def test_shipped_agent_actions_do_not_depend_on_the_cpu_kernels():
+    # The float32 convolutions' kernels differ by CPU (oneDNN picks them by instruction set), and
+    # their actions with them; the float64 mean is rounded to the same float32 actions whatever
+    # the kernels. Two processes: oneDNN at its widest instruction set, and oneDNN off (ATen's
+    # own convolution) with the widest set capped at SSE4.1.
+    import os
+    import subprocess
+    import sys
+
+    runs = []
+    for mkldnn, extra in (("1", {}), ("0", {"ONEDNN_MAX_CPU_ISA": "SSE41", "ATEN_CPU_CAPABILITY": "default"})):
+        out = subprocess.run([sys.executable, "-c", _MEAN_SCRIPT, mkldnn], capture_output=True, text=True,
+                             env={**os.environ, **extra}, check=True).stdout.split()
+        runs.append([np.frombuffer(bytes.fromhex(h), np.float32) for h in out])
+    (mean_a, f32_a), (mean_b, f32_b) = runs
+    assert np.array_equal(mean_a, mean_b)  # here SB3's float32 actions differ by up to 4e-8 between the two
+    # the float64 mean is SB3's float32 action up to float32 kernel rounding (SB3 clips to the box)
+    assert np.allclose(np.clip(mean_a, -1, 1), f32_a, atol=1e-2)
+    assert np.allclose(f32_a, f32_b, atol=1e-2)
+
+
+def test_float64_mean_action_batches_and_samples_stay_stochastic():
+    pol = load("ppo")
+    env = make_env()
+    try:
+        obs = [env.reset(seed=s, options={"difficulty": 1.0})[0] for s in (4, 5, 6)]
+    finally:
+        env.close()
+    batch = {k: np.stack([o[k] for o in obs]) for k in obs[0]}
+    one = np.stack([pol.mean_action(o) for o in obs])
+    assert np.array_equal(pol.mean_action(batch), one) and one.dtype == np.float32
+    a, _ = pol.predict(obs[0])
+    assert np.array_equal(a, np.clip(one[0], -1, 1))
+    samples = np.stack([pol.predict(obs[0], deterministic=False)[0] for _ in range(4)])
+    assert not np.allclose(samples[0], samples[1:])  # the Gaussian, not the mean
+
+
 def test_shipped_agent_grasps_from_its_own_observation():
     # The real checkpoint on the evaluation's first fresh d = 1 piles (seed 7, the same episodes
     # as the experts' tests): it succeeds on 96 % of the 1000 piles of record (README), so

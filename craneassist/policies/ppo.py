@@ -82,6 +82,33 @@ class PPOPolicy(Policy):
         self.layout = layout
         self.path = path
         self.tip_speed = float(layout.get("tip_speed", 1.0))
+        self._net64 = None  # the policy network in float64, made on first use
+
+    def mean_action(self, obs: dict) -> np.ndarray:
+        """The network's mean action (the deterministic one), unclipped, as float32.
+
+        Computed in float64 and rounded once. In float32 the convolutions' kernels differ
+        by CPU (oneDNN picks them by instruction set): the same observation gave actions
+        up to 2.5e-3 apart, and the same agent on the same 1000 piles succeeded on 962 on
+        one machine and 956 on another (docs/training.md, session 13). The float64 results
+        differ by rounding only (~1e-16), far below float32's step, so the actions, and the
+        episodes, are the same on every machine. A batch (leading axis) is accepted."""
+        import torch
+
+        if self._net64 is None:
+            import copy
+
+            self._net64 = copy.deepcopy(self.model.policy).double().eval()
+        net = self._net64
+        single = np.ndim(obs["state"]) == 1
+        t = {k: torch.as_tensor(np.asarray(v, dtype=np.float64)) for k, v in obs.items()}
+        if single:
+            t = {k: v.unsqueeze(0) for k, v in t.items()}
+        with torch.no_grad():
+            feats = net.features_extractor(t)  # no SB3 preprocessing: it would cast to float32
+            mean = net.action_net(net.mlp_extractor.forward_actor(feats))
+        out = mean.numpy().astype(np.float32)
+        return out[0] if single else out
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, expect_layout: dict | None = None) -> PPOPolicy:
@@ -118,12 +145,14 @@ class PPOPolicy(Policy):
 
     def act(self, obs: Any, info: dict | None = None) -> TipCommand:
         self._check(obs)
-        action, _ = self.model.predict(obs, deterministic=True)
-        return command_from_action(np.clip(action, -1.0, 1.0), self.tip_speed)
+        return command_from_action(np.clip(self.mean_action(obs), -1.0, 1.0), self.tip_speed)
 
     def predict(self, obs, state=None, episode_start=None, deterministic=True, info=None):
         self._check(obs)
-        action, _ = self.model.predict(obs, deterministic=deterministic)
+        if deterministic:
+            action = self.mean_action(obs)
+        else:  # a sample of SB3's Gaussian (float32, as PPO trained it)
+            action, _ = self.model.predict(obs, deterministic=False)
         return np.clip(action, -1.0, 1.0).astype(np.float32), None
 
 
