@@ -105,7 +105,7 @@ class PPOPolicy(Policy):
         if single:
             t = {k: v.unsqueeze(0) for k, v in t.items()}
         with torch.no_grad():
-            feats = net.features_extractor(t)  # no SB3 preprocessing: it would cast to float32
+            feats = net.pi_features_extractor(t)  # no SB3 preprocessing: it would cast to float32
             mean = net.action_net(net.mlp_extractor.forward_actor(feats))
         out = mean.numpy().astype(np.float32)
         return out[0] if single else out
