@@ -74,6 +74,12 @@ def recorded_success(layout: dict | None) -> float:
     return float(rec.get("success", layout.get("success", 0.0)))
 
 
+def head_mean(policy, features):
+    """The Gaussian's mean (the deterministic action) of an SB3 actor-critic ``policy`` from its
+    features: the actor MLP, then the action layer."""
+    return policy.action_net(policy.mlp_extractor.forward_actor(features))
+
+
 class PPOPolicy(Policy):
     """Deterministic actions of a trained PPO model."""
 
@@ -105,8 +111,8 @@ class PPOPolicy(Policy):
         if single:
             t = {k: v.unsqueeze(0) for k, v in t.items()}
         with torch.no_grad():
-            feats = net.pi_features_extractor(t)  # no SB3 preprocessing: it would cast to float32
-            mean = net.action_net(net.mlp_extractor.forward_actor(feats))
+            # no SB3 preprocessing (extract_features): it would cast to float32
+            mean = head_mean(net, net.pi_features_extractor(t))
         out = mean.numpy().astype(np.float32)
         return out[0] if single else out
 

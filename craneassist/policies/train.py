@@ -379,10 +379,10 @@ def mean_actions(model, data: dict, batch: int = 1024) -> np.ndarray:
     """The policy's mean (deterministic) action for every stored state of ``data``, (n, 5)."""
     import torch
 
-    policy = model.policy
+    from craneassist.policies.ppo import head_mean
+
     with torch.no_grad():
-        latent_pi = policy.mlp_extractor.forward_actor(_features(policy, data, batch))
-        return policy.action_net(latent_pi).numpy()
+        return head_mean(model.policy, _features(model.policy, data, batch)).numpy()
 
 
 def fit_value(model, data: dict, held: dict, epochs: int, batch: int, lr: float, seed: int,
