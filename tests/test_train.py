@@ -484,6 +484,43 @@ def test_averaged_checkpoint_is_the_mean_of_the_weights(tmp_path):
     assert "success" not in lay and "stage" not in lay  # the last one's evaluations are not the soup's
 
 
+def test_grip_gain_scales_only_the_grip_output(tmp_path):
+    import torch
+    from stable_baselines3 import PPO
+
+    model, cfg = _model()
+    a = save_checkpoint(model, tmp_path / "a.zip", cfg, {"stage": "dagger 4", "success": 0.9})
+    assert main(["--grip-gain", str(a), "10", "--out", str(tmp_path / "g.zip")]) == 0
+    wa, wg = (PPO.load(x).policy.state_dict() for x in (a, tmp_path / "g.zip"))
+    for k in wa:
+        if k.startswith("action_net."):
+            assert torch.allclose(wg[k][4], 10 * wa[k][4]) and torch.equal(wg[k][:4], wa[k][:4]), k
+        else:
+            assert torch.equal(wg[k], wa[k]), k  # features, value head and std untouched
+    pa, pg = load(a), load(tmp_path / "g.zip")
+    env = make_env(env_config(cfg))
+    obs = [env.reset(seed=s)[0] for s in range(5)]
+    env.close()
+    ma, mg = (np.stack([p.mean_action(o) for o in obs]) for p in (pa, pg))
+    assert np.allclose(mg[:, 4], 10 * ma[:, 4], rtol=1e-5, atol=1e-6)
+    assert np.array_equal(mg[:, :4], ma[:, :4])
+    assert all(-1.0 <= pg.act(o).grip <= 1.0 for o in obs)  # still clipped to a valid action
+    lay = read_layout(tmp_path / "g.zip")
+    assert lay["grip_gain"] == 10.0 and lay["stage"] == "dagger 4" and "success" not in lay
+    # gains compose, and the layout says the total
+    assert main(["--grip-gain", str(tmp_path / "g.zip"), "0.5", "--out", str(tmp_path / "h.zip")]) == 0
+    assert read_layout(tmp_path / "h.zip")["grip_gain"] == 5.0
+    # refused: a gain that is not a positive number, a missing checkpoint, overwriting the input
+    for bad in ("0", "-2", "nan", "ten"):
+        with pytest.raises(ValueError, match="grip-gain"):
+            main(["--grip-gain", str(a), bad, "--out", str(tmp_path / "x.zip")])
+    with pytest.raises(ValueError, match="not found"):
+        main(["--grip-gain", str(tmp_path / "nope.zip"), "2", "--out", str(tmp_path / "x.zip")])
+    with pytest.raises(ValueError, match="overwrite"):
+        main(["--grip-gain", str(a), "2", "--out", str(a)])
+    assert not (tmp_path / "x.zip").exists()
+
+
 def test_eval_record_writes_the_success_into_the_checkpoint(tmp_path):
     from craneassist.demo import SCRIPTED_SUCCESS
     from craneassist.policies.evaluate import main as eval_main

@@ -970,6 +970,46 @@ def plot_training(out: Path) -> Path | None:
     return path
 
 
+#: index of the grip (open/close) in the 5 actions (tip velocity 3, rotate, grip)
+GRIP = 4
+
+
+def scale_grip(path: Path, gain: float, out: Path) -> Path:
+    """Write ``out``: checkpoint ``path`` with the grip row of its action layer (weights and bias)
+    multiplied by ``gain``, so its deterministic grip is ``clip(gain * g, -1, 1)``.
+
+    The teacher's grip is only ever +1 or -1, and the clone regresses it, so near its decisions
+    the clone closes at a fraction of the jaws' speed; a slow close holds far less often
+    (docs/training.md, session 14). Everything else in the network, and its layout, is kept;
+    the evaluations recorded inside describe the unscaled network and are dropped."""
+    import torch
+    from stable_baselines3 import PPO
+
+    from craneassist.policies.ppo import require_layout, write_layout
+
+    path, out = Path(path), Path(out)
+    if not path.is_file():
+        raise InvalidInput(f"checkpoint not found: {path}")
+    if not (math.isfinite(gain) and gain > 0):
+        raise InvalidInput(f"--grip-gain needs a finite gain > 0, got {gain}")
+    if out.suffix != ".zip":
+        raise InvalidInput(f"--out of --grip-gain must be a .zip file, got {out}")
+    if out.resolve() == path.resolve():
+        raise InvalidInput(f"--out must not overwrite the checkpoint it scales ({path})")
+    layout = require_layout(path)
+    model = PPO.load(path, device="cpu")
+    with torch.no_grad():
+        layer = model.policy.action_net
+        layer.weight[GRIP].mul_(gain)
+        layer.bias[GRIP].mul_(gain)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    model.save(out)
+    kept = {k: v for k, v in layout.items() if k not in ("success", "record")}
+    gain_total = float(layout.get("grip_gain", 1.0)) * float(gain)
+    write_layout(out, {**kept, "grip_gain": gain_total, "scaled_from": f"{path.parent.name}/{path.name}"})
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="craneassist train", description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("runs/train"))
@@ -987,7 +1027,18 @@ def main(argv: list[str] | None = None) -> int:
                          "RUN1+RUN2 counts a run resumed from RUN1 on from RUN1's end")
     ap.add_argument("--average", type=Path, nargs="+", default=None, metavar="CKPT",
                     help="write --out FILE.zip: the checkpoints' weights averaged, and exit")
+    ap.add_argument("--grip-gain", nargs=2, default=None, metavar=("CKPT", "K"),
+                    help="write --out FILE.zip: CKPT with its grip output multiplied by K, and exit")
     a = ap.parse_args(argv)
+    if a.grip_gain:
+        ckpt, k = a.grip_gain
+        try:
+            gain = float(k)
+        except ValueError:
+            raise InvalidInput(f"--grip-gain needs a number K, got {k!r}") from None
+        path = scale_grip(Path(ckpt), gain, a.out)
+        print(f"grip gain {gain:g}: {path}")
+        return 0
     if a.average:
         path = average_checkpoints(a.average, a.out)
         print(f"averaged {len(a.average)} checkpoints: {path}")
