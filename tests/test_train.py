@@ -378,6 +378,9 @@ def test_shipped_agent_loads_and_is_deterministic():
     assert pol.layout["teacher"] == "servo-fast" and pol.layout["stage"].startswith("dagger")
     assert isinstance(load(pol.layout["teacher"]), ServoExpert)
     assert pol.layout["record"]["episodes"] == 1000 and 0.9 < pol.layout["record"]["success"] <= 1.0
+    # session 14: session 10's network with its grip output x16 (train --grip-gain), so that it
+    # closes at full speed; a power of two, so the float64 mean is scaled exactly
+    assert pol.layout["grip_gain"] == 16.0
     assert {k: clone.layout[k] for k in ("channels", "state")} == {k: pol.layout[k] for k in ("channels", "state")}
     ca, _ = clone.predict(obs)
     assert not np.allclose(a, ca)
