@@ -513,6 +513,8 @@ def test_grip_gain_scales_only_the_grip_output(tmp_path):
     # gains compose, and the layout says the total
     assert main(["--grip-gain", str(tmp_path / "g.zip"), "0.5", "--out", str(tmp_path / "h.zip")]) == 0
     assert read_layout(tmp_path / "h.zip")["grip_gain"] == 5.0
+    with pytest.raises(ValueError, match="grip gain"):  # a soup of scaled and unscaled weights
+        main(["--average", str(a), str(tmp_path / "g.zip"), "--out", str(tmp_path / "x.zip")])
     # refused: a gain that is not a positive number, a missing checkpoint, overwriting the input
     for bad in ("0", "-2", "nan", "ten"):
         with pytest.raises(ValueError, match="grip-gain"):

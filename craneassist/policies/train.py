@@ -583,6 +583,9 @@ def average_checkpoints(paths: list[Path], out: Path) -> Path:
     for x, lay in zip(paths, layouts):
         if {k: lay.get(k) for k in keys} != ref:
             raise InvalidInput(f"{x} was trained on observations {lay} unlike {paths[0]}'s {layouts[0]}")
+        if lay.get("grip_gain", 1.0) != layouts[0].get("grip_gain", 1.0):
+            raise InvalidInput(f"{x} has grip gain {lay.get('grip_gain', 1.0)}, {paths[0]} "
+                               f"{layouts[0].get('grip_gain', 1.0)} (--grip-gain): average unscaled checkpoints")
     models = [PPO.load(x, device="cpu") for x in paths]
     dicts = [m.policy.state_dict() for m in models]
     shapes = {k: tuple(v.shape) for k, v in dicts[0].items()}
