@@ -491,13 +491,16 @@ def test_grip_gain_scales_only_the_grip_output(tmp_path):
     import torch
     from stable_baselines3 import PPO
 
+    from craneassist.policies.train import GRIP
+
     model, cfg = _model()
     a = save_checkpoint(model, tmp_path / "a.zip", cfg, {"stage": "dagger 4", "success": 0.9})
     assert main(["--grip-gain", str(a), "10", "--out", str(tmp_path / "g.zip")]) == 0
     wa, wg = (PPO.load(x).policy.state_dict() for x in (a, tmp_path / "g.zip"))
     for k in wa:
-        if k.startswith("action_net."):
-            assert torch.allclose(wg[k][4], 10 * wa[k][4]) and torch.equal(wg[k][:4], wa[k][:4]), k
+        if k.startswith("action_net."):  # the grip is the last of the 5 actions (GRIP)
+            assert GRIP == 4
+            assert torch.allclose(wg[k][GRIP], 10 * wa[k][GRIP]) and torch.equal(wg[k][:GRIP], wa[k][:GRIP]), k
         else:
             assert torch.equal(wg[k], wa[k]), k  # features, value head and std untouched
     pa, pg = load(a), load(tmp_path / "g.zip")

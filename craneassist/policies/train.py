@@ -580,12 +580,13 @@ def average_checkpoints(paths: list[Path], out: Path) -> Path:
     layouts = [require_layout(x) for x in paths]
     keys = ("channels", "state", "tip_speed", "variant")
     ref = {k: layouts[0].get(k) for k in keys}
-    for x, lay in zip(paths, layouts):
+    gains = [lay.get("grip_gain", 1.0) for lay in layouts]  # --grip-gain
+    for x, lay, gain in zip(paths, layouts, gains):
         if {k: lay.get(k) for k in keys} != ref:
             raise InvalidInput(f"{x} was trained on observations {lay} unlike {paths[0]}'s {layouts[0]}")
-        if lay.get("grip_gain", 1.0) != layouts[0].get("grip_gain", 1.0):
-            raise InvalidInput(f"{x} has grip gain {lay.get('grip_gain', 1.0)}, {paths[0]} "
-                               f"{layouts[0].get('grip_gain', 1.0)} (--grip-gain): average unscaled checkpoints")
+        if gain != gains[0]:
+            raise InvalidInput(f"{x} has grip gain {gain}, {paths[0]} {gains[0]} (--grip-gain): "
+                               "average unscaled checkpoints")
     models = [PPO.load(x, device="cpu") for x in paths]
     dicts = [m.policy.state_dict() for m in models]
     shapes = {k: tuple(v.shape) for k, v in dicts[0].items()}
@@ -1008,7 +1009,7 @@ def scale_grip(path: Path, gain: float, out: Path) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     model.save(out)
     kept = {k: v for k, v in layout.items() if k not in ("success", "record")}
-    gain_total = float(layout.get("grip_gain", 1.0)) * float(gain)
+    gain_total = float(layout.get("grip_gain", 1.0)) * gain
     write_layout(out, {**kept, "grip_gain": gain_total, "scaled_from": f"{path.parent.name}/{path.name}"})
     return out
 
