@@ -174,6 +174,41 @@ def test_the_fast_teacher_descends_faster_and_otherwise_is_the_loose_one():
     assert cfg == {**LOOSE_YAW, **FAST_DESCENT}  # the training config clones exactly this teacher
 
 
+def test_the_press_teacher_presses_down_longer_while_closing_and_otherwise_is_the_fast_one():
+    import json
+    from dataclasses import asdict
+    from pathlib import Path
+
+    from craneassist.policies.servo import FAST_DESCENT, LOOSE_YAW, PRESS_CLOSE
+    from craneassist.policies.train import teacher_name
+
+    press, fast = load("servo-press"), load("servo-fast")
+    diff = {k: v for k, v in asdict(press.config).items() if asdict(fast.config)[k] != v}
+    assert diff == PRESS_CLOSE
+    h = C.grasp_offset
+    closing = dict(vel=(0.0, 0.0, 0.0), jaw_speed=-0.8)
+    for jaw in (0.95, 0.7, 0.5, 0.35, 0.2):  # the jaws closing, the grasp point 0.2 m up (resting high)
+        s = state(rel=(0.03, 0.0, h + 0.2), jaw=jaw, **closing)
+        vp, _, gp, pp = servo_command(s, 0.0, press.config)
+        vf, _, gf, pf = servo_command(s, 0.0, fast.config)
+        assert pp == pf == "close" and gp == gf == 1.0
+        assert vp[2] == (-PRESS_CLOSE["close_push"] if jaw > PRESS_CLOSE["push_open"] else 0.0)
+        assert vf[2] == (-fast.config.close_push if jaw > fast.config.push_open else 0.0)
+        assert np.array_equal(vp[:2], vf[:2])  # the same servo over the target
+    # at the target depth, or high enough to be lifting, both do the same
+    for dz in (0.02, 0.6):
+        s = state(rel=(0.03, 0.0, h + dz), jaw=0.7, **closing)
+        vp, *rp = servo_command(s, 0.0, press.config)
+        vf, *rf = servo_command(s, 0.0, fast.config)
+        assert np.array_equal(vp, vf) and rp == rf
+    agent = Path(__file__).resolve().parents[1] / "configs" / "agent_press.json"
+    cfg = json.loads(agent.read_text())
+    assert json.loads(cfg["expert_config"]) == {**LOOSE_YAW, **FAST_DESCENT, **PRESS_CLOSE}
+    assert teacher_name(cfg["expert"], cfg["expert_config"]) == "servo-press"  # what its checkpoints record
+    assert teacher_name("servo", json.dumps({**LOOSE_YAW, **FAST_DESCENT})) == "servo-fast"
+    assert teacher_name("servo", '{"close_push": 0.7}') == 'servo {"close_push": 0.7}'
+
+
 def test_a_misplaced_close_is_labelled_open_again_and_a_placed_one_is_not():
     from dataclasses import replace
 

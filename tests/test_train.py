@@ -331,6 +331,11 @@ def test_dagger_keeps_its_data_and_can_start_from_a_checkpoint(tmp_path):
     assert steps == dagger["env_steps"]
     assert len(demos["action"]) > dagger["env_steps"] - bc["env_steps"]  # more than the round
     assert len(demos["action"]) == len(demos["state"]) == len(demos["camera"])
+    # each cloned checkpoint names its teacher and stage
+    from craneassist.policies.ppo import require_layout
+
+    assert require_layout(out / "dagger_1.zip")["stage"] == f"dagger 1 ({tmp_path.name}/run)"
+    assert require_layout(out / "bc.zip")["teacher"] == require_layout(out / "dagger_1.zip")["teacher"] == "servo"
     # starting from dagger_1.zip with no cloning epochs keeps its weights exactly
     out2 = tmp_path / "again"
     args2 = _cli("--out", str(out2), "--set", f"bc_data={out / 'demonstrations.npz'}",

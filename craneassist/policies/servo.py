@@ -262,3 +262,18 @@ def fast_servo(config: ServoConfig | None = None, tip_speed: float | None = None
     from dataclasses import replace
 
     return loose_servo(replace(config or ServoConfig(), **FAST_DESCENT), tip_speed)
+
+
+#: session 15: while closing above the target depth, press down at 1 m/s until the jaws are 0.3
+#: open (against 0.3 m/s until 0.6): a jaw tip resting on a neighbouring log slides off it and
+#: the grapple sinks onto the target instead of shutting above it. On the 300 training piles at
+#: 900 placements 888 grasps against servo-fast's 877 (won 17, lost 6; docs/training.md)
+PRESS_CLOSE = {"close_push": 1.0, "push_open": 0.3}
+
+
+def press_servo(config: ServoConfig | None = None, tip_speed: float | None = None) -> ServoExpert:
+    """``load("servo-press")``: :func:`fast_servo` with :data:`PRESS_CLOSE` (other fields of
+    ``config`` kept)."""
+    from dataclasses import replace
+
+    return fast_servo(replace(config or ServoConfig(), **PRESS_CLOSE), tip_speed)

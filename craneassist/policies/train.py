@@ -226,6 +226,23 @@ def make_expert(name: str, expert_config: str = ""):
     return load(name)
 
 
+#: the named servo teachers, for a checkpoint's record of what it was cloned from
+NAMED_TEACHERS = ("servo", "servo-loose", "servo-fast", "servo-press")
+
+
+def teacher_name(expert: str, expert_config: str = "") -> str:
+    """The registry name of the teacher ``make_expert(expert, expert_config)`` builds (the
+    servo expert with one of :data:`NAMED_TEACHERS`' configs), else ``expert`` and the JSON."""
+    teacher = make_expert(expert, expert_config)
+    if expert == "servo":
+        from craneassist.policies import load
+
+        for name in NAMED_TEACHERS:
+            if load(name).config == teacher.config:
+                return name
+    return f"{expert} {expert_config}".strip()
+
+
 def _rollout_init(env_cfg, model_path: str | None, expert: str = "servo", expert_config: str = "") -> None:
     import torch
 
@@ -798,7 +815,9 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
                         cfg.seed, run.log, cfg.bc_yaw_weight, cfg.bc_balance, cfg.bc_action_weights,
                         cfg.bc_hard_weight)
         _after_cloning(model, cfg)
-        path = save_checkpoint(model, out / "bc.zip", cfg)
+        taught = {"teacher": teacher_name(cfg.expert, cfg.expert_config)}
+        where = f"{out.parent.name}/{out.name}"
+        path = save_checkpoint(model, out / "bc.zip", cfg, {**taught, "stage": f"bc ({where})"})
         consider("bc", path)
         for k in range(cfg.dagger):
             seeds = [int(s) for s in rng.integers(0, 2**31 - 1, cfg.dagger_episodes)]
@@ -815,7 +834,8 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
                             cfg.bc_value_weight, cfg.seed + k + 1, run.log, cfg.bc_yaw_weight,
                             cfg.bc_balance, cfg.bc_action_weights, cfg.bc_hard_weight)
             _after_cloning(model, cfg)
-            path = save_checkpoint(model, out / f"dagger_{k + 1}.zip", cfg)
+            path = save_checkpoint(model, out / f"dagger_{k + 1}.zip", cfg,
+                                   {**taught, "stage": f"dagger {k + 1} ({where})"})
             consider(f"dagger {k + 1}", path)
     # 3: PPO with the curriculum
     if cfg.ppo_steps > 0:
