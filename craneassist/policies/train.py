@@ -736,7 +736,8 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
     tk = cfg.ppo.target_kl
     if tk is not None and (isinstance(tk, bool) or not isinstance(tk, (int, float)) or not tk > 0):
         raise InvalidInput(f"ppo.target_kl must be a positive number or null, got {tk!r}")
-    make_expert(cfg.expert, cfg.expert_config)  # a bad teacher or config fails before any work
+    # builds the teacher: a bad one or a bad config fails before any work
+    taught = {"teacher": teacher_name(cfg.expert, cfg.expert_config)}
     if cfg.bc_data and cfg.dagger > 0 and Path(cfg.bc_data).resolve() == (Path(out) / "demonstrations.npz").resolve():
         raise InvalidInput(
             f"bc_data {cfg.bc_data} is this run's own demonstrations.npz, which DAgger rewrites with "
@@ -815,7 +816,6 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
                         cfg.seed, run.log, cfg.bc_yaw_weight, cfg.bc_balance, cfg.bc_action_weights,
                         cfg.bc_hard_weight)
         _after_cloning(model, cfg)
-        taught = {"teacher": teacher_name(cfg.expert, cfg.expert_config)}
         where = f"{out.parent.name}/{out.name}"
         path = save_checkpoint(model, out / "bc.zip", cfg, {**taught, "stage": f"bc ({where})"})
         consider("bc", path)
