@@ -6,6 +6,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 pytest.importorskip("stable_baselines3")
 
@@ -560,3 +562,56 @@ def test_eval_record_writes_the_success_into_the_checkpoint(tmp_path):
     (tmp_path / "junk.zip").write_bytes(b"not a zip")
     with pytest.raises(ValueError, match="not a craneassist"):
         replace_layout(tmp_path / "junk.zip", lay)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.floats(-20, 20), st.sampled_from([-1.0, -0.5, 0.0, 0.3, 1.0])), min_size=1, max_size=30))
+def test_saturated_error_forgives_only_a_mean_beyond_a_bound_label(pairs):
+    import torch
+
+    from craneassist.policies.train import action_error
+
+    mean = torch.tensor([m for m, _ in pairs], dtype=torch.float64)
+    target = torch.tensor([t for _, t in pairs], dtype=torch.float64)
+    plain, sat = action_error(mean, target), action_error(mean, target, saturation=True)
+    assert torch.equal(plain, mean - target)
+    beyond = ((target == 1.0) & (mean > 1.0)) | ((target == -1.0) & (mean < -1.0))
+    assert torch.equal(sat[beyond], torch.zeros_like(sat[beyond]))
+    assert torch.equal(sat[~beyond], plain[~beyond])
+    # what the env does with the action (clip to [-1, 1]) is the label wherever it is forgiven
+    assert torch.equal(torch.clamp(mean, -1, 1)[beyond], target[beyond])
+
+
+def test_saturation_keeps_the_grip_gain_of_the_network_a_fit_starts_from(tmp_path):
+    from stable_baselines3 import PPO
+
+    from craneassist.policies.ppo import require_layout
+    from craneassist.policies.train import GRIP, mean_actions, save_demonstrations
+
+    cfg = TrainConfig(pile_library="eval")
+    data = stack(rollouts(env_config(cfg), [3, 4], 0.0, 0.99, workers=1))
+    model, _ = _model(cfg)
+    behaviour_clone(model, data, epochs=30, batch=64, lr=1e-3, value_weight=0.0, seed=0)
+    a = save_checkpoint(model, tmp_path / "a.zip", cfg)
+    assert main(["--grip-gain", str(a), "16", "--out", str(tmp_path / "g.zip")]) == 0
+    scaled = PPO.load(tmp_path / "g.zip").policy.state_dict()
+    grip0 = mean_actions(PPO.load(tmp_path / "g.zip"), data)[:, GRIP]
+
+    def refit(saturation):
+        model.policy.load_state_dict(scaled)
+        behaviour_clone(model, data, epochs=3, batch=64, lr=1e-3, value_weight=0.0, seed=1, saturation=saturation)
+        return mean_actions(model, data)[:, GRIP]
+
+    sharp0 = np.mean(np.abs(grip0) >= 1)
+    kept, plain = refit(True), refit(False)
+    # the plain fit pulls the x16 grip back toward the labels' +-1; the saturated one keeps it
+    assert sharp0 > 0.9 and np.mean(np.abs(kept) >= 1) > 0.9 * sharp0
+    assert np.median(np.abs(plain)) < 0.5 * np.median(np.abs(kept))
+    assert np.mean(np.sign(kept) == data["action"][:, GRIP]) >= np.mean(np.sign(grip0) == data["action"][:, GRIP]) - 0.02
+    # a run started from the scaled network records the gain it started from
+    save_demonstrations(tmp_path / "d.npz", data, 100)
+    out = tmp_path / "run"
+    assert main(_cli("--out", str(out), "--set", f"bc_data={tmp_path / 'd.npz'}", "--set",
+                     f"init_from={tmp_path / 'g.zip'}", "--set", "bc_saturation=true", "--set", "bc_epochs=1",
+                     "--set", "eval_episodes=1", skip=("bc_epochs", "eval_episodes"))) == 0
+    assert require_layout(out / "bc.zip")["init_grip_gain"] == 16.0

@@ -79,6 +79,10 @@ class TrainConfig:
     # each fit: a state where the model's grip (close / open) has the other sign than its label
     # counts (1 + bc_hard_weight) times (the learner's own wrong close decisions; 0: off)
     bc_hard_weight: float = 0.0
+    # each fit: where a label lies on an action's bound (+-1: the grip, the rotator at full
+    # turn), a mean beyond that bound counts as no error, since the env clips it there. The
+    # fit then keeps a grip gain (``--grip-gain``) of the network it starts from (init_from)
+    bc_saturation: bool = False
     dagger: int = 0  # DAgger rounds after cloning
     dagger_episodes: int = 60  # episodes labelled per round
     dagger_beta: float = 0.5  # round k: the expert drives an episode with probability beta^k
@@ -477,6 +481,19 @@ def grip_disagreement(model, data: dict, batch: int = 1024) -> np.ndarray:
     return ((pred > 0) != (data["action"][:, -1] > 0)).astype(np.float32)
 
 
+def action_error(mean, target, saturation: bool = False):
+    """``mean - target`` (torch tensors); with ``saturation``, 0 where the target lies on an
+    action bound (>= 1 or <= -1) and the mean beyond it: the env clips the action there, so
+    such a mean acts as the label does (a grip at 16 acts as one at 1)."""
+    import torch
+
+    err = mean - target
+    if not saturation:
+        return err
+    beyond = ((target >= 1.0) & (err > 0)) | ((target <= -1.0) & (err < 0))
+    return torch.where(beyond, torch.zeros_like(err), err)
+
+
 def check_action_weights(weights, n: int = 5) -> np.ndarray:
     """``weights`` as n finite numbers >= 0, not all 0, scaled to mean 1."""
     try:
@@ -490,7 +507,7 @@ def check_action_weights(weights, n: int = 5) -> np.ndarray:
 
 def behaviour_clone(model, data: dict, epochs: int, batch: int, lr: float, value_weight: float,
                     seed: int, log=None, yaw_weight: float = 0.0, balance: float = 0.0,
-                    action_weights=None, hard_weight: float = 0.0) -> list[float]:
+                    action_weights=None, hard_weight: float = 0.0, saturation: bool = False) -> list[float]:
     """Fit the policy mean to the expert's actions and the value to the returns; returns the
     imitation loss per epoch (unweighted mean squared error).
 
@@ -501,7 +518,8 @@ def behaviour_clone(model, data: dict, epochs: int, batch: int, lr: float, value
     weights states by :func:`phase_weights`; ``action_weights`` (5 numbers, mean taken as the
     scale) weights the actions' squared errors. ``hard_weight`` > 0 weights (1 + hard_weight)
     times the states where the model's grip, before this fit, has the other sign than the label
-    (see :func:`grip_disagreement`).
+    (see :func:`grip_disagreement`). ``saturation`` (see :func:`action_error`) forgives a mean
+    beyond a label that lies on the action bound; the imitation loss returned is then that error's.
     """
     import torch
 
@@ -542,7 +560,7 @@ def behaviour_clone(model, data: dict, epochs: int, batch: int, lr: float, value
             latent_pi, latent_vf = policy.mlp_extractor(features)
             mean = policy.action_net(latent_pi)
             value = policy.value_net(latent_vf).squeeze(-1)
-            sq = (mean - target) ** 2
+            sq = action_error(mean, target, saturation) ** 2
             imit = torch.mean(sq)
             per_state = torch.mean(sq if aw is None else sq * aw, dim=1)
             fit = torch.mean(per_state) if weights is None else torch.mean(per_state * torch.as_tensor(weights[idx]))
@@ -793,6 +811,13 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
         if cfg.init_from:
             init_weights(model, Path(cfg.init_from), cfg)
             run.log(f"weights from {cfg.init_from}")
+            from craneassist.policies.ppo import read_layout
+
+            gain = float((read_layout(Path(cfg.init_from)) or {}).get("grip_gain", 1.0))
+            if gain != 1.0:  # the fits keep it only with bc_saturation (docs/training.md, session 16)
+                taught["init_grip_gain"] = gain
+                run.log(f"the init's grip gain is {gain:g}" + ("" if cfg.bc_saturation else
+                        "; without bc_saturation the fits pull its grip back toward +-1"))
     # 1-2: cloning and DAgger (demonstrations.npz keeps the data so far after every round)
     if (cfg.bc_demos > 0 or cfg.bc_data) and resume is None:
         rng = np.random.default_rng(cfg.seed)
@@ -814,7 +839,7 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
         relabel(data, cfg.expert, ecfg.tip_speed, cfg.expert_config)
         behaviour_clone(model, data, cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr, cfg.bc_value_weight,
                         cfg.seed, run.log, cfg.bc_yaw_weight, cfg.bc_balance, cfg.bc_action_weights,
-                        cfg.bc_hard_weight)
+                        cfg.bc_hard_weight, cfg.bc_saturation)
         _after_cloning(model, cfg)
         where = f"{out.parent.name}/{out.name}"
         path = save_checkpoint(model, out / "bc.zip", cfg, {**taught, "stage": f"bc ({where})"})
@@ -832,7 +857,8 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             save_demonstrations(out / "demonstrations.npz", data, run.env_steps)
             behaviour_clone(model, data, cfg.dagger_epochs or cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr,
                             cfg.bc_value_weight, cfg.seed + k + 1, run.log, cfg.bc_yaw_weight,
-                            cfg.bc_balance, cfg.bc_action_weights, cfg.bc_hard_weight)
+                            cfg.bc_balance, cfg.bc_action_weights, cfg.bc_hard_weight,
+                            cfg.bc_saturation)
             _after_cloning(model, cfg)
             path = save_checkpoint(model, out / f"dagger_{k + 1}.zip", cfg,
                                    {**taught, "stage": f"dagger {k + 1} ({where})"})
