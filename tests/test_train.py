@@ -615,3 +615,24 @@ def test_saturation_keeps_the_grip_gain_of_the_network_a_fit_starts_from(tmp_pat
                      f"init_from={tmp_path / 'g.zip'}", "--set", "bc_saturation=true", "--set", "bc_epochs=1",
                      "--set", "eval_episodes=1", skip=("bc_epochs", "eval_episodes"))) == 0
     assert require_layout(out / "bc.zip")["init_grip_gain"] == 16.0
+
+
+def test_swap_parts_takes_exactly_the_named_part_from_each_policy():
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("swap_parts", Path(__file__).parents[1] / "tools" / "swap_parts.py")
+    sp = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sp)
+    clone, teacher = np.array([0.1, 0.2, 3.0, -0.4, 0.5]), np.array([-0.6, -0.7, -0.8, 0.9, -1.0])
+    a = dict(clone=np.clip(clone, -1, 1), teacher=teacher)
+    assert np.array_equal(sp.mixed_action("t_none", clone, teacher, "approach"), teacher)
+    for swap, part in (("t_xy", [0, 1]), ("t_z", [2]), ("t_yaw", [3]), ("t_grip", [4])):
+        got = sp.mixed_action(swap, clone, teacher, "approach")
+        want = np.array([a["clone" if i in part else "teacher"][i] for i in range(5)])
+        assert np.array_equal(got, want), swap
+    assert np.array_equal(sp.mixed_action("yaw", clone, teacher, "close"), [0.1, 0.2, 1.0, 0.9, 0.5])
+    assert np.array_equal(sp.mixed_action("xy", clone, teacher, "close"), [-0.6, -0.7, 1.0, -0.4, 0.5])
+    # the whole close is the teacher's, every other phase the (clipped) clone's
+    assert np.array_equal(sp.mixed_action("close_all", clone, teacher, "close"), teacher)
+    assert np.array_equal(sp.mixed_action("close_all", clone, teacher, "descend"), a["clone"])
