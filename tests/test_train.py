@@ -615,6 +615,14 @@ def test_saturation_keeps_the_grip_gain_of_the_network_a_fit_starts_from(tmp_pat
                      f"init_from={tmp_path / 'g.zip'}", "--set", "bc_saturation=true", "--set", "bc_epochs=1",
                      "--set", "eval_episodes=1", skip=("bc_epochs", "eval_episodes"))) == 0
     assert require_layout(out / "bc.zip")["init_grip_gain"] == 16.0
+    # and so does a run started from that one's checkpoint; scaling it again multiplies the gain
+    out2 = tmp_path / "run2"
+    assert main(_cli("--out", str(out2), "--set", f"bc_data={tmp_path / 'd.npz'}", "--set",
+                     f"init_from={out / 'bc.zip'}", "--set", "bc_saturation=true", "--set", "bc_epochs=1",
+                     "--set", "eval_episodes=1", skip=("bc_epochs", "eval_episodes"))) == 0
+    assert require_layout(out2 / "bc.zip")["init_grip_gain"] == 16.0
+    assert main(["--grip-gain", str(out2 / "bc.zip"), "2", "--out", str(tmp_path / "g2.zip")]) == 0
+    assert read_layout(tmp_path / "g2.zip")["grip_gain"] == 32.0
 
 
 def test_swap_parts_takes_exactly_the_named_part_from_each_policy():

@@ -481,6 +481,12 @@ def grip_disagreement(model, data: dict, batch: int = 1024) -> np.ndarray:
     return ((pred > 0) != (data["action"][:, -1] > 0)).astype(np.float32)
 
 
+def grip_gain(layout: dict) -> float:
+    """The grip gain a checkpoint's weights carry: its own ``--grip-gain`` (``grip_gain``), else
+    that of the network its run started from (``init_grip_gain``), else 1."""
+    return float(layout.get("grip_gain", layout.get("init_grip_gain", 1.0)))
+
+
 def action_error(mean, target, saturation: bool = False):
     """``mean - target`` (torch tensors); with ``saturation``, 0 where the target lies on an
     action bound (>= 1 or <= -1) and the mean beyond it: the env clips the action there, so
@@ -615,7 +621,7 @@ def average_checkpoints(paths: list[Path], out: Path) -> Path:
     layouts = [require_layout(x) for x in paths]
     keys = ("channels", "state", "tip_speed", "variant")
     ref = {k: layouts[0].get(k) for k in keys}
-    gains = [lay.get("grip_gain", 1.0) for lay in layouts]  # --grip-gain
+    gains = [grip_gain(lay) for lay in layouts]  # --grip-gain
     for x, lay, gain in zip(paths, layouts, gains):
         if {k: lay.get(k) for k in keys} != ref:
             raise InvalidInput(f"{x} was trained on observations {lay} unlike {paths[0]}'s {layouts[0]}")
@@ -813,7 +819,7 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             run.log(f"weights from {cfg.init_from}")
             from craneassist.policies.ppo import read_layout
 
-            gain = float((read_layout(Path(cfg.init_from)) or {}).get("grip_gain", 1.0))
+            gain = grip_gain(read_layout(Path(cfg.init_from)) or {})
             if gain != 1.0:  # the fits keep it only with bc_saturation (docs/training.md, session 16)
                 taught["init_grip_gain"] = gain
                 run.log(f"the init's grip gain is {gain:g}" + ("" if cfg.bc_saturation else
@@ -1055,7 +1061,7 @@ def scale_grip(path: Path, gain: float, out: Path) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     model.save(out)
     kept = {k: v for k, v in layout.items() if k not in ("success", "record")}
-    gain_total = float(layout.get("grip_gain", 1.0)) * gain
+    gain_total = grip_gain(layout) * gain
     write_layout(out, {**kept, "grip_gain": gain_total, "scaled_from": f"{path.parent.name}/{path.name}"})
     return out
 
