@@ -635,6 +635,7 @@ def test_swap_parts_takes_exactly_the_named_part_from_each_policy():
     clone, teacher = np.array([0.1, 0.2, 3.0, -0.4, 0.5]), np.array([-0.6, -0.7, -0.8, 0.9, -1.0])
     a = dict(clone=np.clip(clone, -1, 1), teacher=teacher)
     assert np.array_equal(sp.mixed_action("t_none", clone, teacher, "approach"), teacher)
+    assert np.array_equal(sp.mixed_action("none", clone, teacher, "close"), a["clone"])
     for swap, part in (("t_xy", [0, 1]), ("t_z", [2]), ("t_yaw", [3]), ("t_grip", [4])):
         got = sp.mixed_action(swap, clone, teacher, "approach")
         want = np.array([a["clone" if i in part else "teacher"][i] for i in range(5)])

@@ -3,6 +3,7 @@
 Drives one policy on the piles of a library (episode i on pile i, as ``craneassist eval
 --library``) and swaps in parts of the other's action, computed in the same state. ``--swap``:
 
+- ``none``: the clone alone
 - ``close_all``: the clone drives; wherever the teacher's phase is "close", all five actions are the teacher's
 - ``yaw`` / ``xy``: the clone drives, with the teacher's rotator / horizontal tip velocity always
 - ``t_none``, ``t_xy``, ``t_z``, ``t_yaw``, ``t_grip``: the teacher drives, with nothing / that part
@@ -22,7 +23,7 @@ from dataclasses import replace
 
 import numpy as np
 
-SWAPS = ("close_all", "yaw", "xy", "t_none", "t_xy", "t_z", "t_yaw", "t_grip")
+SWAPS = ("none", "close_all", "yaw", "xy", "t_none", "t_xy", "t_z", "t_yaw", "t_grip")
 PARTS = {"t_none": slice(0, 0), "t_xy": slice(0, 2), "t_z": slice(2, 3), "t_yaw": slice(3, 4), "t_grip": slice(4, 5)}
 _W: dict = {}
 
@@ -42,6 +43,8 @@ def _init(library: str, clone: str, teacher: str, swap: str) -> None:
 def mixed_action(swap: str, clone_action: np.ndarray, teacher_action: np.ndarray, teacher_phase: str) -> np.ndarray:
     """The action driven under ``swap`` (both actions in the env's [-1, 1] units)."""
     a, t = np.clip(np.asarray(clone_action, float), -1, 1), np.asarray(teacher_action, float)
+    if swap == "none":
+        return a
     if swap == "close_all":
         return t.copy() if teacher_phase == "close" else a
     if swap == "yaw":
