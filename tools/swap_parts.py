@@ -23,8 +23,12 @@ from dataclasses import replace
 
 import numpy as np
 
-SWAPS = ("none", "close_all", "yaw", "xy", "t_none", "t_xy", "t_z", "t_yaw", "t_grip")
-PARTS = {"t_none": slice(0, 0), "t_xy": slice(0, 2), "t_z": slice(2, 3), "t_yaw": slice(3, 4), "t_grip": slice(4, 5)}
+#: --swap: (who drives, the part of the action (tip x, y, z, rotate, grip) taken from the other)
+SWAPS = {
+    "none": ("clone", slice(0, 0)), "yaw": ("clone", slice(3, 4)), "xy": ("clone", slice(0, 2)),
+    "t_none": ("teacher", slice(0, 0)), "t_xy": ("teacher", slice(0, 2)), "t_z": ("teacher", slice(2, 3)),
+    "t_yaw": ("teacher", slice(3, 4)), "t_grip": ("teacher", slice(4, 5)),
+}
 _W: dict = {}
 
 
@@ -43,16 +47,11 @@ def _init(library: str, clone: str, teacher: str, swap: str) -> None:
 def mixed_action(swap: str, clone_action: np.ndarray, teacher_action: np.ndarray, teacher_phase: str) -> np.ndarray:
     """The action driven under ``swap`` (both actions in the env's [-1, 1] units)."""
     a, t = np.clip(np.asarray(clone_action, float), -1, 1), np.asarray(teacher_action, float)
-    if swap == "none":
-        return a
     if swap == "close_all":
         return t.copy() if teacher_phase == "close" else a
-    if swap == "yaw":
-        return np.concatenate([a[:3], t[3:4], a[4:]])
-    if swap == "xy":
-        return np.concatenate([t[:2], a[2:]])
-    out = t.copy()
-    out[PARTS[swap]] = a[PARTS[swap]]
+    driver, part = SWAPS[swap]
+    out, other = (a.copy(), t) if driver == "clone" else (t.copy(), a)
+    out[part] = other[part]
     return out
 
 
@@ -74,7 +73,7 @@ def _run(spec) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--swap", choices=SWAPS, required=True)
+    ap.add_argument("--swap", choices=[*SWAPS, "close_all"], required=True)
     ap.add_argument("--clone", required=True, help="a learned checkpoint (.zip) or registry name")
     ap.add_argument("--teacher", default="servo-press", help="a servo teacher's registry name")
     ap.add_argument("--library", required=True)

@@ -646,9 +646,9 @@ def average_checkpoints(paths: list[Path], out: Path) -> Path:
     return Path(out)
 
 
-def init_weights(model, path: Path, cfg: TrainConfig) -> None:
-    """Load the policy (and value) weights of checkpoint ``path`` into ``model``; refuses a
-    checkpoint trained on another observation layout."""
+def init_weights(model, path: Path, cfg: TrainConfig) -> dict:
+    """Load the policy (and value) weights of checkpoint ``path`` into ``model`` and return its
+    layout; refuses a checkpoint trained on another observation layout."""
     from craneassist.policies.ppo import PPOPolicy
     from craneassist.sim.env import observation_layout
 
@@ -657,6 +657,7 @@ def init_weights(model, path: Path, cfg: TrainConfig) -> None:
         model.policy.load_state_dict(src.model.policy.state_dict())
     except RuntimeError as exc:  # another network (net.* settings)
         raise InvalidInput(f"init_from {path} has another network than this run's net settings: {exc}") from exc
+    return src.layout
 
 
 def evaluate_success(model_path: Path, cfg: TrainConfig, workers: int) -> dict:
@@ -815,11 +816,8 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
     else:
         model = build_model(cfg, env)
         if cfg.init_from:
-            init_weights(model, Path(cfg.init_from), cfg)
+            gain = grip_gain(init_weights(model, Path(cfg.init_from), cfg))
             run.log(f"weights from {cfg.init_from}")
-            from craneassist.policies.ppo import read_layout
-
-            gain = grip_gain(read_layout(Path(cfg.init_from)) or {})
             if gain != 1.0:  # the fits keep it only with bc_saturation (docs/training.md, session 16)
                 taught["init_grip_gain"] = gain
                 run.log(f"the init's grip gain is {gain:g}" + ("" if cfg.bc_saturation else
