@@ -262,6 +262,12 @@ def test_overrides_are_typed_and_checked():
         apply_overrides(TrainConfig(), ["bc_demos=null"])
     with pytest.raises(ValueError, match="bad value for bc_lr"):
         apply_overrides(TrainConfig(), ["bc_lr=null"])
+    # a switch takes a yes or a no; a misspelt one is refused, not read as "off"
+    assert apply_overrides(TrainConfig(), ["bc_saturation=True"]).bc_saturation is True
+    assert apply_overrides(TrainConfig(bc_saturation=True), ["bc_saturation=no"]).bc_saturation is False
+    for bad in ("ture", "on?", "", "2"):
+        with pytest.raises(ValueError, match="bad value for bc_saturation"):
+            apply_overrides(TrainConfig(), [f"bc_saturation={bad}"])
 
 
 def test_short_training_run_and_resume(tmp_path):
@@ -615,6 +621,12 @@ def test_saturation_keeps_the_grip_gain_of_the_network_a_fit_starts_from(tmp_pat
                      f"init_from={tmp_path / 'g.zip'}", "--set", "bc_saturation=true", "--set", "bc_epochs=1",
                      "--set", "eval_episodes=1", skip=("bc_epochs", "eval_episodes"))) == 0
     assert require_layout(out / "bc.zip")["init_grip_gain"] == 16.0
+    # best.zip is that stage's checkpoint with its record: the gain and the teacher too
+    best = require_layout(out / "best.zip")
+    assert best["init_grip_gain"] == 16.0 and best["teacher"] == require_layout(out / "bc.zip")["teacher"]
+    assert best["stage"] == "bc" and 0.0 <= best["success"] <= 1.0
+    assert PPO.load(out / "best.zip").policy.state_dict()["action_net.weight"].equal(
+        PPO.load(out / "bc.zip").policy.state_dict()["action_net.weight"])
     # and so does a run started from that one's checkpoint; scaling it again multiplies the gain
     out2 = tmp_path / "run2"
     assert main(_cli("--out", str(out2), "--set", f"bc_data={tmp_path / 'd.npz'}", "--set",

@@ -123,6 +123,9 @@ def apply_overrides(cfg: TrainConfig, pairs: list[str]) -> TrainConfig:
     return cfg
 
 
+_BOOLS = {"true": True, "false": False, "1": True, "0": False, "yes": True, "no": False}
+
+
 def _set(obj, path, raw, full):
     names = {f.name: f for f in fields(obj)}
     if path[0] not in names:
@@ -137,7 +140,9 @@ def _set(obj, path, raw, full):
         return replace(obj, **{path[0]: None})  # an optional setting back to "unset"
     try:
         if isinstance(cur, bool):
-            val = raw.lower() in ("1", "true", "yes")
+            if raw.lower() not in _BOOLS:
+                raise ValueError(f"a switch takes one of {', '.join(_BOOLS)}")
+            val = _BOOLS[raw.lower()]
         elif isinstance(cur, (int, float, str)) or cur is None:
             val = json.loads(raw) if cur is None or not isinstance(cur, str) else raw
             if isinstance(cur, float):
@@ -778,7 +783,13 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
         run.record_eval(stage, s, path)
         if s["success_rate"] > best["success"]:
             best["success"] = s["success_rate"]
-            save_checkpoint(model, best["path"], cfg, {"stage": stage, "success": s["success_rate"]})
+            # a copy of the stage's checkpoint, its record (teacher, grip gain) kept
+            from craneassist.policies.ppo import read_layout, replace_layout
+
+            tmp = best["path"].with_name(best["path"].name + ".part")
+            shutil.copyfile(path, tmp)
+            replace_layout(tmp, {**read_layout(path), "stage": stage, "success": s["success_rate"]})
+            tmp.replace(best["path"])
 
     venv = None
     if cfg.ppo_steps > 0:
