@@ -657,3 +657,80 @@ def test_swap_parts_takes_exactly_the_named_part_from_each_policy():
     # the whole close is the teacher's, every other phase the (clipped) clone's
     assert np.array_equal(sp.mixed_action("close_all", clone, teacher, "close"), teacher)
     assert np.array_equal(sp.mixed_action("close_all", clone, teacher, "descend"), a["clone"])
+
+
+def test_ensemble_drives_the_clipped_mean_of_its_members_unclipped_actions():
+    from craneassist.kinematics.types import action_from_command
+    from craneassist.policies.ensemble import EnsemblePolicy
+
+    shipped = load("ppo")
+    env = make_env(env_config(TrainConfig(pile_library="eval")))
+    obs, _ = env.reset(seed=3)
+    env.close()
+    # one member: that policy's command, exactly
+    assert EnsemblePolicy([shipped]).act(obs) == shipped.act(obs)
+
+    class Fixed:  # a member whose mean action is given (the law, not the network, is tested)
+        def __init__(self, a, tip_speed=shipped.tip_speed):
+            self.a, self.tip_speed = np.asarray(a, np.float32), tip_speed
+
+        def mean_action(self, obs):
+            return self.a
+
+    # a x16 grip is a vote of 16: one closing member outvotes two opening ones at +-1
+    ens = EnsemblePolicy([Fixed([0.3, -0.6, 0.9, 2.0, 16.0]), Fixed([0.1, 0.0, 0.9, 2.0, -1.0]),
+                          Fixed([-0.1, 0.3, 0.9, 2.0, -1.0])])
+    got = action_from_command(ens.act(obs), shipped.tip_speed)
+    assert np.allclose(got, [0.1, -0.1, 0.9, 1.0, 1.0], atol=1e-6)
+    with pytest.raises(ValueError, match="tip velocity"):
+        EnsemblePolicy([Fixed([0] * 5), Fixed([0] * 5, tip_speed=2 * shipped.tip_speed)])
+    with pytest.raises(ValueError, match="one member"):
+        EnsemblePolicy([])
+
+
+def test_teacher_ensemble_distils_its_members_into_one_network(tmp_path):
+    from stable_baselines3 import PPO
+
+    from craneassist.policies.ensemble import ensemble_mean
+    from craneassist.policies.ppo import require_layout
+    from craneassist.policies.train import (
+        ensemble_labels,
+        load_demonstrations,
+        mean_actions,
+        save_demonstrations,
+    )
+
+    cfg = TrainConfig(pile_library="eval")
+    data = stack(rollouts(env_config(cfg), [3, 4], 0.0, 0.99, workers=1))
+    save_demonstrations(tmp_path / "d.npz", data, 100)
+    members = []
+    for seed in (0, 1):  # two members fitted apart: their means differ
+        model, _ = _model(cfg)
+        behaviour_clone(model, data, epochs=2, batch=64, lr=1e-3, value_weight=0.0, seed=seed)
+        members.append(save_checkpoint(model, tmp_path / f"m{seed}.zip", cfg))
+    each = [mean_actions(PPO.load(m), data) for m in members]
+    labels = ensemble_labels(members, data)
+    assert np.allclose(labels, ensemble_mean(each), atol=1e-6) and np.abs(labels).max() <= 1.0
+    assert not np.allclose(each[0], each[1], atol=1e-3)
+    out = tmp_path / "run"
+    assert main(_cli("--out", str(out), "--set", f"bc_data={tmp_path / 'd.npz'}", "--set", "bc_epochs=15",
+                     "--set", f"teacher_ensemble={json.dumps([str(m) for m in members])}",
+                     "--set", "eval_episodes=1", "--set", "dagger=1",
+                     skip=("bc_epochs", "eval_episodes"))) == 0
+    # the DAgger round's states are the ensemble's to label too
+    agg, _ = load_demonstrations(out / "demonstrations.npz")
+    assert len(agg["action"]) > len(data["action"])
+    assert np.allclose(agg["action"], ensemble_labels(members, agg), atol=1e-6)
+    student = mean_actions(PPO.load(out / "bc.zip"), data)
+    servo = data["action"]
+    # the student learned the ensemble's labels, not the servo's
+    assert np.mean((student - labels) ** 2) < 0.5 * np.mean((student - servo) ** 2)
+    assert require_layout(out / "bc.zip")["teacher"].startswith("ensemble of 2: ")
+    # a missing member, or a member of another observation layout, is refused before any work
+    with pytest.raises(ValueError, match="checkpoint not found"):
+        main(_cli("--out", str(tmp_path / "bad"), "--set", f"bc_data={tmp_path / 'd.npz'}",
+                  "--set", f"teacher_ensemble={json.dumps([str(tmp_path / 'none.zip')])}"))
+    assert not (tmp_path / "bad" / "bc.zip").exists()
+    with pytest.raises(ValueError, match="needs bc_data"):
+        main(_cli("--out", str(tmp_path / "bad2"), "--ppo-steps", "500",
+                  "--set", f"teacher_ensemble={json.dumps([str(members[0])])}"))

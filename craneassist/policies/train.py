@@ -83,6 +83,10 @@ class TrainConfig:
     # turn), a mean beyond that bound counts as no error, since the env clips it there. The
     # fit then keeps a grip gain (``--grip-gain``) of the network it starts from (init_from)
     bc_saturation: bool = False
+    # checkpoints whose ensemble (craneassist.policies.ensemble: the clipped mean of their mean
+    # actions) labels every state instead of the servo expert: distils them into one network.
+    # The learner drives every DAgger episode (dagger_beta is not used)
+    teacher_ensemble: tuple[str, ...] = ()
     dagger: int = 0  # DAgger rounds after cloning
     dagger_episodes: int = 60  # episodes labelled per round
     dagger_beta: float = 0.5  # round k: the expert drives an episode with probability beta^k
@@ -380,6 +384,16 @@ def relabel(data: dict, expert: str, tip_speed: float, expert_config: str = "") 
     data["action"] = new
     data["phase"] = np.asarray(phases, np.int8)
     return changed
+
+
+def ensemble_labels(paths, data: dict, batch: int = 1024) -> np.ndarray:
+    """The ensemble of checkpoints ``paths``' action for every stored state of ``data``, (n, 5)
+    float32: the clipped mean of their unclipped mean actions (``ensemble_mean``)."""
+    from stable_baselines3 import PPO
+
+    from craneassist.policies.ensemble import ensemble_mean
+
+    return ensemble_mean([mean_actions(PPO.load(p, device="cpu"), data, batch) for p in paths]).astype(np.float32)
 
 
 def _batch_obs(data: dict, idx):
@@ -768,6 +782,16 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
         raise InvalidInput(f"ppo.target_kl must be a positive number or null, got {tk!r}")
     # builds the teacher: a bad one or a bad config fails before any work
     taught = {"teacher": teacher_name(cfg.expert, cfg.expert_config)}
+    if cfg.teacher_ensemble:
+        from craneassist.policies.ppo import PPOPolicy
+        from craneassist.sim.env import observation_layout
+
+        if resume is not None or not (cfg.bc_demos > 0 or cfg.bc_data):
+            raise InvalidInput("teacher_ensemble labels the cloning and DAgger states: it needs bc_data or "
+                               "bc_demos, and no --resume")
+        for p in cfg.teacher_ensemble:  # a missing file or another layout is refused here
+            PPOPolicy.from_checkpoint(p, expect_layout=observation_layout(env_config(cfg).obs))
+        taught["teacher"] = f"ensemble of {len(cfg.teacher_ensemble)}: " + ", ".join(cfg.teacher_ensemble)
     if cfg.bc_data and cfg.dagger > 0 and Path(cfg.bc_data).resolve() == (Path(out) / "demonstrations.npz").resolve():
         raise InvalidInput(
             f"bc_data {cfg.bc_data} is this run's own demonstrations.npz, which DAgger rewrites with "
@@ -852,6 +876,9 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             data = stack([e for e in eps if e["success"]] or eps)
             save_demonstrations(out / "demonstrations.npz", data, run.env_steps)
         relabel(data, cfg.expert, ecfg.tip_speed, cfg.expert_config)
+        if cfg.teacher_ensemble:  # the servo's phases stay (bc_balance), the labels are the ensemble's
+            data["action"] = ensemble_labels(cfg.teacher_ensemble, data)
+            run.log(f"{len(data['action'])} states labelled by the ensemble of {len(cfg.teacher_ensemble)}")
         behaviour_clone(model, data, cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr, cfg.bc_value_weight,
                         cfg.seed, run.log, cfg.bc_yaw_weight, cfg.bc_balance, cfg.bc_action_weights,
                         cfg.bc_hard_weight, cfg.bc_saturation)
@@ -862,12 +889,16 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
         for k in range(cfg.dagger):
             seeds = [int(s) for s in rng.integers(0, 2**31 - 1, cfg.dagger_episodes)]
             drives = [bool(x) for x in rng.random(cfg.dagger_episodes) < cfg.dagger_beta ** (k + 1)]
+            if cfg.teacher_ensemble:
+                drives = [False] * cfg.dagger_episodes
             new = rollouts(ecfg, seeds, cfg.difficulty, cfg.ppo.gamma, workers, str(path),
                            desc=f"dagger {k + 1}", expert_drives=drives, expert=cfg.expert,
                            expert_config=cfg.expert_config)
             run.env_steps += sum(e["steps"] for e in new)
             fresh = stack(new)
             relabel(fresh, cfg.expert, ecfg.tip_speed, cfg.expert_config)  # labelled by this teacher already: the phases
+            if cfg.teacher_ensemble:
+                fresh["action"] = ensemble_labels(cfg.teacher_ensemble, fresh)
             data = stack([data, fresh])
             save_demonstrations(out / "demonstrations.npz", data, run.env_steps)
             behaviour_clone(model, data, cfg.dagger_epochs or cfg.bc_epochs, cfg.bc_batch, cfg.bc_lr,
