@@ -725,12 +725,15 @@ def test_teacher_ensemble_distils_its_members_into_one_network(tmp_path):
     servo = data["action"]
     # the student learned the ensemble's labels, not the servo's
     assert np.mean((student - labels) ** 2) < 0.5 * np.mean((student - servo) ** 2)
-    assert require_layout(out / "bc.zip")["teacher"].startswith("ensemble of 2: ")
+    assert require_layout(out / "bc.zip")["teacher"] == "ensemble of 2: m0.zip, m1.zip"
     # a missing member, or a member of another observation layout, is refused before any work
     with pytest.raises(ValueError, match="checkpoint not found"):
         main(_cli("--out", str(tmp_path / "bad"), "--set", f"bc_data={tmp_path / 'd.npz'}",
                   "--set", f"teacher_ensemble={json.dumps([str(tmp_path / 'none.zip')])}"))
     assert not (tmp_path / "bad" / "bc.zip").exists()
+    with pytest.raises(ValueError, match="checkpoint paths"):
+        main(_cli("--out", str(tmp_path / "bad"), "--set", f"bc_data={tmp_path / 'd.npz'}",
+                  "--set", "teacher_ensemble=[3]"))
     with pytest.raises(ValueError, match="needs bc_data"):
         main(_cli("--out", str(tmp_path / "bad2"), "--ppo-steps", "500",
                   "--set", f"teacher_ensemble={json.dumps([str(members[0])])}"))

@@ -4,7 +4,8 @@ Asks whether the learned agents' failures are a learner's noise, which averaging
 trained apart would cancel, or shared (the law: ``craneassist.policies.ensemble``). Runs as
 ``craneassist eval --library`` (episode i on pile i, the placements of ``--seed``, the
 project's episode loop and rounding), writes ``OUT/episodes.jsonl`` (flushed per episode) and
-``OUT/summary.json``, and prints the success. A one-member ensemble gives that checkpoint's ``craneassist eval`` episodes exactly.
+``OUT/summary.json``, and prints the success. A one-member ensemble gives that checkpoint's
+``craneassist eval`` episodes exactly.
 
 ``python tools/ensemble_eval.py --library runs/piles_eval1000.npz --out runs/record-ens5
 runs/ppo-g16.zip runs/a18d6-g16.zip runs/a20-d4.zip runs/a19-g16.zip runs/a20-bc.zip``

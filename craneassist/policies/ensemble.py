@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from craneassist.errors import InvalidInput
 from craneassist.kinematics.types import TipCommand, command_from_action
 from craneassist.policies.base import Policy
 
@@ -28,10 +29,10 @@ class EnsemblePolicy(Policy):
 
     def __init__(self, members: list):
         if not members:
-            raise ValueError("an ensemble needs one member or more")
+            raise InvalidInput("an ensemble needs one member or more")
         speeds = {float(m.tip_speed) for m in members}
         if len(speeds) != 1:
-            raise ValueError(f"the members scale the tip velocity differently: {sorted(speeds)}")
+            raise InvalidInput(f"the members scale the tip velocity differently: {sorted(speeds)}")
         self.members = list(members)
         self.tip_speed = speeds.pop()
 

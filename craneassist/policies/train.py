@@ -790,8 +790,11 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             raise InvalidInput("teacher_ensemble labels the cloning and DAgger states: it needs bc_data or "
                                "bc_demos, and no --resume")
         for p in cfg.teacher_ensemble:  # a missing file or another layout is refused here
+            if not isinstance(p, str):
+                raise InvalidInput(f"teacher_ensemble takes checkpoint paths, got {p!r}")
             PPOPolicy.from_checkpoint(p, expect_layout=observation_layout(env_config(cfg).obs))
-        taught["teacher"] = f"ensemble of {len(cfg.teacher_ensemble)}: " + ", ".join(cfg.teacher_ensemble)
+        taught["teacher"] = f"ensemble of {len(cfg.teacher_ensemble)}: " + ", ".join(
+            Path(p).name for p in cfg.teacher_ensemble)  # the files' names, not this machine's paths
     if cfg.bc_data and cfg.dagger > 0 and Path(cfg.bc_data).resolve() == (Path(out) / "demonstrations.npz").resolve():
         raise InvalidInput(
             f"bc_data {cfg.bc_data} is this run's own demonstrations.npz, which DAgger rewrites with "
