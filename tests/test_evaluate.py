@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from craneassist.policies.evaluate import (
     EPISODE_KEYS,
@@ -38,6 +40,14 @@ def test_bad_logs_ranges_are_refused(bad):
 def test_wilson_interval_brackets_the_rate():
     lo, hi = wilson_interval(95, 100)
     assert lo < 0.95 < hi and 0.88 < lo and hi < 0.98
+
+
+@given(st.integers(1, 5000), st.data())
+@settings(max_examples=300, deadline=None)
+def test_wilson_interval_holds_the_rate_within_0_and_1(n, data):
+    k = data.draw(st.integers(0, n))
+    lo, hi = wilson_interval(k, n)
+    assert 0.0 <= lo <= k / n <= hi <= 1.0
 
 
 def test_eval_writes_records_summary_figures_and_resumes(tmp_path):

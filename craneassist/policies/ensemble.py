@@ -4,8 +4,9 @@ The law (docs/training.md, session 17): each member's *unclipped* mean action is
 then clipped to the action bounds as the env does. A member whose grip output is scaled x16
 (``craneassist train --grip-gain``) counts as a vote of 16, so the averaged grip still closes
 at full speed where most members close, instead of the part speed a mean of clipped grips
-would give. ``tools/ensemble_eval.py`` evaluates an ensemble; ``TrainConfig.teacher_ensemble``
-distils one into a single network of the paper's size.
+would give. ``load("a.zip+b.zip")`` builds one, so ``craneassist eval --policy a.zip+b.zip``
+evaluates it; ``TrainConfig.teacher_ensemble`` distils one into a single network of the paper's
+size.
 """
 
 from __future__ import annotations
@@ -30,6 +31,9 @@ class EnsemblePolicy(Policy):
     def __init__(self, members: list):
         if not members:
             raise InvalidInput("an ensemble needs one member or more")
+        plain = [str(getattr(m, "name", None) or type(m).__name__) for m in members if not hasattr(m, "mean_action")]
+        if plain:
+            raise InvalidInput(f"an ensemble averages learned policies' mean actions; {', '.join(plain)} has none")
         speeds = {float(m.tip_speed) for m in members}
         if len(speeds) != 1:
             raise InvalidInput(f"the members scale the tip velocity differently: {sorted(speeds)}")

@@ -179,7 +179,9 @@ def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     d = 1 + z * z / n
     c = (p + z * z / (2 * n)) / d
     h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, c - h), min(1.0, c + h))
+    # the interval holds the rate itself: at k = n (or 0) rounding left c + h at 0.9999999999999999,
+    # and the figure's error bar below 100 % came out negative (matplotlib refuses it)
+    return (min(p, max(0.0, c - h)), max(p, min(1.0, c + h)))
 
 
 def summarize(records: list[dict]) -> dict:

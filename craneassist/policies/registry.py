@@ -52,7 +52,8 @@ def _read_entry_points() -> None:
 
 def load(name_or_path: str | Path, **kwargs) -> Policy:
     """A policy by registry name (``"zero"``, ``"scripted"``, ``"ppo"``, a plugin's name) or by
-    checkpoint path (``*.zip``).
+    checkpoint path (``*.zip``); ``"a.zip+b.zip+..."`` drives learned policies as one
+    (:class:`~craneassist.policies.ensemble.EnsemblePolicy`).
 
     Raises:
         UnknownName: no such policy; the message lists the known ones and the nearest.
@@ -60,6 +61,13 @@ def load(name_or_path: str | Path, **kwargs) -> Policy:
     """
     key = str(name_or_path)
     path = Path(key)
+    if key not in _REGISTRY and "+" in key and not path.exists():
+        # "a.zip+b.zip+...": the members driven as one (craneassist.policies.ensemble)
+        from craneassist.policies.ensemble import EnsemblePolicy
+
+        policy = EnsemblePolicy([load(part, **kwargs) for part in key.split("+")])
+        policy.name = key
+        return policy
     if key not in _REGISTRY and (path.suffix in CHECKPOINT_SUFFIXES or path.exists()):
         if not path.is_file():
             raise InvalidInput(f"checkpoint not found: {path}")
