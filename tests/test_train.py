@@ -722,9 +722,10 @@ def test_teacher_ensemble_distils_its_members_into_one_network(tmp_path):
     out = tmp_path / "run"
     assert main(_cli("--out", str(out), "--set", f"bc_data={tmp_path / 'd.npz'}", "--set", "bc_epochs=15",
                      "--set", f"teacher_ensemble={json.dumps([str(m) for m in members])}",
-                     "--set", "eval_episodes=1", "--set", "dagger=1",
-                     skip=("bc_epochs", "eval_episodes"))) == 0
-    # the DAgger round's states are the ensemble's to label too
+                     "--set", "eval_episodes=1", "--set", "dagger=1", "--set", "dagger_episodes=2",
+                     "--set", "ensemble_drives=0.5", skip=("bc_epochs", "eval_episodes", "dagger_episodes"))) == 0
+    # the DAgger round's states (one episode the ensemble drove, one the learner) are the
+    # ensemble's to label too
     agg, _ = load_demonstrations(out / "demonstrations.npz")
     assert len(agg["action"]) > len(data["action"])
     assert np.allclose(agg["action"], ensemble_labels(members, agg), atol=1e-6)
@@ -744,3 +745,32 @@ def test_teacher_ensemble_distils_its_members_into_one_network(tmp_path):
     with pytest.raises(ValueError, match="needs bc_data"):
         main(_cli("--out", str(tmp_path / "bad2"), "--ppo-steps", "500",
                   "--set", f"teacher_ensemble={json.dumps([str(members[0])])}"))
+    # ensemble_drives: a share in [0, 1], and only of an ensemble's rounds
+    with pytest.raises(ValueError, match="share in"):
+        main(_cli("--out", str(tmp_path / "bad3"), "--set", f"bc_data={tmp_path / 'd.npz'}",
+                  "--set", f"teacher_ensemble={json.dumps([str(members[0])])}", "--set", "ensemble_drives=1.5"))
+    with pytest.raises(ValueError, match="needs teacher_ensemble"):
+        main(_cli("--out", str(tmp_path / "bad4"), "--set", f"bc_data={tmp_path / 'd.npz'}",
+                  "--set", "ensemble_drives=0.5"))
+    assert not (tmp_path / "bad3").exists() or not list((tmp_path / "bad3").glob("*.zip"))
+
+    # an episode the driver drives follows it: its mean action, state for state
+    ecfg = env_config(cfg)
+    driven = rollouts(ecfg, [5], 0.0, 0.99, 1, str(members[1]), expert_drives=[True],
+                      driver=str(members[0]))[0]
+    env, policy, states = make_env(ecfg), load(str(members[0])), []
+    obs, _ = env.reset(seed=5, options={"difficulty": 0.0})
+    done = False
+    while not done:
+        states.append(obs["state"])
+        obs, _, term, trunc, _ = env.step(np.clip(policy.mean_action(obs), -1, 1))
+        done = term or trunc
+    env.close()
+    assert np.array_equal(driven["state"], np.stack(states).astype(np.float32))
+    by_two = rollouts(ecfg, [5], 0.0, 0.99, 1, str(members[0]), expert_drives=[True],
+                      driver=f"{members[0]}+{members[1]}")[0]
+    m = min(len(driven["state"]), len(by_two["state"]))
+    assert not np.allclose(by_two["state"][:m], driven["state"][:m], atol=0.05)
+    assert len(by_two["action"]) == len(by_two["state"]) and np.abs(by_two["action"]).max() <= 1.0
+    with pytest.raises(ValueError):
+        rollouts(ecfg, [5], 0.0, 0.99, 1, driver=str(tmp_path / "none.zip"))

@@ -85,8 +85,11 @@ class TrainConfig:
     bc_saturation: bool = False
     # checkpoints whose ensemble (craneassist.policies.ensemble: the clipped mean of their mean
     # actions) labels every state instead of the servo expert: distils them into one network.
-    # The learner drives every DAgger episode (dagger_beta is not used)
+    # The learner drives the DAgger episodes (dagger_beta is not used), but ensemble_drives'
     teacher_ensemble: tuple[str, ...] = ()
+    # with teacher_ensemble: the share of each DAgger round's episodes the ensemble itself
+    # drives (its states, labelled by it), the learner the rest
+    ensemble_drives: float = 0.0
     dagger: int = 0  # DAgger rounds after cloning
     dagger_episodes: int = 60  # episodes labelled per round
     dagger_beta: float = 0.5  # round k: the expert drives an episode with probability beta^k
@@ -256,7 +259,8 @@ def teacher_name(expert: str, expert_config: str = "") -> str:
     return f"{expert} {expert_config}".strip()
 
 
-def _rollout_init(env_cfg, model_path: str | None, expert: str = "servo", expert_config: str = "") -> None:
+def _rollout_init(env_cfg, model_path: str | None, expert: str = "servo", expert_config: str = "",
+                  driver: str = "") -> None:
     import torch
 
     torch.set_num_threads(1)
@@ -269,14 +273,22 @@ def _rollout_init(env_cfg, model_path: str | None, expert: str = "servo", expert
         from stable_baselines3 import PPO
 
         _W["learner"] = PPO.load(model_path, device="cpu")
+    _W["driver"] = None
+    if driver:
+        from craneassist.policies import load
+
+        _W["driver"] = load(driver)
 
 
 def _rollout(job: tuple) -> dict:
-    """One episode labelled by the expert; the learner drives if loaded and not ``expert``."""
+    """One episode labelled by the expert; the learner drives if loaded and not ``expert``
+    (then the driver if loaded, else the expert)."""
     seed, difficulty, gamma, expert_drives = job
-    env, expert, learner = _W["env"], _W["expert"], _W["learner"]
+    env, expert, learner, driver = _W["env"], _W["expert"], _W["learner"], _W["driver"]
     if expert_drives:
         learner = None
+    else:
+        driver = None
     obs, info = env.reset(seed=seed, options={"difficulty": difficulty})
     expert.reset()
     cams, states, acts, rews, yaws = [], [], [], [], []
@@ -285,6 +297,8 @@ def _rollout(job: tuple) -> dict:
         label = env.action_from_command(expert.act(obs, info))
         if learner is not None:
             drive, _ = learner.predict(obs, deterministic=True)
+        elif driver is not None:
+            drive = driver.mean_action(obs)
         else:
             drive = label
         if "camera" in obs:
@@ -314,15 +328,23 @@ def _rollout(job: tuple) -> dict:
 def rollouts(env_cfg, seeds: list[int], difficulty: float, gamma: float, workers: int,
              model_path: str | None = None, desc: str = "demos",
              expert_drives: list[bool] | None = None, expert: str = "servo",
-             expert_config: str = "") -> list[dict]:
+             expert_config: str = "", driver: str = "") -> list[dict]:
+    """Episodes on ``seeds``, labelled by the expert. The learner (``model_path``) drives those
+    not marked in ``expert_drives``; a marked one the expert drives, or ``driver`` where given (a
+    registry key of a learned policy, e.g. an ensemble ``"a.zip+b.zip"``: its mean action)."""
     from tqdm import tqdm
 
     make_expert(expert, expert_config)  # a bad name fails here, not in a worker
+    if driver:
+        from craneassist.policies import load
+
+        load(driver)  # likewise a bad driver
     drives = expert_drives or [model_path is None] * len(seeds)
     jobs = [(s, difficulty, gamma, e) for s, e in zip(seeds, drives)]
     out = []
+    init = (env_cfg, model_path, expert, expert_config, driver)
     if workers <= 1:
-        _rollout_init(env_cfg, model_path, expert, expert_config)
+        _rollout_init(*init)
         for j in tqdm(jobs, desc=desc, unit="ep"):
             out.append(_rollout(j))
         _W["env"].close()
@@ -330,7 +352,7 @@ def rollouts(env_cfg, seeds: list[int], difficulty: float, gamma: float, workers
     import multiprocessing as mp
 
     ctx = mp.get_context("forkserver")
-    with ctx.Pool(workers, initializer=_rollout_init, initargs=(env_cfg, model_path, expert, expert_config)) as pool:
+    with ctx.Pool(workers, initializer=_rollout_init, initargs=init) as pool:
         for r in tqdm(pool.imap(_rollout, jobs), total=len(jobs), desc=desc, unit="ep"):
             out.append(r)
     return out
@@ -782,6 +804,9 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
         raise InvalidInput(f"ppo.target_kl must be a positive number or null, got {tk!r}")
     # builds the teacher: a bad one or a bad config fails before any work
     taught = {"teacher": teacher_name(cfg.expert, cfg.expert_config)}
+    if cfg.ensemble_drives != 0.0 and not cfg.teacher_ensemble:
+        raise InvalidInput("ensemble_drives is the share of DAgger episodes teacher_ensemble drives: "
+                           "it needs teacher_ensemble")
     if cfg.teacher_ensemble:
         from craneassist.policies.ppo import PPOPolicy
         from craneassist.sim.env import observation_layout
@@ -793,6 +818,9 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             if not isinstance(p, str):
                 raise InvalidInput(f"teacher_ensemble takes checkpoint paths, got {p!r}")
             PPOPolicy.from_checkpoint(p, expect_layout=observation_layout(env_config(cfg).obs))
+        d = cfg.ensemble_drives
+        if isinstance(d, bool) or not isinstance(d, (int, float)) or not 0.0 <= d <= 1.0:
+            raise InvalidInput(f"ensemble_drives must be a share in [0, 1], got {d!r}")
         taught["teacher"] = f"ensemble of {len(cfg.teacher_ensemble)}: " + ", ".join(
             Path(p).name for p in cfg.teacher_ensemble)  # the files' names, not this machine's paths
     if cfg.bc_data and cfg.dagger > 0 and Path(cfg.bc_data).resolve() == (Path(out) / "demonstrations.npz").resolve():
@@ -892,11 +920,13 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
         for k in range(cfg.dagger):
             seeds = [int(s) for s in rng.integers(0, 2**31 - 1, cfg.dagger_episodes)]
             drives = [bool(x) for x in rng.random(cfg.dagger_episodes) < cfg.dagger_beta ** (k + 1)]
-            if cfg.teacher_ensemble:
-                drives = [False] * cfg.dagger_episodes
+            if cfg.teacher_ensemble:  # the ensemble drives a share, the learner the rest
+                n = round(cfg.ensemble_drives * cfg.dagger_episodes)
+                drives = [bool(i < n) for i in rng.permutation(cfg.dagger_episodes)] if n else [False] * len(seeds)
             new = rollouts(ecfg, seeds, cfg.difficulty, cfg.ppo.gamma, workers, str(path),
                            desc=f"dagger {k + 1}", expert_drives=drives, expert=cfg.expert,
-                           expert_config=cfg.expert_config)
+                           expert_config=cfg.expert_config,
+                           driver="+".join(cfg.teacher_ensemble) if cfg.ensemble_drives > 0 else "")
             run.env_steps += sum(e["steps"] for e in new)
             fresh = stack(new)
             relabel(fresh, cfg.expert, ecfg.tip_speed, cfg.expert_config)  # labelled by this teacher already: the phases
