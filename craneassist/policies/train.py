@@ -85,7 +85,8 @@ class TrainConfig:
     bc_saturation: bool = False
     # checkpoints whose ensemble (craneassist.policies.ensemble: the clipped mean of their mean
     # actions) labels every state instead of the servo expert: distils them into one network.
-    # The learner drives the DAgger episodes (dagger_beta is not used), but ensemble_drives'
+    # The learner drives the DAgger episodes, the ensemble a share of them (ensemble_drives);
+    # dagger_beta is not used
     teacher_ensemble: tuple[str, ...] = ()
     # with teacher_ensemble: the share of each DAgger round's episodes the ensemble itself
     # drives (its states, labelled by it), the learner the rest
@@ -804,7 +805,10 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
         raise InvalidInput(f"ppo.target_kl must be a positive number or null, got {tk!r}")
     # builds the teacher: a bad one or a bad config fails before any work
     taught = {"teacher": teacher_name(cfg.expert, cfg.expert_config)}
-    if cfg.ensemble_drives != 0.0 and not cfg.teacher_ensemble:
+    d = cfg.ensemble_drives
+    if isinstance(d, bool) or not isinstance(d, (int, float)) or not 0.0 <= d <= 1.0:
+        raise InvalidInput(f"ensemble_drives must be a share in [0, 1], got {d!r}")
+    if d > 0 and not cfg.teacher_ensemble:
         raise InvalidInput("ensemble_drives is the share of DAgger episodes teacher_ensemble drives: "
                            "it needs teacher_ensemble")
     if cfg.teacher_ensemble:
@@ -818,9 +822,6 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
             if not isinstance(p, str):
                 raise InvalidInput(f"teacher_ensemble takes checkpoint paths, got {p!r}")
             PPOPolicy.from_checkpoint(p, expect_layout=observation_layout(env_config(cfg).obs))
-        d = cfg.ensemble_drives
-        if isinstance(d, bool) or not isinstance(d, (int, float)) or not 0.0 <= d <= 1.0:
-            raise InvalidInput(f"ensemble_drives must be a share in [0, 1], got {d!r}")
         taught["teacher"] = f"ensemble of {len(cfg.teacher_ensemble)}: " + ", ".join(
             Path(p).name for p in cfg.teacher_ensemble)  # the files' names, not this machine's paths
     if cfg.bc_data and cfg.dagger > 0 and Path(cfg.bc_data).resolve() == (Path(out) / "demonstrations.npz").resolve():
