@@ -14,7 +14,7 @@ pytest.importorskip("stable_baselines3")
 from craneassist.policies import load  # noqa: E402
 from craneassist.policies.network import NetworkConfig  # noqa: E402
 from craneassist.policies.ppo import PPOPolicy, read_layout, shipped_checkpoint  # noqa: E402
-from craneassist.policies.servo import PHASES, ServoExpert  # noqa: E402
+from craneassist.policies.servo import PHASES  # noqa: E402
 from craneassist.policies.train import (  # noqa: E402
     TrainConfig,
     _batch_obs,
@@ -26,6 +26,7 @@ from craneassist.policies.train import (  # noqa: E402
     first_reaching,
     fit_value,
     grip_disagreement,
+    grip_gain,
     imitation_loss,
     load_demonstrations,
     main,
@@ -386,14 +387,15 @@ def test_shipped_agent_loads_and_is_deterministic():
     # same layout, other weights
     clone = load("ppo-clone")
     assert clone.layout["stage"] == "dagger 2"
-    # the shipped agent (session 10) is a clone of a registered teacher, with its DAgger stage
-    # and its evaluation of record inside (what the demo compares against the scripted expert)
-    assert pol.layout["teacher"] == "servo-fast" and pol.layout["stage"].startswith("dagger")
-    assert isinstance(load(pol.layout["teacher"]), ServoExpert)
+    # the shipped agent (session 19) is the ensemble of five learned agents distilled into one
+    # network, with its DAgger stage and its evaluation of record inside (what the demo compares
+    # against the scripted expert)
+    assert pol.layout["teacher"].startswith("ensemble of 5: ppo-g16.zip")
+    assert pol.layout["stage"].startswith("dagger 5 (runs/agent24-more)")
     assert pol.layout["record"]["episodes"] == 1000 and 0.9 < pol.layout["record"]["success"] <= 1.0
-    # session 14: session 10's network with its grip output x16 (train --grip-gain), so that it
-    # closes at full speed; a power of two, so the float64 mean is scaled exactly
-    assert pol.layout["grip_gain"] == 16.0
+    # its chain started from session 14's network, whose grip output is x16 (train --grip-gain),
+    # so that it closes at full speed; bc_saturation kept the gain through every refit
+    assert grip_gain(pol.layout) == 16.0 and "grip_gain" not in pol.layout
     assert {k: clone.layout[k] for k in ("channels", "state")} == {k: pol.layout[k] for k in ("channels", "state")}
     ca, _ = clone.predict(obs)
     assert not np.allclose(a, ca)

@@ -5,8 +5,9 @@ draws, per fresh set, each policy's success with its 95 % interval, against the 
 (overall) and 94 % (5 logs). A policy without a summary on a set is left out there.
 
 Usage (docs/img/fresh_sets.png, docs/training.md session 18):
-``python tools/plot_fresh_sets.py --sets 8 9 10 11 --policy scripted:scripted ppo:shipped
-ensemble5:ensemble a21,a22,a23:candidate --out docs/img/fresh_sets.png``
+``python tools/plot_fresh_sets.py --sets 8 9 10 11 12 13 --policy scripted:scripted ppo:shipped
+ensemble5:ensemble a21,a22,a23,a24:candidate --out docs/img/fresh_sets.png`` (the README gives the
+labels it was drawn with)
 """
 
 from __future__ import annotations
@@ -61,8 +62,9 @@ def main() -> None:
         ax.set_ylabel("success on 1000 fresh piles [%]" if title == "overall" else "success on 250 5-log piles [%]")
         ax.set_title(title)
         ax.grid(axis="y", alpha=0.3)
-    axes[0].legend(fontsize=8, loc="lower left")
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()  # below both panels, clear of the bars
+    fig.legend(handles, labels, fontsize=8, loc="lower center", ncol=2)
+    fig.tight_layout(rect=(0, 0.06 * ((len(labels) + 1) // 2), 1, 1))
     a.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(a.out, dpi=110)
     print(f"wrote {a.out}")

@@ -163,7 +163,7 @@ class PPOPolicy(Policy):
 
 
 def load_clone(**kwargs) -> PPOPolicy:
-    """The cloned agent the shipped one was fine-tuned from (``load("ppo-clone")``)."""
+    """Session 3's cloned agent, which the paper's studies were measured on (``load("ppo-clone")``)."""
     return load_shipped(name=CLONE, **kwargs)
 
 

@@ -237,7 +237,7 @@ class ServoExpert(Policy):
         return TipCommand(v_tip=v, rotate=rotate, grip=grip)
 
 
-#: the shipped agent's teacher: the yaw funnel loosened so that descending does not hinge on
+#: the teacher of session 3's clone (``ppo-clone``): the yaw funnel loosened so that descending does not hinge on
 #: a yaw error the clone reads badly (docs/training.md)
 LOOSE_YAW = {"yaw_tolerance": 0.35, "yaw_tolerance_low": 0.5}
 
