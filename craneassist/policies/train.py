@@ -1140,7 +1140,8 @@ def scale_grip(path: Path, gain: float, out: Path) -> Path:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The ``craneassist train`` command line."""
     ap = argparse.ArgumentParser(prog="craneassist train", description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("runs/train"))
     ap.add_argument("--seed", type=int, default=None)
@@ -1159,7 +1160,23 @@ def main(argv: list[str] | None = None) -> int:
                     help="write --out FILE.zip: the checkpoints' weights averaged, and exit")
     ap.add_argument("--grip-gain", nargs=2, default=None, metavar=("CKPT", "K"),
                     help="write --out FILE.zip: CKPT with its grip output multiplied by K, and exit")
-    a = ap.parse_args(argv)
+    return ap
+
+
+def config_from_args(a: argparse.Namespace) -> TrainConfig:
+    """The run's settings from a parsed command line: the defaults, then ``--config``, then the
+    flags, then each ``--set`` in order (a misspelt key or a bad value is refused here)."""
+    pairs = config_from_file(a.config) if a.config else []
+    for flag, key in (("seed", "seed"), ("bc_demos", "bc_demos"), ("dagger", "dagger"),
+                      ("ppo_steps", "ppo_steps"), ("workers", "workers")):
+        v = getattr(a, flag)
+        if v is not None:
+            pairs.append(f"{key}={v}")
+    return apply_overrides(TrainConfig(), pairs + a.set)
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = build_parser().parse_args(argv)
     if a.grip_gain:
         ckpt, k = a.grip_gain
         try:
@@ -1185,13 +1202,7 @@ def main(argv: list[str] | None = None) -> int:
             best = max(e["success"] for e in evals)
             print(f"| {run_dir} | {best:.1%} | " + " | ".join(cells) + " |")
         return 0
-    pairs = config_from_file(a.config) if a.config else []
-    for flag, key in (("seed", "seed"), ("bc_demos", "bc_demos"), ("dagger", "dagger"),
-                      ("ppo_steps", "ppo_steps"), ("workers", "workers")):
-        v = getattr(a, flag)
-        if v is not None:
-            pairs.append(f"{key}={v}")
-    cfg = apply_overrides(TrainConfig(), pairs + a.set)
+    cfg = config_from_args(a)
     if cfg.bc_demos == 0 and not cfg.bc_data and cfg.ppo_steps == 0:
         raise InvalidInput("nothing to train: give --bc-demos N (or --set bc_data=FILE) and/or --ppo-steps N")
     best = train(cfg, a.out, a.resume)
