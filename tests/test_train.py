@@ -396,6 +396,9 @@ def test_shipped_agent_loads_and_is_deterministic():
     # its chain started from session 14's network, whose grip output is x16 (train --grip-gain),
     # so that it closes at full speed; bc_saturation kept the gain through every refit
     assert grip_gain(pol.layout) == 16.0 and "grip_gain" not in pol.layout
+    # and it is in the weights: far from the pile, jaws open, its grip mean lies far beyond the
+    # bound (-22 to -27 at seeds 0-7), where the clone's, grip gain 1, lies at about -1
+    assert pol.mean_action(obs)[4] < -4 and abs(clone.mean_action(obs)[4]) < 2
     assert {k: clone.layout[k] for k in ("channels", "state")} == {k: pol.layout[k] for k in ("channels", "state")}
     ca, _ = clone.predict(obs)
     assert not np.allclose(a, ca)
