@@ -53,7 +53,6 @@ class Step:
             return self.argv[self.argv.index("--out") + 1]
         return self.out
 
-
     def reads(self, root: Path = ROOT) -> set[str]:
         """Every ``runs/`` file or folder this step reads: its arguments, its ``--set`` values (the
         ensemble's list included), the values in its ``--config`` file, and a copy's source."""
