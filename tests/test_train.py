@@ -383,8 +383,7 @@ def test_shipped_agent_loads_and_is_deterministic():
     assert cmds[0] == cmds[1] == cmds[2]
     a, _ = pol.predict(obs)
     assert a.shape == (5,) and np.all(np.abs(a) <= 1)
-    # the clone it was fine-tuned from ships beside it (the studies were measured on it):
-    # same layout, other weights
+    # session 3's clone ships beside it (the studies were measured on it): same layout, other weights
     clone = load("ppo-clone")
     assert clone.layout["stage"] == "dagger 2"
     # the shipped agent (session 19) is the ensemble of five learned agents distilled into one

@@ -33,7 +33,7 @@ ts = _tool()
 def test_every_file_a_step_reads_is_made_by_an_earlier_step():
     made: list[str] = []
     for i, step in enumerate(ts.STEPS):
-        for f in sorted(step.reads(ROOT)):
+        for f in sorted(step.reads()):
             assert any(f == m or f.startswith(m + "/") for m in made), f"step {i + 1} reads {f}, made by no step before it"
         # a step's output is under what it makes, and no two steps make the same thing
         assert step.out == step.makes() or step.out.startswith(step.makes() + "/")
@@ -50,7 +50,7 @@ def test_every_training_command_parses_and_the_chain_ends_in_the_shipped_network
     # the shipped checkpoint records what the last run was: its teacher, seed, stage and run folder
     assert shipped["teacher"] == f"ensemble of {len(cfg.teacher_ensemble)}: " + ", ".join(
         Path(p).name for p in cfg.teacher_ensemble)
-    assert shipped["seed"] == cfg.seed == 6 and cfg.dagger >= 5 and cfg.ensemble_drives == 0.25
+    assert shipped["seed"] == cfg.seed == 6 and cfg.dagger == 6 and cfg.ensemble_drives == 0.25
     assert shipped["stage"] == f"dagger 5 ({last.makes()})"
     assert next(s for s in ts.STEPS if s.out == ts.RESULT).copy == f"{last.makes()}/dagger_5.zip"
     # every distillation run is labelled by the same five members, each made by a step above
@@ -113,8 +113,18 @@ def test_plan_runs_what_is_missing_and_needed_as_make_does():
     assert ts.plan(steps, exists=lambda p: True) == [False] * n
     # the last distillation run reads the five members, its start and the aggregate it goes on from
     last = next(s for s in steps if s.makes() == "runs/agent24-more")
+    # (the config file's bc_data and pile_library are overridden by --set, so not read)
     assert {*ts.MEMBERS, "runs/a23-d4.zip", "runs/agent23-wide/demonstrations.npz",
-            "runs/piles_train1000b.npz", "runs/piles_train300.npz", "runs/agent-demos/demonstrations.npz"} == last.reads(ROOT)
+            "runs/piles_train1000b.npz"} == last.reads()
+    # the first run on the demonstrations reads them and the training piles through its config file
+    assert next(s for s in steps if s.makes() == "runs/agent13-fast").reads() == {
+        "runs/agent-demos/demonstrations.npz", "runs/piles_train300.npz"}
+    # a grip-gain step reads the checkpoint it scales
+    assert next(s for s in steps if s.out == "runs/a19-g16.zip").reads() == {"runs/agent19-dagger/dagger_4.zip"}
+    # only the demonstrations missing, the last run to make: the demonstrations are not made again
+    need = ts.plan(steps, exists=lambda p: p not in {"runs/agent-demos/demonstrations.npz", last.out,
+                                                     ts.RESULT, steps[-1].out})
+    assert not need[2] and need[steps.index(last)]
     # everything but that run's own output made: it and what follows it run, nothing before it
     outs = {s.out for s in steps} - {last.out, ts.RESULT, steps[-1].out}
     need = ts.plan(steps, exists=lambda p: p in outs)

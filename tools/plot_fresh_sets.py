@@ -5,9 +5,9 @@ draws, per fresh set, each policy's success with its 95 % interval, against the 
 (overall) and 94 % (5 logs). A policy without a summary on a set is left out there.
 
 Usage (docs/img/fresh_sets.png, docs/training.md session 18):
-``python tools/plot_fresh_sets.py --sets 8 9 10 11 12 13 --policy scripted:scripted ppo:shipped
-ensemble5:ensemble a21,a22,a23,a24:candidate --out docs/img/fresh_sets.png`` (the README gives the
-labels it was drawn with)
+``python tools/plot_fresh_sets.py --sets 8 9 10 11 12 13 14 --policy scripted:scripted
+ppo,ppo_s14:"session 14's agent" ensemble5:ensemble a21,a22,a23,a24:candidate --out
+docs/img/fresh_sets.png`` (the README gives the labels it was drawn with)
 """
 
 from __future__ import annotations

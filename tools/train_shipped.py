@@ -2,7 +2,7 @@
 
 One command, run from the repository root, with every seed fixed (docs/training.md, "The command"):
 
-    python tools/train_shipped.py              # the whole chain, about 7 h on 2 cores
+    python tools/train_shipped.py              # the whole chain, about 8 h on 2 cores
     python tools/train_shipped.py --dry-run    # print the commands and what each leaves
     python tools/train_shipped.py --install    # ... then copy the result into the package
 
@@ -11,13 +11,14 @@ that must run needs it, so an interrupted chain goes on from the step it was in 
 that was cut short starts again, its old folder moved aside to FOLDER.cutK). The
 commands are those of record (docs/training.md); the chain was run in pieces over sessions 2-18,
 not in one go, and this script has not been run from nothing to its end (it takes hours), so
-its weights are not checked to be bit-identical to the shipped file's.
+its weights are not checked to be bit-identical to the shipped file's. (On the machine of record
+``runs/agent22-distil`` has no ``dagger_3.zip``: that run was stopped by hand, so the plan would run
+it again if a later step had to run.)
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import re
 import shutil
 import subprocess
@@ -32,7 +33,7 @@ ENSEMBLE = "teacher_ensemble=[" + ", ".join(f'"{m}"' for m in MEMBERS) + "]"
 #: the package's copy of the result (``load("ppo")``)
 SHIPPED = "craneassist/policies/data/ppo_grasp.zip"
 RESULT = "runs/a24-d5.zip"
-#: the repository (where configs/ is read from)
+#: the repository, where a step's --config file is read from
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -53,16 +54,25 @@ class Step:
             return self.argv[self.argv.index("--out") + 1]
         return self.out
 
-    def reads(self, root: Path = ROOT) -> set[str]:
-        """Every ``runs/`` file or folder this step reads: its arguments, its ``--set`` values (the
-        ensemble's list included), the values in its ``--config`` file, and a copy's source."""
-        found = {self.copy} if self.copy else set()
-        args = list(self.argv)
-        if "--config" in args:
-            cfg = json.loads((root / args[args.index("--config") + 1]).read_text())
-            args += [str(v) for v in cfg.values()]
-        for a in args:
-            found |= set(re.findall(r"runs/[\w./-]+", a))
+    def reads(self) -> set[str]:
+        """Every ``runs/`` file or folder this step reads. For a training run, the paths in its
+        settings as ``craneassist train`` builds them (``--config``, then each ``--set``: a
+        setting overridden is not read); for any other step, the paths in its arguments and a
+        copy's source."""
+        if self.copy:
+            return {self.copy}
+        if self.argv[:1] != ("train",) or "--grip-gain" in self.argv:  # not a training run
+            found = set(re.findall(r"runs/[\w./-]+", " ".join(self.argv)))
+        else:
+            from craneassist.policies.train import build_parser, config_from_args
+
+            args = list(self.argv[1:])
+            if "--config" in args:
+                k = args.index("--config") + 1
+                args[k] = str(ROOT / args[k])
+            cfg = config_from_args(build_parser().parse_args(args))
+            found = {p for p in (cfg.bc_data, cfg.init_from, cfg.pile_library, *cfg.teacher_ensemble)
+                     if isinstance(p, str) and p.startswith("runs/")}
         mine = self.makes()
         return {f for f in found if f != mine and not f.startswith(mine + "/")}
 
