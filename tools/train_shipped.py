@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import re
+import shlex
 import shutil
 import subprocess
 import sys
@@ -104,37 +105,49 @@ def _sets(*pairs: str) -> tuple[str, ...]:
     return tuple(x for p in pairs for x in ("--set", p))
 
 
-DISTIL = ("bc_saturation=true", "dagger_episodes=300", "dagger_epochs=3")
+def _piles(n: int, seed: int, split: str, out: str, note: str = "") -> Step:
+    return Step(out, ("piles", "generate", "--n", str(n), "--seed", str(seed), "--split", split, "--out", out),
+                note=note)
+
+
+def _grip16(ckpt: str, out: str) -> Step:
+    return Step(out, ("train", "--grip-gain", ckpt, "16", "--out", out))
+
+
+def _servo_clone(config: str, first: str, more: str, out: str, *first_sets: str) -> tuple[Step, ...]:
+    """Session 10's chain for one servo teacher: clone and 6 DAgger rounds, 4 more rounds, grip x16."""
+    return (_train("--config", config, *_sets(*first_sets), out=first, leaves="dagger_6.zip"),
+            _train("--config", config,
+                   *_sets(f"bc_data={first}/demonstrations.npz", f"init_from={first}/dagger_6.zip", "bc_epochs=5",
+                          "dagger=4", "dagger_beta=0.05", "dagger_episodes=200", "seed=1"),
+                   out=more, leaves="dagger_4.zip"),
+            _grip16(f"{more}/dagger_4.zip", out))
+
+
+def _distil(init: str, data: str, *sets: str, out: str, leaves: str, note: str = "") -> Step:
+    """A run that distils the five members (their ensemble labels every state) into ``init``."""
+    return _train("--config", "configs/agent_press.json",
+                  *_sets(f"init_from={init}", f"bc_data={data}", ENSEMBLE, *sets, "bc_saturation=true",
+                         "dagger_epochs=3"),
+                  out=out, leaves=leaves, note=note)
+
+
+NEW_PILES = ("ensemble_drives=0.25", "pile_library=runs/piles_train1000b.npz", "dagger_episodes=300")
 
 STEPS: tuple[Step, ...] = (
-    Step("runs/piles_train300.npz", ("piles", "generate", "--n", "300", "--seed", "11", "--split", "train",
-                                     "--out", "runs/piles_train300.npz")),
-    Step("runs/piles_eval1000.npz", ("piles", "generate", "--n", "1000", "--seed", "1000", "--split", "eval",
-                                     "--out", "runs/piles_eval1000.npz"), note="the piles of record"),
+    _piles(300, 11, "train", "runs/piles_train300.npz"),
+    _piles(1000, 1000, "eval", "runs/piles_eval1000.npz", note="the piles of record"),
     _train("--config", "configs/agent_demos.json", out="runs/agent-demos", leaves="demonstrations.npz",
            note="600 servo demonstrations (session 2)"),
     # member 1, the agent shipped in sessions 14-18 (session 10's chain, grip x16)
-    _train("--config", "configs/agent_fast.json", out="runs/agent13-fast", leaves="dagger_6.zip"),
-    _train("--config", "configs/agent_fast.json",
-           *_sets("bc_data=runs/agent13-fast/demonstrations.npz", "init_from=runs/agent13-fast/dagger_6.zip",
-                  "bc_epochs=5", "dagger=4", "dagger_beta=0.05", "dagger_episodes=200", "seed=1"),
-           out="runs/agent13-dagger", leaves="dagger_4.zip"),
-    Step("runs/ppo-g16.zip", ("train", "--grip-gain", "runs/agent13-dagger/dagger_4.zip", "16",
-                              "--out", "runs/ppo-g16.zip")),
-    # member 2: the same chain with DAgger on fresh piles (session 13), grip x16
+    *_servo_clone("configs/agent_fast.json", "runs/agent13-fast", "runs/agent13-dagger", "runs/ppo-g16.zip"),
+    # member 2: the same chain's first run with DAgger on fresh piles (session 13), grip x16
     _train("--config", "configs/agent_fast.json",
            *_sets("bc_data=runs/agent-demos/demonstrations.npz", "pile_library=null"),
            out="runs/agent18-fresh", leaves="dagger_6.zip"),
-    Step("runs/a18d6-g16.zip", ("train", "--grip-gain", "runs/agent18-fresh/dagger_6.zip", "16",
-                                "--out", "runs/a18d6-g16.zip")),
+    _grip16("runs/agent18-fresh/dagger_6.zip", "runs/a18d6-g16.zip"),
     # member 3: the clone of servo-press (session 15), grip x16
-    _train("--config", "configs/agent_press.json", out="runs/agent19-press", leaves="dagger_6.zip"),
-    _train("--config", "configs/agent_press.json",
-           *_sets("bc_data=runs/agent19-press/demonstrations.npz", "init_from=runs/agent19-press/dagger_6.zip",
-                  "bc_epochs=5", "dagger=4", "dagger_beta=0.05", "dagger_episodes=200", "seed=1"),
-           out="runs/agent19-dagger", leaves="dagger_4.zip"),
-    Step("runs/a19-g16.zip", ("train", "--grip-gain", "runs/agent19-dagger/dagger_4.zip", "16",
-                              "--out", "runs/a19-g16.zip")),
+    *_servo_clone("configs/agent_press.json", "runs/agent19-press", "runs/agent19-dagger", "runs/a19-g16.zip"),
     # members 4 and 5: member 1 refitted on servo-press labels, its grip kept (session 16)
     _train("--config", "configs/agent_press.json",
            *_sets("init_from=runs/ppo-g16.zip", "bc_data=runs/agent19-dagger/demonstrations.npz",
@@ -144,27 +157,17 @@ STEPS: tuple[Step, ...] = (
     Step("runs/a20-bc.zip", copy="runs/agent20-sat/bc.zip"),
     Step("runs/a20-d4.zip", copy="runs/agent20-sat/dagger_4.zip"),
     # the five distilled into one network (sessions 17-18)
-    _train("--config", "configs/agent_press.json",
-           *_sets("init_from=runs/ppo-g16.zip", "bc_data=runs/agent20-sat/demonstrations.npz", ENSEMBLE,
-                  "bc_saturation=true", "bc_epochs=3", "dagger=3", "dagger_episodes=200", "dagger_epochs=3",
-                  "seed=4"),
-           out="runs/agent22-distil", leaves="dagger_3.zip",
-           note="the run of record was stopped in its third refit; its dagger_3 is not used"),
+    _distil("runs/ppo-g16.zip", "runs/agent20-sat/demonstrations.npz", "bc_epochs=3", "dagger=3",
+            "dagger_episodes=200", "seed=4", out="runs/agent22-distil", leaves="dagger_3.zip",
+            note="the run of record was stopped in its third refit; its dagger_3 is not used"),
     Step("runs/a22-d2.zip", copy="runs/agent22-distil/dagger_2.zip"),
-    Step("runs/piles_train1000b.npz", ("piles", "generate", "--n", "1000", "--seed", "25000", "--split", "train",
-                                       "--out", "runs/piles_train1000b.npz")),
-    _train("--config", "configs/agent_press.json",
-           *_sets("init_from=runs/a22-d2.zip", "bc_data=runs/agent22-distil/demonstrations.npz", ENSEMBLE,
-                  "ensemble_drives=0.25", "pile_library=runs/piles_train1000b.npz", "bc_epochs=1", "dagger=4",
-                  "seed=5", *DISTIL),
-           out="runs/agent23-wide", leaves="dagger_4.zip"),
+    _piles(1000, 25000, "train", "runs/piles_train1000b.npz"),
+    _distil("runs/a22-d2.zip", "runs/agent22-distil/demonstrations.npz", *NEW_PILES, "bc_epochs=1", "dagger=4",
+            "seed=5", out="runs/agent23-wide", leaves="dagger_4.zip"),
     Step("runs/a23-d4.zip", copy="runs/agent23-wide/dagger_4.zip"),
-    _train("--config", "configs/agent_press.json",
-           *_sets("init_from=runs/a23-d4.zip", "bc_data=runs/agent23-wide/demonstrations.npz", ENSEMBLE,
-                  "ensemble_drives=0.25", "pile_library=runs/piles_train1000b.npz", "bc_epochs=0", "dagger=6",
-                  "seed=6", *DISTIL),
-           out="runs/agent24-more", leaves="dagger_6.zip",
-           note="its fifth round is the shipped network, named before any score of the run was seen"),
+    _distil("runs/a23-d4.zip", "runs/agent23-wide/demonstrations.npz", *NEW_PILES, "bc_epochs=0", "dagger=6",
+            "seed=6", out="runs/agent24-more", leaves="dagger_6.zip",
+            note="its fifth round is the shipped network, named before any score of the run was seen"),
     Step(RESULT, copy="runs/agent24-more/dagger_5.zip"),
     Step("runs/record-a24-d5/summary.json",
          ("eval", "--policy", RESULT, "--episodes", "1000", "--library", "runs/piles_eval1000.npz", "--seed", "1",
@@ -174,8 +177,7 @@ STEPS: tuple[Step, ...] = (
 
 
 def describe(step: Step) -> str:
-    what = f"cp {step.copy} {step.out}" if step.copy else "craneassist " + " ".join(
-        f"'{a}'" if any(c in a for c in ' "[') else a for a in step.argv)
+    what = f"cp {step.copy} {step.out}" if step.copy else shlex.join(("craneassist", *step.argv))
     return what + (f"    # {step.note}" if step.note else "")
 
 
