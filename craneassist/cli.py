@@ -1,80 +1,280 @@
-"""The ``craneassist`` command. Each subcommand lives in its own module and parses its own
-arguments (``main(argv) -> int``); this file only dispatches, so ``craneassist --help``
-stays fast and imports nothing heavy."""
+"""The ``craneassist`` command: one argparse tree over every sub-command.
+
+Each leaf command lives in its own module, which exposes ``configure(parser)`` and
+``run(args) -> int`` (see :mod:`craneassist.argtypes`). The tree lists every command, but a
+leaf's module is imported, and its options added, only when that leaf is the one asked for:
+``craneassist --help`` and ``craneassist train --help`` import nothing heavy.
+
+Exit codes: 0 success, 2 bad input (the option or the problem named in one line), 130
+interrupted.
+"""
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import importlib.util
+import logging
+import os
 import sys
+from dataclasses import dataclass
 
-# (words, module, help): the module's ``main(argv)`` receives the remaining arguments.
-COMMANDS: list[tuple[tuple[str, ...], str, str]] = [
-    (("demo",), "craneassist.demo", "run the best shipped policy on evaluation piles (main job)"),
-    (("eval",), "craneassist.policies.evaluate", "evaluate a policy on fresh or library piles"),
-    (("train",), "craneassist.policies.train", "train the PPO grasping agent (BC warm start)"),
-    (("piles",), "craneassist.sim.library", "generate or summarise a pile library"),
-    (("study",), "craneassist.studies", "the paper's studies: perturb, noise-eval, sensitivity, retrain"),
-    (("bridge",), "craneassist.bridge.nodes", "Zenoh nodes: sim, agent, operator, mixer"),
-    (("bench", "resolver"), "craneassist.benchmarks.resolver", "resolver latency per backend vs pink"),
-    (("bench", "vcam"), "craneassist.benchmarks.vcam", "virtual camera render time vs PyBullet"),
-    (("bench", "sim"), "craneassist.benchmarks.sim", "simulated world control steps/s vs bare physics"),
-    (("bench", "env"), "craneassist.benchmarks.env", "grasping env steps/s and time shares"),
-    (("bench", "bridge"), "craneassist.benchmarks.bridge", "Zenoh command round trip and mixer cost"),
-]
+from craneassist.argtypes import HelpFormatter, description
+
+PROG = "craneassist"
+DESCRIPTION = (
+    "A Cartesian grasp-assist controller for forestry cranes: a crane model and velocity "
+    "resolver, a PyBullet grasping environment with a virtual camera, learned and scripted "
+    "policies, and a Zenoh bridge for shared control."
+)
 
 
-def _available(module: str) -> bool:
-    return importlib.util.find_spec(module) is not None
+@dataclass(frozen=True)
+class Command:
+    """One leaf of the tree: its words, the module that implements it and a one-line help."""
+
+    words: tuple[str, ...]
+    module: str
+    help: str
 
 
-def _usage(prefix: tuple[str, ...] = ()) -> str:
-    lines = ["usage: craneassist " + " ".join(prefix) + (" " if prefix else "") + "COMMAND [ARGS]", ""]
-    lines.append("commands:")
-    for words, module, text in COMMANDS:
-        if words[: len(prefix)] != prefix:
+COMMANDS: tuple[Command, ...] = (
+    Command(("demo",), "craneassist.demo", "Run the best shipped policy on evaluation piles."),
+    Command(("eval",), "craneassist.rollout.evaluate", "Evaluate a policy on many piles."),
+    Command(("train",), "craneassist.learning.cli", "Train a grasping agent from a config."),
+    Command(("piles", "generate"), "craneassist.sim.library_cli", "Generate a pile library."),
+    Command(("piles", "info"), "craneassist.sim.library_info", "Summarise a pile library."),
+    Command(("study", "perturb"), "craneassist.studies.perturb", "Offset the target over a grid."),
+    Command(
+        ("study", "noise-eval"),
+        "craneassist.studies.noise_eval",
+        "Evaluate with noise on one observation at a time.",
+    ),
+    Command(
+        ("study", "sensitivity"),
+        "craneassist.studies.sensitivity",
+        "Measure each action's change under observation noise.",
+    ),
+    Command(
+        ("study", "retrain"), "craneassist.studies.retrain", "Retrain with observation variants."
+    ),
+    Command(("bridge", "sim"), "craneassist.bridge.nodes.sim", "Run the simulated crane node."),
+    Command(("bridge", "agent"), "craneassist.bridge.nodes.agent", "Run the agent node."),
+    Command(
+        ("bridge", "operator"),
+        "craneassist.bridge.nodes.operator",
+        "Run the operator node (keyboard or script).",
+    ),
+    Command(
+        ("bridge", "mixer"),
+        "craneassist.bridge.nodes.mixer",
+        "Run the mixer: arbitration and geo-fence.",
+    ),
+    Command(
+        ("bridge", "all"),
+        "craneassist.bridge.nodes.launcher",
+        "Run every node on loopback with a scripted take-over.",
+    ),
+    Command(
+        ("bridge", "keys"),
+        "craneassist.bridge.keys",
+        "Write a CA and one certificate per node role.",
+    ),
+    Command(
+        ("bridge", "view"),
+        "craneassist.bridge.nodes.view",
+        "Watch a running bridge in the 3D viewer.",
+    ),
+    Command(
+        ("bench", "resolver"),
+        "craneassist.benchmarks.resolver",
+        "Time the resolver per backend against pink.",
+    ),
+    Command(
+        ("bench", "vcam"),
+        "craneassist.benchmarks.vcam",
+        "Time the virtual camera against PyBullet's renderer.",
+    ),
+    Command(
+        ("bench", "sim"),
+        "craneassist.benchmarks.sim",
+        "Time the simulated world against bare physics.",
+    ),
+    Command(
+        ("bench", "env"),
+        "craneassist.benchmarks.env",
+        "Time the grasping env's step and its parts.",
+    ),
+    Command(
+        ("bench", "bridge"),
+        "craneassist.benchmarks.bridge",
+        "Time the Zenoh command round trip and the mixer.",
+    ),
+)
+
+# Transitional: old-style modules whose ``main(argv)`` parses the words after the group's.
+LEGACY: dict[str, tuple[str, int]] = {
+    "craneassist.rollout.evaluate": ("craneassist.policies.evaluate", 1),
+    "craneassist.learning.cli": ("craneassist.policies.train", 1),
+    "craneassist.sim.library_cli": ("craneassist.sim.library", 1),
+    "craneassist.sim.library_info": ("craneassist.sim.library", 1),
+    "craneassist.studies.perturb": ("craneassist.studies", 1),
+    "craneassist.studies.noise_eval": ("craneassist.studies", 1),
+    "craneassist.studies.sensitivity": ("craneassist.studies", 1),
+    "craneassist.studies.retrain": ("craneassist.studies", 1),
+    "craneassist.bridge.nodes.sim": ("craneassist.bridge.nodes", 1),
+    "craneassist.bridge.nodes.agent": ("craneassist.bridge.nodes", 1),
+    "craneassist.bridge.nodes.operator": ("craneassist.bridge.nodes", 1),
+    "craneassist.bridge.nodes.mixer": ("craneassist.bridge.nodes", 1),
+    "craneassist.bridge.nodes.launcher": ("craneassist.bridge.nodes", 1),
+    "craneassist.benchmarks.resolver": ("craneassist.benchmarks.resolver", 2),
+    "craneassist.benchmarks.vcam": ("craneassist.benchmarks.vcam", 2),
+    "craneassist.benchmarks.sim": ("craneassist.benchmarks.sim", 2),
+    "craneassist.benchmarks.env": ("craneassist.benchmarks.env", 2),
+    "craneassist.benchmarks.bridge": ("craneassist.benchmarks.bridge", 2),
+    "craneassist.demo": ("craneassist.demo", 1),
+}
+
+
+def _legacy(cmd: Command, argv: list[str]) -> int | None:
+    """Run ``cmd`` through its old-style module while its new module lacks configure/run."""
+    if cmd.module not in LEGACY:
+        return None
+    if _installed(cmd.module) and hasattr(importlib.import_module(cmd.module), "configure"):
+        return None
+    module, strip = LEGACY[cmd.module]
+    if not _installed(module):
+        return None
+    return int(importlib.import_module(module).main(argv[strip:]) or 0)
+
+
+GROUPS: dict[str, str] = {
+    "piles": "Generate or summarise pile libraries.",
+    "study": "The paper's studies of why the agent works.",
+    "bridge": "Zenoh nodes for shared control of the crane.",
+    "bench": "Benchmarks that print their figures.",
+}
+
+
+def _installed(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def _usable(cmd: Command) -> bool:
+    return _installed(cmd.module) or (cmd.module in LEGACY and _installed(LEGACY[cmd.module][0]))
+
+
+def _verbosity() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="count", default=0, help="log more (-vv: debug)")
+    common.add_argument(
+        "-q", "--quiet", action="count", default=0, help="log only warnings and errors"
+    )
+    return common
+
+
+def _selected(argv: list[str]) -> Command | None:
+    """The leaf whose words begin ``argv`` (options may not come between the words)."""
+    for cmd in COMMANDS:
+        if tuple(argv[: len(cmd.words)]) == cmd.words:
+            return cmd
+    return None
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The whole tree; only the leaf that ``argv`` selects is configured (its module imported)."""
+    chosen = _selected(list(argv or []))
+    common = _verbosity()
+    root = argparse.ArgumentParser(
+        prog=PROG,
+        description=DESCRIPTION,
+        formatter_class=HelpFormatter,
+        parents=[common],
+    )
+    from craneassist import __version__
+
+    root.add_argument("-V", "--version", action="version", version=f"{PROG} {__version__}")
+    root.set_defaults(_parser=root)
+    top = root.add_subparsers(title="commands", metavar="COMMAND")
+    groups: dict[str, argparse._SubParsersAction] = {}
+    for cmd in COMMANDS:
+        if not _usable(cmd):
             continue
-        if not _available(module):
-            continue
-        lines.append(f"  {' '.join(words):<18} {text}")
-    lines.append("")
-    lines.append("Run 'craneassist COMMAND --help' for a command's options.")
-    return "\n".join(lines)
+        where = top
+        if len(cmd.words) == 2:
+            group = cmd.words[0]
+            if group not in groups:
+                gp = top.add_parser(
+                    group,
+                    help=GROUPS[group],
+                    description=GROUPS[group],
+                    formatter_class=HelpFormatter,
+                    parents=[common],
+                )
+                gp.set_defaults(_parser=gp)
+                groups[group] = gp.add_subparsers(title="commands", metavar="COMMAND")
+            where = groups[group]
+        leaf = where.add_parser(
+            cmd.words[-1],
+            help=cmd.help,
+            description=cmd.help,
+            formatter_class=HelpFormatter,
+            parents=[common],
+        )
+        leaf.set_defaults(_parser=leaf, _command=cmd)
+        if cmd is chosen and _installed(cmd.module):
+            mod = importlib.import_module(cmd.module)
+            leaf.description = description(mod.__doc__) or cmd.help
+            mod.configure(leaf)
+    return root
+
+
+def _configure_logging(verbose: int, quiet: int) -> None:
+    level = logging.INFO - 10 * verbose + 10 * quiet
+    logging.basicConfig(
+        level=max(logging.DEBUG, min(level, logging.ERROR)), format="%(name)s: %(message)s"
+    )
+    if level > logging.DEBUG:  # third-party chatter only when asked for
+        for name in ("matplotlib", "PIL", "zenoh", "urllib3", "h5py"):
+            logging.getLogger(name).setLevel(max(level, logging.WARNING))
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] in ("--version", "-V"):
-        from craneassist import __version__
-
-        print(f"craneassist {__version__}")
-        return 0
-    best = None
-    for words, module, _ in COMMANDS:
-        if tuple(argv[: len(words)]) == words and _available(module):
-            if best is None or len(words) > len(best[0]):
-                best = (words, module)
-    if best is None:
-        prefix = tuple(argv[:1]) if argv and any(w[0] == argv[0] for w, _, _ in COMMANDS) else ()
-        if argv and argv[0] not in ("-h", "--help") and not prefix:
-            print(f"craneassist: unknown command {argv[0]!r}\n", file=sys.stderr)
-            print(_usage(), file=sys.stderr)
+    chosen = _selected(argv)
+    if chosen is not None:
+        try:
+            code = _legacy(chosen, argv)
+        except ValueError as exc:
+            print(f"{PROG} {' '.join(chosen.words)}: error: {exc}", file=sys.stderr)
             return 2
-        if prefix and len(argv) > 1 and argv[1] not in ("-h", "--help"):
-            print(f"craneassist: unknown command {' '.join(argv[:2])!r}\n", file=sys.stderr)
-            print(_usage(prefix), file=sys.stderr)
-            return 2
-        print(_usage(prefix))
-        return 0
-    words, module = best
-    mod = importlib.import_module(module)
+        except KeyboardInterrupt:
+            print("\ninterrupted", file=sys.stderr)
+            return 130
+        if code is not None:
+            return code
+    parser = build_parser(argv)
+    args = parser.parse_args(argv)
+    command: Command | None = getattr(args, "_command", None)
+    if command is None:  # the root or a group without its sub-command
+        args._parser.print_help(sys.stderr)
+        return 2
+    _configure_logging(args.verbose, args.quiet)
+    mod = importlib.import_module(command.module)
     try:
-        return int(mod.main(argv[len(words) :]) or 0)
+        return int(mod.run(args) or 0)
     except KeyboardInterrupt:
         print("\ninterrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `craneassist ... | head`: the reader left; say nothing more
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
     except ValueError as exc:  # every craneassist input error is a ValueError
-        print(f"craneassist: error: {exc}", file=sys.stderr)
+        print(f"{PROG} {' '.join(command.words)}: error: {exc}", file=sys.stderr)
         return 2
 
 
