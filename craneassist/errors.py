@@ -1,7 +1,7 @@
 """One error tree for craneassist: every error a user can trigger is a ``CraneAssistError``.
 
-All of them subclass ``ValueError`` too, as DESIGN.md promises: bad input raises a
-``ValueError`` (or subclass) that says what was wrong.
+All of them subclass ``ValueError`` too, so ``except ValueError`` catches any of them: bad
+input raises a ``ValueError`` subclass whose message says what was wrong.
 """
 
 from __future__ import annotations

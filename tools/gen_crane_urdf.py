@@ -46,37 +46,51 @@ def link(name, body=""):
     return f'  <link name="{name}">\n{body}  </link>\n'
 
 
-def joint(name, kind, parent, child, xyz, axis=None, lower=None, upper=None, effort=None,
-          velocity=None, damping=None, friction=None):
+def joint(
+    name,
+    kind,
+    parent,
+    child,
+    xyz,
+    axis=None,
+    lower=None,
+    upper=None,
+    effort=None,
+    velocity=None,
+    damping=None,
+    friction=None,
+):
     s = f'  <joint name="{name}" type="{kind}">\n'
     s += f'    <parent link="{parent}"/><child link="{child}"/>\n'
     s += f'    <origin xyz="{xyz[0]:.6g} {xyz[1]:.6g} {xyz[2]:.6g}" rpy="0 0 0"/>\n'
     if axis is not None:
         s += f'    <axis xyz="{axis[0]} {axis[1]} {axis[2]}"/>\n'
     if lower is not None:
-        s += (f'    <limit lower="{lower:.6g}" upper="{upper:.6g}" effort="{effort:.6g}" '
-              f'velocity="{velocity:.6g}"/>\n')
+        s += (
+            f'    <limit lower="{lower:.6g}" upper="{upper:.6g}" effort="{effort:.6g}" '
+            f'velocity="{velocity:.6g}"/>\n'
+        )
     if damping is not None:
         s += f'    <dynamics damping="{damping:.6g}" friction="{friction:.6g}"/>\n'
     return s + "  </joint>\n"
 
 
 # --- dimensions [m], masses [kg] -----------------------------------------------------------
-MOUNT_Z = 1.5          # slew bearing above the ground plane z = 0
-PILLAR_H = 1.2         # slew bearing to main-boom hinge
-MAIN_L = 4.0           # main-boom hinge to outer-boom hinge
-OUTER_L = 2.3          # outer-boom hinge to the telescope's tip at zero extension
-TELE_IN = 0.6          # telescope joint origin along the outer boom
+MOUNT_Z = 1.5  # slew bearing above the ground plane z = 0
+PILLAR_H = 1.2  # slew bearing to main-boom hinge
+MAIN_L = 4.0  # main-boom hinge to outer-boom hinge
+OUTER_L = 2.3  # outer-boom hinge to the telescope's tip at zero extension
+TELE_IN = 0.6  # telescope joint origin along the outer boom
 TELE_L = OUTER_L - TELE_IN  # telescope length; tip = TELE_IN + q_d + TELE_L along the outer boom
-TELE_MAX = 1.7         # full extension: 4.0 + 2.3 + 1.7 = 8.0 m reach
+TELE_MAX = 1.7  # full extension: 4.0 + 2.3 + 1.7 = 8.0 m reach
 M_PILLAR, M_MAIN, M_OUTER, M_TELE, M_TIP = 400.0, 600.0, 380.0, 249.0, 1.0  # sum 1630
-M_SWING, M_ROTATOR, M_HEAD, M_JAW = 4.0, 45.0, 120.0, 40.0                  # sum 249
+M_SWING, M_ROTATOR, M_HEAD, M_JAW = 4.0, 45.0, 120.0, 40.0  # sum 249
 
-SWING_Y_LIMIT = 1.75   # [rad]
-JAW_HINGE_Y = 0.18     # jaw hinges at +-y from the grapple axis, under the head
+SWING_Y_LIMIT = 1.75  # [rad]
+JAW_HINGE_Y = 0.18  # jaw hinges at +-y from the grapple axis, under the head
 JAW_HINGE_Z = -0.30
-JAW_WIDTH = 0.6        # along the log (grapple x)
-JAW_T = 0.06           # tine thickness
+JAW_WIDTH = 0.6  # along the log (grapple x)
+JAW_T = 0.06  # tine thickness
 # Left jaw tine polyline in its hinge frame at the closed position (y toward the centre is -).
 JAW_PTS = [(0.0, 0.0), (0.14, -0.32), (0.10, -0.70), (-0.06, -0.96), (-0.24, -1.04)]
 
@@ -99,46 +113,142 @@ def main():
     s += '  <material name="steel"><color rgba="0.85 0.45 0.1 1"/></material>\n'
     s += '  <material name="dark"><color rgba="0.2 0.2 0.2 1"/></material>\n'
     s += '  <material name="yellow"><color rgba="0.95 0.8 0.1 1"/></material>\n'
-    s += link("forwarder", inertial(12000, (-1.0, 0, 0.9), (8, 2.6, 1.2))
-              + box((-1.0, 0, 0.9), (8.0, 2.6, 1.2), colour="dark")
-              + box((2.6, 0, 2.0), (1.6, 2.2, 1.4), colour="dark"))
-    s += joint("slew", "revolute", "forwarder", "pillar", (0, 0, MOUNT_Z), (0, 0, 1),
-               -3.0, 3.0, 25000, 1.0)
-    s += link("pillar", inertial(M_PILLAR, (0, 0, PILLAR_H / 2), (0.5, 0.5, PILLAR_H))
-              + box((0, 0, PILLAR_H / 2), (0.5, 0.5, PILLAR_H)))
-    s += joint("main_boom", "revolute", "pillar", "main_boom_link", (0, 0, PILLAR_H), (0, -1, 0),
-               -0.6, 1.4, 180000, 1.0)
-    s += link("main_boom_link", inertial(M_MAIN, (MAIN_L / 2, 0, 0), (MAIN_L, 0.35, 0.4))
-              + box((MAIN_L / 2, 0, 0), (MAIN_L, 0.35, 0.4)))
-    s += joint("outer_boom", "revolute", "main_boom_link", "outer_boom_link", (MAIN_L, 0, 0),
-               (0, -1, 0), -2.8, 0.4, 75000, 1.0)
-    s += link("outer_boom_link", inertial(M_OUTER, (OUTER_L / 2, 0, 0), (OUTER_L, 0.3, 0.3))
-              + box((OUTER_L / 2, 0, 0), (OUTER_L, 0.3, 0.3)))
-    s += joint("telescope", "prismatic", "outer_boom_link", "telescope_link", (TELE_IN, 0, 0),
-               (1, 0, 0), 0.0, TELE_MAX, 15000, 1.0)
-    s += link("telescope_link", inertial(M_TELE, (TELE_L / 2, 0, 0), (TELE_L, 0.22, 0.22))
-              + box((TELE_L / 2, 0, 0), (TELE_L, 0.22, 0.22)))
+    s += link(
+        "forwarder",
+        inertial(12000, (-1.0, 0, 0.9), (8, 2.6, 1.2))
+        + box((-1.0, 0, 0.9), (8.0, 2.6, 1.2), colour="dark")
+        + box((2.6, 0, 2.0), (1.6, 2.2, 1.4), colour="dark"),
+    )
+    s += joint(
+        "slew", "revolute", "forwarder", "pillar", (0, 0, MOUNT_Z), (0, 0, 1), -3.0, 3.0, 25000, 1.0
+    )
+    s += link(
+        "pillar",
+        inertial(M_PILLAR, (0, 0, PILLAR_H / 2), (0.5, 0.5, PILLAR_H))
+        + box((0, 0, PILLAR_H / 2), (0.5, 0.5, PILLAR_H)),
+    )
+    s += joint(
+        "main_boom",
+        "revolute",
+        "pillar",
+        "main_boom_link",
+        (0, 0, PILLAR_H),
+        (0, -1, 0),
+        -0.6,
+        1.4,
+        180000,
+        1.0,
+    )
+    s += link(
+        "main_boom_link",
+        inertial(M_MAIN, (MAIN_L / 2, 0, 0), (MAIN_L, 0.35, 0.4))
+        + box((MAIN_L / 2, 0, 0), (MAIN_L, 0.35, 0.4)),
+    )
+    s += joint(
+        "outer_boom",
+        "revolute",
+        "main_boom_link",
+        "outer_boom_link",
+        (MAIN_L, 0, 0),
+        (0, -1, 0),
+        -2.8,
+        0.4,
+        75000,
+        1.0,
+    )
+    s += link(
+        "outer_boom_link",
+        inertial(M_OUTER, (OUTER_L / 2, 0, 0), (OUTER_L, 0.3, 0.3))
+        + box((OUTER_L / 2, 0, 0), (OUTER_L, 0.3, 0.3)),
+    )
+    s += joint(
+        "telescope",
+        "prismatic",
+        "outer_boom_link",
+        "telescope_link",
+        (TELE_IN, 0, 0),
+        (1, 0, 0),
+        0.0,
+        TELE_MAX,
+        15000,
+        1.0,
+    )
+    s += link(
+        "telescope_link",
+        inertial(M_TELE, (TELE_L / 2, 0, 0), (TELE_L, 0.22, 0.22))
+        + box((TELE_L / 2, 0, 0), (TELE_L, 0.22, 0.22)),
+    )
     s += joint("tip", "fixed", "telescope_link", "crane_tip", (TELE_L, 0, 0))
     s += link("crane_tip", inertial(M_TIP, (0, 0, 0), (0.1, 0.1, 0.1)))
     # (g, h) passive swing hinges; damping and friction here are the simulator's defaults.
-    s += joint("swing_x", "revolute", "crane_tip", "swing_link", (0, 0, 0), (1, 0, 0),
-               -1.2, 1.2, 0, 10.0, 0.0, 0.0)
+    s += joint(
+        "swing_x",
+        "revolute",
+        "crane_tip",
+        "swing_link",
+        (0, 0, 0),
+        (1, 0, 0),
+        -1.2,
+        1.2,
+        0,
+        10.0,
+        0.0,
+        0.0,
+    )
     s += link("swing_link", inertial(M_SWING, (0, 0, 0), (0.1, 0.1, 0.1)))
     # swing_y also takes up the boom tip's pitch: with the outer boom steep (short reach, tip
     # high: pitch down to ~-1.35 rad) the grapple must still hang plumb, so it spans +-1.75.
-    s += joint("swing_y", "revolute", "swing_link", "rotator_link", (0, 0, -0.05), (0, 1, 0),
-               -SWING_Y_LIMIT, SWING_Y_LIMIT, 0, 10.0, 0.0, 0.0)
-    s += link("rotator_link", inertial(M_ROTATOR, (0, 0, -0.2), (0.25, 0.25, 0.3))
-              + box((0, 0, -0.2), (0.25, 0.25, 0.3), colour="dark", collision=False))
+    s += joint(
+        "swing_y",
+        "revolute",
+        "swing_link",
+        "rotator_link",
+        (0, 0, -0.05),
+        (0, 1, 0),
+        -SWING_Y_LIMIT,
+        SWING_Y_LIMIT,
+        0,
+        10.0,
+        0.0,
+        0.0,
+    )
+    s += link(
+        "rotator_link",
+        inertial(M_ROTATOR, (0, 0, -0.2), (0.25, 0.25, 0.3))
+        + box((0, 0, -0.2), (0.25, 0.25, 0.3), colour="dark", collision=False),
+    )
     # (e) rotator
-    s += joint("rotator", "revolute", "rotator_link", "grapple_head", (0, 0, -0.35), (0, 0, 1),
-               -math.pi, math.pi, 3000, 1.0)
-    s += link("grapple_head", inertial(M_HEAD, (0, 0, -0.15), (JAW_WIDTH, 0.5, 0.3))
-              + box((0, 0, -0.15), (JAW_WIDTH, 0.5, 0.3), colour="yellow"))
+    s += joint(
+        "rotator",
+        "revolute",
+        "rotator_link",
+        "grapple_head",
+        (0, 0, -0.35),
+        (0, 0, 1),
+        -math.pi,
+        math.pi,
+        3000,
+        1.0,
+    )
+    s += link(
+        "grapple_head",
+        inertial(M_HEAD, (0, 0, -0.15), (JAW_WIDTH, 0.5, 0.3))
+        + box((0, 0, -0.15), (JAW_WIDTH, 0.5, 0.3), colour="yellow"),
+    )
     # (f) grapple: two jaws driven together; 0 = closed, upper = fully open (1.3 m at the tips)
     for name, sign in (("jaw_left", 1), ("jaw_right", -1)):
-        s += joint(name, "revolute", "grapple_head", f"{name}_link",
-                   (0, sign * JAW_HINGE_Y, JAW_HINGE_Z), (sign, 0, 0), 0.0, JAW_OPEN, 20000, 1.0)
+        s += joint(
+            name,
+            "revolute",
+            "grapple_head",
+            f"{name}_link",
+            (0, sign * JAW_HINGE_Y, JAW_HINGE_Z),
+            (sign, 0, 0),
+            0.0,
+            JAW_OPEN,
+            20000,
+            1.0,
+        )
         s += link(f"{name}_link", jaw_body(sign))
     s += "</robot>\n"
     OUT.write_text(s)

@@ -1,6 +1,6 @@
 """Several learned checkpoints driven as one: the mean of their mean actions.
 
-The law (docs/training.md, session 17): each member's *unclipped* mean action is averaged,
+The law (docs/training.md): each member's *unclipped* mean action is averaged,
 then clipped to the action bounds as the env does. A member whose grip output is scaled x16
 (``craneassist train --grip-gain``) counts as a vote of 16, so the averaged grip still closes
 at full speed where most members close, instead of the part speed a mean of clipped grips
@@ -31,9 +31,15 @@ class EnsemblePolicy(Policy):
     def __init__(self, members: list):
         if not members:
             raise InvalidInput("an ensemble needs one member or more")
-        plain = [str(getattr(m, "name", None) or type(m).__name__) for m in members if not hasattr(m, "mean_action")]
+        plain = [
+            str(getattr(m, "name", None) or type(m).__name__)
+            for m in members
+            if not hasattr(m, "mean_action")
+        ]
         if plain:
-            raise InvalidInput(f"an ensemble averages learned policies' mean actions; {', '.join(plain)} has none")
+            raise InvalidInput(
+                f"an ensemble averages learned policies' mean actions; {', '.join(plain)} has none"
+            )
         speeds = {float(m.tip_speed) for m in members}
         if len(speeds) != 1:
             raise InvalidInput(f"the members scale the tip velocity differently: {sorted(speeds)}")

@@ -16,8 +16,9 @@ from craneassist.policies.base import Policy
 
 #: the checkpoint shipped in the package (made by the command in docs/training.md)
 SHIPPED = "ppo_grasp.zip"
-#: the cloned agent it was fine-tuned from (BC + DAgger, session 3; the studies of
-#: docs/results.md were measured on it): ``load("ppo-clone")``
+#: a behaviour-cloned network (cloning + 2 DAgger rounds from the servo expert with a loose
+#: yaw funnel; 87.4 % on the 1000 piles of record), which the paper's studies in
+#: docs/results.md were measured on: ``load("ppo-clone")``
 CLONE = "ppo_clone.zip"
 #: what every checkpoint written by ``craneassist train`` records beside the SB3 model
 LAYOUT_FILE = "craneassist_layout.json"
@@ -96,7 +97,7 @@ class PPOPolicy(Policy):
         Computed in float64 and rounded once. In float32 the convolutions' kernels differ
         by CPU (oneDNN picks them by instruction set): the same observation gave actions
         up to 2.5e-3 apart, and the same agent on the same 1000 piles succeeded on 962 on
-        one machine and 956 on another (docs/training.md, session 13). The float64 results
+        one machine and 956 on another (docs/training.md). The float64 results
         differ by rounding only (~1e-16), far below float32's step, so the actions, and the
         episodes, are the same on every machine. A batch (leading axis) is accepted."""
         import torch
@@ -147,7 +148,9 @@ class PPOPolicy(Policy):
             raise InvalidInput("PPOPolicy.act needs the env's observation dict (camera, state)")
         n = np.shape(obs["state"])[-1]
         if n != self.layout["state"]:
-            raise InvalidInput(f"observation has {n} scalars, the checkpoint expects {self.layout['state']}")
+            raise InvalidInput(
+                f"observation has {n} scalars, the checkpoint expects {self.layout['state']}"
+            )
 
     def act(self, obs: Any, info: dict | None = None) -> TipCommand:
         self._check(obs)
@@ -163,11 +166,15 @@ class PPOPolicy(Policy):
 
 
 def load_clone(**kwargs) -> PPOPolicy:
-    """Session 3's cloned agent, which the paper's studies were measured on (``load("ppo-clone")``)."""
+    """The behaviour-cloned network the paper's studies were measured on (``load("ppo-clone")``):
+    cloning and 2 DAgger rounds from the loose-funnel servo expert, no grip gain."""
     return load_shipped(name=CLONE, **kwargs)
 
 
 def load_shipped(name: str = SHIPPED, **kwargs) -> PPOPolicy:
+    """A checkpoint shipped in the package, by file name. The default is the agent of
+    ``load("ppo")``: one network of the paper's size, trained by behaviour cloning and DAgger
+    from an ensemble of five cloned agents (docs/training.md)."""
     path = shipped_checkpoint(name)
     if not path.is_file():
         raise InvalidInput(

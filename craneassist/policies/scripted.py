@@ -89,8 +89,14 @@ def aligning_turn(yaw_err: float, rotator_angles, bound: float) -> float:
     return best
 
 
-def rotator_goal(target_yaw: float, grapple_yaw: float, tip_angle: float, goal_angle: float,
-                 limit: float = math.pi, margin: float = 0.25) -> float:
+def rotator_goal(
+    target_yaw: float,
+    grapple_yaw: float,
+    tip_angle: float,
+    goal_angle: float,
+    limit: float = math.pi,
+    margin: float = 0.25,
+) -> float:
     """The yaw change [rad] that aligns the grapple with a log of yaw ``target_yaw``.
 
     The rotator angle is about grapple_yaw - tip_angle (the grapple yaws with the slew);
@@ -104,8 +110,14 @@ def rotator_goal(target_yaw: float, grapple_yaw: float, tip_angle: float, goal_a
     return aligning_turn(target_yaw - grapple_yaw, (r, r - to_go), limit - margin)
 
 
-def cylindrical_velocity(p: np.ndarray, goal: np.ndarray, speed: float, accel: float,
-                         gain: float, slew_rate: float = math.inf) -> np.ndarray:
+def cylindrical_velocity(
+    p: np.ndarray,
+    goal: np.ndarray,
+    speed: float,
+    accel: float,
+    gain: float,
+    slew_rate: float = math.inf,
+) -> np.ndarray:
     """Horizontal velocity (2,) [m/s] that brings ``p`` (x, y) to ``goal`` along an arc about
     the slew axis (z through the origin): the error in (arc length, radius) drives a speed
     min(speed, sqrt(2 accel |e|), gain |e|) along the error, turned back into x, y, and
@@ -168,7 +180,9 @@ class ScriptedExpert(Policy):
 
     def act(self, obs: Any, info: dict | None = None) -> TipCommand:
         if info is None or "target" not in info:
-            raise InvalidInput("the scripted expert needs the env's info (target pose, grapple state)")
+            raise InvalidInput(
+                "the scripted expert needs the env's info (target pose, grapple state)"
+            )
         c = self.config
         target = np.asarray(info["target"], dtype=float)
         gp = np.asarray(info["grasp_point"], dtype=float)
@@ -178,15 +192,21 @@ class ScriptedExpert(Policy):
         held = int(info.get("n_grasped", 0))
         tip_angle = math.atan2(tip[1], tip[0])
         goal_angle = math.atan2(target[1], target[0])
-        turn = rotator_goal(target[3], yaw, tip_angle, goal_angle, c.rotator_limit, c.rotator_margin)
+        turn = rotator_goal(
+            target[3], yaw, tip_angle, goal_angle, c.rotator_limit, c.rotator_margin
+        )
         yaw_err = abs(wrap_half_pi(target[3] - yaw))
         horiz = float(np.hypot(*(gp[:2] - target[:2])))
 
         # -- phase transitions, from the state (memory only where the state is ambiguous) --
         swing_off = float(np.hypot(*(gp[:2] - tip[:2])))  # grasp point off plumb [m]
         if self.phase == "approach":
-            if (horiz < c.xy_tolerance and yaw_err < c.yaw_tolerance and open_frac > c.open_fraction
-                    and swing_off < c.calm_offset):
+            if (
+                horiz < c.xy_tolerance
+                and yaw_err < c.yaw_tolerance
+                and open_frac > c.open_fraction
+                and swing_off < c.calm_offset
+            ):
                 self._to("descend")
         elif self.phase == "descend":
             if horiz > c.abort_xy:
@@ -195,7 +215,11 @@ class ScriptedExpert(Policy):
                 # resting on the logs: the grasp point stopped sinking
                 self._sink = self._sink + 1 if gp[2] > self._low - 0.01 else 0
                 self._low = min(self._low, gp[2])
-                if gp[2] - target[2] < c.close_depth or info.get("head_contact") or self._sink >= c.sink_steps:
+                if (
+                    gp[2] - target[2] < c.close_depth
+                    or info.get("head_contact")
+                    or self._sink >= c.sink_steps
+                ):
                     self._to("close")
         if self.phase == "close":
             moving = self._last_open is None or abs(open_frac - self._last_open) > 0.004
@@ -240,8 +264,13 @@ class ScriptedExpert(Policy):
                 v[2] = float(np.clip(c.vertical_gain * dz, -c.vertical_speed, c.vertical_speed))
             else:
                 above = gp[2] - (target[2] + c.close_depth)
-                v[2] = -float(np.clip(c.descend_gain * above + c.descend_min_speed,
-                                      c.descend_min_speed, c.descend_speed))
+                v[2] = -float(
+                    np.clip(
+                        c.descend_gain * above + c.descend_min_speed,
+                        c.descend_min_speed,
+                        c.descend_speed,
+                    )
+                )
             # feed forward the slew rate the command causes (the grapple yaws with the crane)
             rho = max(0.5, float(math.hypot(tip[0], tip[1])))
             slew_rate = float(v[0] * -math.sin(tip_angle) + v[1] * math.cos(tip_angle)) / rho
