@@ -1,23 +1,26 @@
-"""``craneassist eval``: records, summary, figures, resume, workers."""
+"""``craneassist eval``: records, summary, figures, resume, workers; bad input exits 2 fast."""
 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+import time
+import zipfile
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from craneassist.policies.evaluate import (
+from craneassist.rollout import (
     EPISODE_KEYS,
     episode_specs,
-    evaluate,
-    main,
     parse_logs,
     read_records,
     summarize,
     wilson_interval,
 )
+from craneassist.rollout.evaluate import evaluate, main
 from craneassist.sim.config import EnvConfig
 
 FAST = {"config": EnvConfig(pile_library="eval")}
@@ -56,7 +59,10 @@ def test_eval_writes_records_summary_figures_and_resumes(tmp_path):
     recs = read_records(out / "episodes.jsonl")
     assert [r["episode"] for r in recs] == [0, 1, 2]
     assert all(set(EPISODE_KEYS) <= set(r) for r in recs)
-    assert s["episodes"] == 3 and s == {**summarize(recs), **{k: s[k] for k in ("policy", "seed", "difficulty")}}
+    assert s["episodes"] == 3 and s == {
+        **summarize(recs),
+        **{k: s[k] for k in ("policy", "seed", "difficulty")},
+    }
     for f in ("summary.json", "success.png", "targets.png"):
         assert (out / f).stat().st_size > 0
     # an interrupted run: two finished episodes and a torn line; resume finishes it identically
@@ -68,25 +74,41 @@ def test_eval_writes_records_summary_figures_and_resumes(tmp_path):
     with pytest.raises(ValueError, match="--resume"):
         evaluate("scripted", 3, 5, out2, difficulty=0.0, progress=False, env_kwargs=FAST)
     evaluate("scripted", 3, 5, out2, difficulty=0.0, resume=True, progress=False, env_kwargs=FAST)
-    assert read_records(out2 / "episodes.jsonl") == recs or sorted(
-        read_records(out2 / "episodes.jsonl"), key=lambda r: r["episode"]) == recs
+    assert (
+        read_records(out2 / "episodes.jsonl") == recs
+        or sorted(read_records(out2 / "episodes.jsonl"), key=lambda r: r["episode"]) == recs
+    )
     with pytest.raises(ValueError, match="other settings"):
-        evaluate("scripted", 3, 6, out2, difficulty=0.0, resume=True, progress=False, env_kwargs=FAST)
+        evaluate(
+            "scripted", 3, 6, out2, difficulty=0.0, resume=True, progress=False, env_kwargs=FAST
+        )
 
 
 def test_two_workers_give_the_same_records_as_one(tmp_path):
-    one = evaluate("scripted", 2, 9, tmp_path / "a", difficulty=0.0, workers=1, progress=False, env_kwargs=FAST)
-    two = evaluate("scripted", 2, 9, tmp_path / "b", difficulty=0.0, workers=2, progress=False, env_kwargs=FAST)
+    one = evaluate(
+        "scripted", 2, 9, tmp_path / "a", difficulty=0.0, workers=1, progress=False, env_kwargs=FAST
+    )
+    two = evaluate(
+        "scripted", 2, 9, tmp_path / "b", difficulty=0.0, workers=2, progress=False, env_kwargs=FAST
+    )
     ra = read_records(tmp_path / "a" / "episodes.jsonl")
     rb = sorted(read_records(tmp_path / "b" / "episodes.jsonl"), key=lambda r: r["episode"])
     assert ra == rb and one["success_rate"] == two["success_rate"]
 
 
-def test_cli_reports_bad_input_without_a_traceback(tmp_path, capsys):
+def exit_code(argv: list[str]) -> int:
+    """``craneassist.cli.main(argv)``'s exit code (argparse's refusals exit by SystemExit)."""
     from craneassist.cli import main as cli
 
-    assert cli(["eval", "--logs", "1-9", "--out", str(tmp_path)]) == 2
-    assert "logs" in capsys.readouterr().err
+    try:
+        return cli(argv)
+    except SystemExit as exc:
+        return int(exc.code)
+
+
+def test_cli_reports_bad_input_without_a_traceback(tmp_path, capsys):
+    assert exit_code(["eval", "--logs", "1-9", "--out", str(tmp_path)]) == 2
+    assert "--logs" in capsys.readouterr().err
     bad = tmp_path / "x"
     bad.mkdir()
     (bad / "episodes.jsonl").write_text(json.dumps({"foo": 1}) + "\n")
@@ -108,3 +130,67 @@ def test_library_episodes_run_pile_i_and_match_across_policies(tmp_path):
     assert z["success_rate"] == 0.0 and a["success_rate"] > 0.0
     with pytest.raises(ValueError, match="exceeds"):
         evaluate("zero", len(lib) + 1, 0, tmp_path / "big", progress=False, library="eval")
+
+
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [
+        ("--episodes", "0"),
+        ("--workers", "-1"),
+        ("--workers", "0"),
+        ("--difficulty", "1.5"),
+        ("--seed", "-3"),
+        ("--logs", "x"),
+    ],
+)
+def test_bad_counts_exit_2_naming_the_option(tmp_path, capsys, option, value):
+    assert exit_code(["eval", option, value, "--out", str(tmp_path / "o")]) == 2
+    assert option in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def garbage(path):
+    path.write_bytes(b"\x00\x13 not a zip at all \xff" * 50)
+    return path
+
+
+def not_a_checkpoint(path):
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("hello.txt", "a zip, but no model in it")
+    return path
+
+
+@pytest.mark.parametrize(
+    ("make_policy", "message"),
+    [
+        (lambda tmp: "nosuch", "unknown policy 'nosuch'"),
+        (lambda tmp: str(tmp / "missing.zip"), "checkpoint not found"),
+        (lambda tmp: str(garbage(tmp / "x.zip")), "is not a craneassist/SB3 checkpoint"),
+        (lambda tmp: str(not_a_checkpoint(tmp / "y.zip")), "y.zip"),
+    ],
+    ids=["unknown-name", "missing-checkpoint", "corrupt-checkpoint", "zip-without-model"],
+)
+def test_a_bad_policy_exits_2_at_once_with_one_line(tmp_path, make_policy, message):
+    policy = make_policy(tmp_path)
+    cmd = [
+        sys.executable,
+        "-m",
+        "craneassist.cli",
+        "eval",
+        "--policy",
+        policy,
+        "--episodes",
+        "2",
+        "--workers",
+        "2",
+        "--no-progress",
+        "--out",
+        str(tmp_path / "o"),
+    ]
+    t0 = time.monotonic()
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert time.monotonic() - t0 < 20.0
+    assert proc.returncode == 2, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("craneassist eval: error: ") and message in last, proc.stderr
+    assert "Traceback" not in proc.stderr

@@ -1,0 +1,225 @@
+"""One episode of a policy in the grasping env, and the episodes of an evaluation.
+
+An evaluation's episode ``i`` is fixed by the run seed and ``i`` alone
+(:func:`episode_specs`), so its record does not depend on how many worker processes run
+the episodes. :func:`run_episode` is the only episode loop of the package: ``craneassist
+eval``, training's stage evaluations, the studies and the demo all call it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from craneassist.errors import InvalidInput, UnknownName
+from craneassist.rollout.pool import WorkerPool
+
+#: the fields of every episode record (``run_episode``'s result, a line of episodes.jsonl)
+EPISODE_KEYS = (
+    "episode",
+    "pile_seed",
+    "n_logs",
+    "success",
+    "n_grasped",
+    "return",
+    "r_target",
+    "r_guide",
+    "r_energy",
+    "target_xy",
+    "grasp_xy",
+    "steps",
+)
+
+#: ``recorder(obs, action, info)``: called before each step with the observation the policy
+#: read, the env action it chose and the info of that observation
+Recorder = Callable[[Any, np.ndarray, dict], None]
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """What defines one evaluation episode (derived from the run seed and its index).
+
+    ``pile``: a pile library's index; then the pile (and its seed and size) is the library's
+    and ``pile_seed`` / ``n_logs`` only seed the reset.
+    """
+
+    episode: int
+    pile_seed: int
+    n_logs: int
+    difficulty: float
+    pile: int | None = None
+
+
+def parse_logs(text: str) -> tuple[int, int]:
+    """Pile sizes from text: ``"2-5"`` -> (2, 5); ``"3"`` -> (3, 3); within 2-5 logs."""
+    try:
+        parts = [int(p) for p in str(text).split("-")]
+    except ValueError as exc:
+        raise InvalidInput(f"--logs must look like 3 or 2-5, got {text!r}") from exc
+    lo, hi = (parts[0], parts[0]) if len(parts) == 1 else (parts[0], parts[-1])
+    if len(parts) > 2 or not (2 <= lo <= hi <= 5):
+        raise InvalidInput(f"--logs must be within 2-5 with low <= high, got {text!r}")
+    return lo, hi
+
+
+def logs_range(text: str) -> tuple[int, int]:
+    """:func:`parse_logs` as an ``argparse`` type (bad text exits 2 naming the option)."""
+    import argparse
+
+    try:
+        return parse_logs(text)
+    except InvalidInput as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--logs ")) from None
+
+
+def episode_specs(n: int, seed: int, logs: tuple[int, int], difficulty: float) -> list[EpisodeSpec]:
+    """Episode ``i``'s pile seed and size, from ``seed`` alone (independent of workers)."""
+    if n < 1:
+        raise InvalidInput(f"--episodes must be >= 1, got {n}")
+    if not (0.0 <= difficulty <= 1.0):
+        raise InvalidInput(f"--difficulty must lie in [0, 1], got {difficulty}")
+    ss = np.random.SeedSequence(seed)
+    out = []
+    for i, child in enumerate(ss.spawn(n)):
+        rng = np.random.default_rng(child)
+        pile_seed = int(rng.integers(0, 2**31 - 1))
+        n_logs = int(rng.integers(logs[0], logs[1] + 1))
+        out.append(EpisodeSpec(i, pile_seed, n_logs, float(difficulty)))
+    return out
+
+
+def run_episode(env, policy, spec: EpisodeSpec, recorder: Recorder | None = None) -> dict:
+    """One episode of ``policy`` in ``env``; returns its record (the keys of EPISODE_KEYS).
+
+    Returns and reward terms are rounded to 1e-6, positions [m] to 1e-4.
+    """
+    options: dict[str, Any] = {"difficulty": spec.difficulty}
+    options.update({"n_logs": spec.n_logs} if spec.pile is None else {"pile": spec.pile})
+    obs, info = env.reset(seed=spec.pile_seed, options=options)
+    policy.reset()
+    total = {"return": 0.0, "r_target": 0.0, "r_guide": 0.0, "r_energy": 0.0}
+    steps = 0
+    while True:
+        cmd = policy.act(obs, info)
+        action = env.unwrapped.action_from_command(cmd)
+        if recorder is not None:
+            recorder(obs, action, info)
+        obs, reward, terminated, truncated, info = env.step(action)
+        steps += 1
+        total["return"] += float(reward)
+        for k in ("r_target", "r_guide", "r_energy"):
+            total[k] += float(info[k])
+        if terminated or truncated:
+            break
+    grasp = info.get("grasp_pose")
+    target = info["target"]
+    return {
+        "episode": spec.episode,
+        "pile_seed": int(info["pile_seed"]),
+        "n_logs": int(info["n_logs"]),
+        "success": bool(info.get("is_success", False)),
+        "n_grasped": int(info.get("n_grasped", 0)),
+        **{k: round(v, 6) for k, v in total.items()},
+        "target_xy": [round(float(target[0]), 4), round(float(target[1]), 4)],
+        "grasp_xy": None
+        if grasp is None
+        else [round(float(grasp[0]), 4), round(float(grasp[1]), 4)],
+        "steps": steps,
+    }
+
+
+def check_policy(policy_name: str) -> None:
+    """Refuse a policy name that :func:`craneassist.policies.load` would refuse, without
+    loading it: an unknown name (:class:`UnknownName`), a checkpoint path that is missing or
+    not a checkpoint (:class:`InvalidInput`). Takes well under a second."""
+    from importlib.metadata import entry_points
+
+    from craneassist.policies.registry import CHECKPOINT_SUFFIXES, ENTRY_POINT_GROUP, available
+
+    key = str(policy_name)
+    path = Path(key)
+    if key in available():
+        return
+    if "+" in key and not path.exists():
+        for part in key.split("+"):
+            check_policy(part)
+        return
+    if path.suffix in CHECKPOINT_SUFFIXES or path.exists():
+        if not path.is_file():
+            raise InvalidInput(f"checkpoint not found: {path}")
+        if path.suffix == ".zip":
+            from craneassist.policies.ppo import read_layout
+
+            read_layout(path)  # InvalidInput unless a readable zip
+        return
+    if key not in {ep.name for ep in entry_points(group=ENTRY_POINT_GROUP)}:
+        raise UnknownName("policy", key, available(), hint="Or pass a checkpoint path (*.zip).")
+
+
+def load_for_env(policy_name: str, env):
+    """``load(policy_name)``; a checkpoint is checked against ``env``'s observation layout
+    (so an ablation variant's checkpoint loads into that variant's env)."""
+    from craneassist.policies import load
+    from craneassist.policies.registry import CHECKPOINT_SUFFIXES
+
+    if Path(str(policy_name)).suffix in CHECKPOINT_SUFFIXES:
+        return load(policy_name, expect_layout=env.unwrapped.layout)
+    return load(policy_name)
+
+
+@dataclass
+class PolicyEnv:
+    """A worker's state: one env (``make_env(**env_kwargs)``) and one policy loaded for it."""
+
+    env: Any
+    policy: Any
+
+    @classmethod
+    def build(cls, policy_name: str | None, env_kwargs: dict | None) -> PolicyEnv:
+        """Either part may be left out (None): a task that needs no env or no policy."""
+        env = None
+        if env_kwargs is not None:
+            from craneassist.sim.env import make_env
+
+            env = make_env(**env_kwargs)
+        policy = None
+        if policy_name is not None:
+            if env is None:
+                from craneassist.policies import load
+
+                policy = load(policy_name)
+            else:
+                policy = load_for_env(policy_name, env)
+        return cls(env, policy)
+
+    def close(self) -> None:
+        if self.env is not None:
+            self.env.close()
+
+
+def _episode_task(state: PolicyEnv, spec: EpisodeSpec) -> dict:
+    return run_episode(state.env, state.policy, spec)
+
+
+def run_specs(
+    policy_name: str,
+    specs: list[EpisodeSpec],
+    workers: int = 1,
+    env_kwargs: dict | None = None,
+    *,
+    ordered: bool = False,
+) -> Iterator[dict]:
+    """Yield the records of ``policy_name``'s episodes ``specs`` as they finish (any order
+    with several workers unless ``ordered``), each worker with one env
+    (``make_env(**env_kwargs)``) and the policy; the policy name is checked first, in this
+    process."""
+    check_policy(policy_name)
+    if not specs:
+        return
+    setup_args = (policy_name, env_kwargs or {})
+    with WorkerPool(PolicyEnv.build, setup_args, workers=max(1, min(workers, len(specs)))) as pool:
+        yield from pool.imap(_episode_task, specs, ordered=ordered)
