@@ -228,7 +228,8 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         if cmd is chosen and _installed(cmd.module):
             mod = importlib.import_module(cmd.module)
             leaf.description = description(mod.__doc__) or cmd.help
-            mod.configure(leaf)
+            if hasattr(mod, "configure"):
+                mod.configure(leaf)
     return root
 
 
@@ -243,17 +244,32 @@ def _configure_logging(verbose: int, quiet: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    """Run the command ``argv`` (default: ``sys.argv[1:]``) and return its exit code."""
+    try:
+        code = _main(list(sys.argv[1:] if argv is None else argv))
+        sys.stdout.flush()
+    except BrokenPipeError:  # `craneassist ... | head`: the reader left; say nothing more
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
+    return code
+
+
+def _fail(cmd: Command, exc: BaseException) -> int:
+    if isinstance(exc, KeyboardInterrupt):
+        print("\ninterrupted", file=sys.stderr)
+        return 130
+    print(f"{PROG} {' '.join(cmd.words)}: error: {exc}", file=sys.stderr)
+    return 2
+
+
+def _main(argv: list[str]) -> int:
     chosen = _selected(argv)
     if chosen is not None:
         try:
             code = _legacy(chosen, argv)
-        except ValueError as exc:
-            print(f"{PROG} {' '.join(chosen.words)}: error: {exc}", file=sys.stderr)
-            return 2
-        except KeyboardInterrupt:
-            print("\ninterrupted", file=sys.stderr)
-            return 130
+        except (ValueError, KeyboardInterrupt) as exc:  # every input error is a ValueError
+            return _fail(chosen, exc)
         if code is not None:
             return code
     parser = build_parser(argv)
@@ -263,19 +279,10 @@ def main(argv: list[str] | None = None) -> int:
         args._parser.print_help(sys.stderr)
         return 2
     _configure_logging(args.verbose, args.quiet)
-    mod = importlib.import_module(command.module)
     try:
-        return int(mod.run(args) or 0)
-    except KeyboardInterrupt:
-        print("\ninterrupted", file=sys.stderr)
-        return 130
-    except BrokenPipeError:  # `craneassist ... | head`: the reader left; say nothing more
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        return 0
-    except ValueError as exc:  # every craneassist input error is a ValueError
-        print(f"{PROG} {' '.join(command.words)}: error: {exc}", file=sys.stderr)
-        return 2
+        return int(importlib.import_module(command.module).run(args) or 0)
+    except (ValueError, KeyboardInterrupt) as exc:  # every input error is a ValueError
+        return _fail(command, exc)
 
 
 if __name__ == "__main__":
