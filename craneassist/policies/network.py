@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from craneassist.errors import require
+from craneassist.sim.observation import PAPER_LAYOUT
 
 torch = require("torch", "rl")
 nn = torch.nn
@@ -23,11 +24,11 @@ class NetworkConfig:
     conv_strides: tuple[int, int, int] = (4, 2, 1)
     camera_features: int = 64
     head: tuple[int, int] = (64, 64)  # policy and value heads, tanh
-    # Fixed input scaling of the paper's 16 scalars (not learned): relative position [m] / 5,
-    # velocity and speed [m/s] / 3, the eight already-scaled grapple terms as they are, load / 3.
-    # Extra scalars of the ablation variants are in [-1, 1] already. Keeps the tanh heads out of
-    # saturation; without it cloning drifted (docs/training.md).
-    state_scale: tuple[float, ...] = (0.2,) * 3 + (1 / 3,) * 4 + (1.0,) * 8 + (1 / 3,)
+    # Fixed input scaling of the paper's 16 scalars (not learned): the observation layout's
+    # (craneassist.sim.observation.PAPER_SCALARS). Extra scalars of the ablation variants are
+    # in [-1, 1] already (scale 1). Keeps the tanh heads out of saturation; without it cloning
+    # drifted (docs/training.md).
+    state_scale: tuple[float, ...] = PAPER_LAYOUT.scales
     # Fixed (parameter-free) normalisation of each camera channel of each image before the
     # convolutions: "standardize" = (x - mean) / max(std, camera_std_floor), "none" = as
     # rendered. The rendered depth of a pile spans ~0.08 of its [0, 1] range and the grey

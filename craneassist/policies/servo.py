@@ -39,10 +39,13 @@ from craneassist.errors import InvalidInput
 from craneassist.kinematics.types import TipCommand, wrap_half_pi
 from craneassist.policies.base import Policy
 from craneassist.policies.scripted import aligning_turn
+from craneassist.sim.observation import PAPER_LAYOUT
 
-# indices into the 16 scalars (craneassist.sim.env._observation)
-REL, VEL = slice(0, 3), slice(3, 6)
-ROTATOR, JAW, JAW_SPEED, LOAD = 7, 13, 14, 15
+# where the teacher reads the paper's 16 scalars (the first 16 of every variant)
+REL, VEL = PAPER_LAYOUT.group("rel"), PAPER_LAYOUT.group("vel")
+ROTATOR, JAW = PAPER_LAYOUT.index("rotator_angle"), PAPER_LAYOUT.index("jaw_opening")
+JAW_SPEED, LOAD = PAPER_LAYOUT.index("jaw_speed"), PAPER_LAYOUT.index("load")
+N_SCALARS = PAPER_LAYOUT.n_state
 
 
 @dataclass(frozen=True)
@@ -227,8 +230,10 @@ class ServoExpert(Policy):
             raise InvalidInput("the servo expert needs the env's info (target yaw, grapple yaw)")
         state = obs["state"] if isinstance(obs, dict) else obs
         state = np.asarray(state, dtype=float)
-        if state.ndim != 1 or state.shape[0] < 16:
-            raise InvalidInput(f"the servo expert needs the 16 observed scalars, got shape {state.shape}")
+        if state.ndim != 1 or state.shape[0] < N_SCALARS:
+            raise InvalidInput(
+                f"the servo expert needs the {N_SCALARS} observed scalars, got shape {state.shape}"
+            )
         yaw_err = float(info["target"][3]) - float(info["grapple_yaw"])
         v, rotate, grip, self.phase = servo_command(state, yaw_err, self.config)
         peak = float(np.max(np.abs(v)))

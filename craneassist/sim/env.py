@@ -23,6 +23,7 @@ from craneassist.kinematics.types import (
     wrap_half_pi,
 )
 from craneassist.sim.config import EnvConfig, ObservationConfig
+from craneassist.sim.observation import ObservationLayout, state_vector
 
 ENV_ID = "craneassist/MultiLogGrasp-v0"
 PILE_CACHE_SIZE = 8  # generated piles an env keeps (a few MB each at most)
@@ -54,10 +55,9 @@ def stage_reward(dist: float, yaw_err: float, open_frac: float, held: int, lift:
 
 
 def observation_layout(obs_cfg: ObservationConfig) -> dict:
-    """What a checkpoint must match: camera channels and state size."""
-    channels = [c for c, on in (("depth", obs_cfg.depth), ("grey", obs_cfg.grey)) if on]
-    n_state = 16 + int(obs_cfg.target_angle) + 4 * int(obs_cfg.joint_angles)
-    return {"channels": channels, "state": n_state}
+    """What a checkpoint must match: camera channels and state size
+    (:meth:`ObservationLayout.record` of the variant ``obs_cfg``)."""
+    return ObservationLayout.from_config(obs_cfg).record()
 
 
 class MultiLogGraspEnv(gym.Env):
@@ -76,14 +76,16 @@ class MultiLogGraspEnv(gym.Env):
         self.render_mode = render_mode
         self.world = World(cfg.sim)
         self.camera = VirtualCamera()
-        self.layout = observation_layout(cfg.obs)
-        self._channels = [0 if c == "depth" else 1 for c in self.layout["channels"]]
+        #: names, order and scales of the observation (:mod:`craneassist.sim.observation`)
+        self.obs_layout = ObservationLayout.from_config(cfg.obs, self.camera.config.resolution)
+        #: what a checkpoint trained on this env records: {"channels": [...], "state": n}
+        self.layout = self.obs_layout.record()
+        self._channels = self.obs_layout.channel_rows
         obs_spaces: dict[str, spaces.Space] = {}
-        res = self.camera.config.resolution
-        if self._channels:
-            obs_spaces["camera"] = spaces.Box(0.0, 1.0, (len(self._channels), res, res), np.float32)
+        if self.obs_layout.camera_shape is not None:
+            obs_spaces["camera"] = spaces.Box(0.0, 1.0, self.obs_layout.camera_shape, np.float32)
         c = cfg.obs.clip
-        obs_spaces["state"] = spaces.Box(-c, c, (self.layout["state"],), np.float32)
+        obs_spaces["state"] = spaces.Box(-c, c, (self.obs_layout.n_state,), np.float32)
         self.observation_space = spaces.Dict(obs_spaces)
         self.action_space = spaces.Box(-1.0, 1.0, (5,), np.float32)
         self._library = None
@@ -210,29 +212,10 @@ class MultiLogGraspEnv(gym.Env):
 
     # -- observation, reward, info ------------------------------------------------------
     def _observation(self, st) -> dict:
-        cfg = self.config.obs
-        m = self._limits
-        rel = st.grapple_pos - self.target[:3]
-        vel = st.grapple_vel
-        unscaled = np.concatenate([rel, vel, [np.linalg.norm(vel)]])
-        scaled = np.array([
-            st.rotator_angle / m["rotator_angle"],
-            st.rotator_speed / m["rotator_speed"],
-            st.swing_angles[0] / m["swing_angles"][0],
-            st.swing_speeds[0] / cfg.swing_speed_limit,
-            st.swing_angles[1] / m["swing_angles"][1],
-            st.swing_speeds[1] / cfg.swing_speed_limit,
-            st.jaw_opening / m["jaw_opening"],
-            st.jaw_speed / m["jaw_speed"],
-        ])
-        parts = [np.clip(unscaled, -cfg.clip, cfg.clip), np.clip(scaled, -1.0, 1.0),
-                 [np.clip(st.load, -cfg.clip, cfg.clip)]]
-        if cfg.target_angle:
-            parts.append([wrap_half_pi(st.grapple_yaw - self.target[3]) / (math.pi / 2)])
-        if cfg.joint_angles:
-            lo, hi = self.world.crane.lower, self.world.crane.upper
-            parts.append(np.clip(2 * (st.q - lo) / (hi - lo) - 1, -1, 1))
-        obs = {"state": np.concatenate(parts).astype(np.float32)}
+        crane = self.world.crane
+        state = state_vector(st, self.target, self._limits, self.config.obs,
+                             (crane.lower, crane.upper))
+        obs = {"state": state}
         if self._channels:
             r = st.grapple_pos - self._pile_pose[:3]
             xy = self._rot @ r[:2]
