@@ -43,13 +43,14 @@ Recorder = Callable[[Any, np.ndarray, dict], None]
 class EpisodeSpec:
     """What defines one evaluation episode (derived from the run seed and its index).
 
-    ``pile``: a pile library's index; then the pile (and its seed and size) is the library's
-    and ``pile_seed`` / ``n_logs`` only seed the reset.
+    The env is reset with seed ``pile_seed`` and options ``difficulty`` and either ``pile``
+    (a pile library's index: the pile, its seed and size are the library's) or ``n_logs``
+    (logs in a fresh pile); with neither, the env chooses the pile from its seed.
     """
 
     episode: int
     pile_seed: int
-    n_logs: int
+    n_logs: int | None
     difficulty: float
     pile: int | None = None
 
@@ -95,17 +96,28 @@ def episode_specs(n: int, seed: int, logs: tuple[int, int], difficulty: float) -
 def run_episode(env, policy, spec: EpisodeSpec, recorder: Recorder | None = None) -> dict:
     """One episode of ``policy`` in ``env``; returns its record (the keys of EPISODE_KEYS).
 
-    Returns and reward terms are rounded to 1e-6, positions [m] to 1e-4.
+    Each tick the env steps with ``policy.action(obs, info)`` where the policy has such a
+    method (a normalised action array, used exactly as given), else with
+    ``env.unwrapped.action_from_command(policy.act(obs, info))``. Returns and reward terms
+    are rounded to 1e-6, positions [m] to 1e-4.
     """
     options: dict[str, Any] = {"difficulty": spec.difficulty}
-    options.update({"n_logs": spec.n_logs} if spec.pile is None else {"pile": spec.pile})
+    if spec.pile is not None:
+        options["pile"] = spec.pile
+    elif spec.n_logs is not None:
+        options["n_logs"] = spec.n_logs
     obs, info = env.reset(seed=spec.pile_seed, options=options)
     policy.reset()
+    direct = getattr(policy, "action", None)
+    direct = direct if callable(direct) else None
+    from_command = env.unwrapped.action_from_command
     total = {"return": 0.0, "r_target": 0.0, "r_guide": 0.0, "r_energy": 0.0}
     steps = 0
     while True:
-        cmd = policy.act(obs, info)
-        action = env.unwrapped.action_from_command(cmd)
+        if direct is not None:
+            action = direct(obs, info)
+        else:
+            action = from_command(policy.act(obs, info))
         if recorder is not None:
             recorder(obs, action, info)
         obs, reward, terminated, truncated, info = env.step(action)
