@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 import craneassist.sim  # noqa: F401  (registers the env)
 from craneassist.policies import load
 from craneassist.sim.config import EnvConfig, ObservationConfig, RewardConfig
-from craneassist.sim.env import ENV_ID, make_env, observation_layout, stage_reward, target_reward
+from craneassist.sim.env import ENV_ID, make_env, observation_layout
+from craneassist.sim.reward import is_success, open_fraction, stage_reward, target_reward
 
 VARIANTS = ["", "+target_angle", "+joint_angles", "-depth", "-grey", "-cameras+target_angle"]
 RC = RewardConfig()
@@ -108,6 +109,15 @@ def test_reset_options_are_validated(env):
 def test_target_reward_formula(x, n):
     expected = 25 * math.exp(-0.5 * (x / 0.5) ** 2) + 1.12 * n
     assert target_reward(x, n, RC) == pytest.approx(expected)
+
+
+def test_success_needs_logs_stage_3_and_the_lift():
+    assert is_success(2, 3, 1.1, 1.1)
+    assert not is_success(0, 3, 1.2, 1.1)
+    assert not is_success(2, 2, 1.2, 1.1)
+    assert not is_success(2, 3, 1.0, 1.1)
+    assert open_fraction(-0.1, 0.683) == 0.0 and open_fraction(0.8, 0.683) == 1.0
+    assert open_fraction(0.3415, 0.683) == pytest.approx(0.5)
 
 
 def test_stage_reward_rises_through_the_stages():

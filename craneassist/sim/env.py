@@ -20,38 +20,13 @@ from craneassist.kinematics.types import (
     TipCommand,
     action_from_command,
     command_from_action,
-    wrap_half_pi,
 )
 from craneassist.sim.config import EnvConfig, ObservationConfig
 from craneassist.sim.observation import ObservationLayout, state_vector
+from craneassist.sim.reward import open_fraction, reward_terms
 
 ENV_ID = "craneassist/MultiLogGrasp-v0"
 PILE_CACHE_SIZE = 8  # generated piles an env keeps (a few MB each at most)
-
-
-def gaussian(x: float, sigma: float) -> float:
-    """G(x; sigma) = exp(-0.5 (x / sigma)^2)."""
-    return math.exp(-0.5 * (x / sigma) ** 2)
-
-
-def target_reward(x_grasp: float, n_logs: int, rc) -> float:
-    """r_target on success: 25 G(x_grasp; 0.5 m) + 1.12 N_logs (``rc``: RewardConfig)."""
-    return rc.grasp_weight * gaussian(x_grasp, rc.grasp_sigma) + rc.per_log * n_logs
-
-
-def stage_reward(dist: float, yaw_err: float, open_frac: float, held: int, lift: float,
-                 lift_required: float, rc) -> tuple[int, float]:
-    """(stage, r_stage) of the guide reward, r_stage in [0, 3] rising through the stages.
-
-    Stage 1 (approach): mean of proximity G(dist), yaw alignment G(yaw_err) and opening.
-    Stage 2 (within ``stage2_radius`` of the grasp point): 1 + how far the jaws are closed.
-    Stage 3 (closed on at least one log): 2 + lifted fraction of the required height.
-    """
-    if held and open_frac < 0.5:
-        return 3, 2.0 + float(np.clip(lift / lift_required, 0.0, 1.0))
-    if dist < rc.stage2_radius:
-        return 2, 1.0 + (1.0 - open_frac)
-    return 1, (gaussian(dist, rc.approach_sigma) + gaussian(yaw_err, rc.yaw_sigma) + open_frac) / 3
 
 
 def observation_layout(obs_cfg: ObservationConfig) -> dict:
@@ -226,30 +201,21 @@ class MultiLogGraspEnv(gym.Env):
 
     def _open_fraction(self, st) -> float:
         """How far the grapple is open: 0 closed .. 1 fully open."""
-        f = st.jaw_opening / self._limits["jaw_opening"]
-        return 0.0 if f < 0.0 else (1.0 if f > 1.0 else float(f))
+        return open_fraction(st.jaw_opening, self._limits["jaw_opening"])
 
     def _reward(self, st) -> tuple[dict, bool]:
-        rc = self.config.reward
-        held = list(st.logs_in_grapple)
-        dist = float(np.linalg.norm(st.grasp_point - self.target[:3]))
-        yaw_err = wrap_half_pi(st.grapple_yaw - self.target[3])
-        open_frac = self._open_fraction(st)
-        lift = 0.0
-        if held:
-            lift = float(np.mean(st.log_poses[held, 2] - self._log_z0[held]))
-        stage, r_stage = stage_reward(dist, yaw_err, open_frac, len(held), lift, self.lift_required, rc)
-        r_guide = r_stage * gaussian(st.grapple_tilt, rc.tilt_sigma) / self.max_steps
-        r_energy = -rc.energy_weight * float(st.power)
-        success = bool(held) and stage == 3 and lift >= self.lift_required
-        r_target = 0.0
-        if success:
-            com = st.log_poses[held, :3].mean(axis=0)
-            x = float(np.linalg.norm(st.grasp_point - com))
-            r_target = target_reward(x, len(held), rc)
-        if stage == 3 and self.grasp_pose is None:
+        terms, success = reward_terms(
+            st,
+            self.target,
+            self._log_z0,
+            self.lift_required,
+            self._limits["jaw_opening"],
+            self.max_steps,
+            self.config.reward,
+        )
+        if terms["stage"] == 3 and self.grasp_pose is None:
             self.grasp_pose = (*st.grapple_pos.tolist(), float(st.grapple_yaw))
-        return {"r_target": r_target, "r_guide": r_guide, "r_energy": r_energy, "stage": stage}, success
+        return terms, success
 
     def _info(self, st, terms: dict) -> dict:
         return {
