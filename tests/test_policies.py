@@ -82,3 +82,9 @@ def test_tip_command_validates():
         ca.TipCommand(v_tip=(0, 0))
     with pytest.raises(ValueError, match="finite"):
         ca.TipCommand(v_tip=(0, np.inf, 0))
+
+
+def test_the_documented_policy_names_are_registered():
+    # the README's policy table: what a user may pass to load() or --policy by name
+    assert {"zero", "scripted", "servo", "ppo", "ppo-clone"} <= set(available())
+    assert load("zero").act(None) == ca.TipCommand.zero()
