@@ -84,3 +84,43 @@ def test_render_png(world, tmp_path):
 
     img = iio.imread(path)
     assert img.shape == (48, 64, 3) and img.std() > 5  # a picture, not a blank frame
+
+
+def test_joint_targets_stay_within_the_machine_speed(world):
+    """The resolver bounds |qdot| by max_joint_speed; the world passes its answer unchanged."""
+    vmax = world.config.machine.max_joint_speed
+    rng = np.random.default_rng(5)
+    world.reset()
+    for _ in range(30):
+        v = rng.normal(size=3) * rng.choice([0.1, 2.0, 20.0])
+        res = world.apply(TipCommand(v_tip=v, rotate=rng.uniform(-1, 1), grip=rng.uniform(-1, 1)))
+        assert np.all(np.abs(res.qdot) <= vmax)
+        assert np.all(np.abs(world._cmd) <= vmax)
+        np.testing.assert_array_equal(world._cmd[:4], res.qdot)
+        world.step()
+
+
+def test_crane_and_resolver_come_from_the_config():
+    from dataclasses import replace
+
+    from craneassist.errors import UnknownName
+    from craneassist.kinematics.crane_model import bundled_urdf
+    from craneassist.kinematics.resolver import ResolverConfig
+    from craneassist.sim.config import CraneConfig, SimConfig
+
+    cfg = SimConfig(crane=CraneConfig(urdf=str(bundled_urdf()), solver="daqp"))
+    with World(cfg) as w:
+        assert w.crane.urdf_path == bundled_urdf()
+        assert w.resolver.solver == "daqp"
+        assert w.resolver.config.dt == pytest.approx(w.dt)
+    slow = SimConfig(machine=replace(SimConfig().machine, max_joint_speed=0.5))
+    with World(slow) as w:
+        assert w.resolver.config.max_joint_speed == 0.5
+        w.reset()
+        assert np.max(np.abs(w.apply(TipCommand(v_tip=(0.0, 5.0, 0.0))).qdot)) <= 0.5
+    with pytest.raises(InvalidInput, match="max_joint_speed"):
+        World(SimConfig(crane=CraneConfig(resolver=ResolverConfig(max_joint_speed=2.0))))
+    with pytest.raises(InvalidInput, match="dt"):
+        World(SimConfig(crane=CraneConfig(resolver=ResolverConfig(dt=0.01))))
+    with pytest.raises(UnknownName):
+        World(SimConfig(crane=CraneConfig(solver="nope")))

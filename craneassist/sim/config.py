@@ -1,6 +1,6 @@
 """Every number of the simulator, in one place, with the paper's values as defaults.
 
-Each concern has its own frozen dataclass (terrain, logs, piles, machine, episode);
+Each concern has its own frozen dataclass (terrain, logs, piles, machine, crane, episode);
 ``SimConfig`` nests them. Units are in each field's comment.
 """
 
@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+
+from craneassist.kinematics.crane_model import JointRoles
+from craneassist.kinematics.resolver import DEFAULT_SOLVER, ResolverConfig
 
 
 @dataclass(frozen=True)
@@ -77,6 +80,21 @@ class MachineConfig:
 
 
 @dataclass(frozen=True)
+class CraneConfig:
+    """The crane the world loads and the resolver that turns tip commands into its joint speeds.
+
+    ``resolver`` None is ``ResolverConfig(dt=1 / control_hz, max_joint_speed=max_joint_speed)``
+    of the :class:`MachineConfig`; a given one must have that control period and joint speed
+    bound (the world relies on its ``|qdot| <= max_joint_speed`` guarantee).
+    """
+
+    urdf: str | None = None  # crane URDF path; None: the bundled crane (kinematics.bundled_urdf)
+    roles: JointRoles = field(default_factory=JointRoles)  # which URDF joints play (a)-(h)
+    solver: str = DEFAULT_SOLVER  # resolver backend: "analytic" or a qpsolvers name
+    resolver: ResolverConfig | None = None  # weights, damping, tolerances (see above)
+
+
+@dataclass(frozen=True)
 class EpisodeConfig:
     steps: int = 200  # actions per episode (10 s at 20 Hz)
     lift_height_d0: float = 0.25  # lift needed for success at d = 0 [m]
@@ -96,6 +114,7 @@ class SimConfig:
     log: LogConfig = field(default_factory=LogConfig)
     pile: PileConfig = field(default_factory=PileConfig)
     machine: MachineConfig = field(default_factory=MachineConfig)
+    crane: CraneConfig = field(default_factory=CraneConfig)
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)
 
 

@@ -15,8 +15,6 @@ Example::
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from craneassist.errors import InvalidInput, require
-from craneassist.kinematics.crane_model import CraneModel
+from craneassist.kinematics.crane_model import CraneModel, bundled_urdf
+from craneassist.kinematics.resolver import CartesianResolver, ResolverConfig
 from craneassist.kinematics.types import TipCommand, as_vector
 from craneassist.sim import machine as mach
 from craneassist.sim.config import SimConfig
@@ -95,50 +94,21 @@ class WorldState:
     power: float
 
 
-@dataclass(frozen=True)
-class _DLSResolution:
-    """Stand-in for ``craneassist.kinematics.resolver.Resolution`` until the resolver lands."""
-
-    qdot: np.ndarray
-    v_tip: np.ndarray
-    weights: np.ndarray
-    clipped: bool
-
-
-class _DampedLeastSquares:
-    """Temporary weighted damped least-squares resolver (used only if the real one is absent).
-
-    qdot = W J^T (J W J^T + lambda^2 I)^-1 v, W the articulation weights (1 mid-range,
-    0.1 at a limit), then clipped to +-max_joint_speed.
-    """
-
-    def __init__(self, crane: CraneModel, max_speed: float = 1.0, damping: float = 0.05):
-        self.crane = crane
-        self.max_speed = max_speed
-        self.damping = damping
-
-    def solve(self, q, v_tip) -> _DLSResolution:
-        q = np.clip(as_vector(q, 4, "q"), self.crane.lower, self.crane.upper)
-        v = as_vector(v_tip, 3, "v_tip")
-        _, J = self.crane.tip_kinematics(q)
-        span = self.crane.upper - self.crane.lower
-        u = (q - self.crane.lower) / span
-        w = 0.1 + 0.9 * np.clip(np.minimum(u, 1 - u) / 0.1, 0.0, 1.0)
-        JW = J * w
-        qdot = JW.T @ np.linalg.solve(JW @ J.T + self.damping**2 * np.eye(3), v)
-        peak = float(np.max(np.abs(qdot)))
-        clipped = peak > self.max_speed
-        if clipped:
-            qdot = qdot * (self.max_speed / peak)
-        return _DLSResolution(qdot=qdot, v_tip=J @ qdot, weights=w, clipped=clipped)
-
-
-def make_resolver(crane: CraneModel, max_speed: float):
-    """The project's ``CartesianResolver`` if it exists, else the temporary DLS stand-in."""
-    if importlib.util.find_spec("craneassist.kinematics.resolver") is not None:
-        mod = importlib.import_module("craneassist.kinematics.resolver")
-        return mod.CartesianResolver(crane)
-    return _DampedLeastSquares(crane, max_speed)
+def make_crane(config: SimConfig) -> tuple[CraneModel, CartesianResolver]:
+    """The crane model and the resolver of ``config.crane`` (see :class:`CraneConfig`)."""
+    cc, m = config.crane, config.machine
+    crane = CraneModel(cc.urdf or bundled_urdf(), cc.roles)
+    dt = 1.0 / m.control_hz
+    rc = cc.resolver
+    if rc is None:
+        rc = ResolverConfig(dt=dt, max_joint_speed=m.max_joint_speed)
+    elif abs(rc.dt - dt) > 1e-12 or rc.max_joint_speed != m.max_joint_speed:
+        raise InvalidInput(
+            f"crane.resolver needs dt = 1 / control_hz = {dt} s and max_joint_speed = "
+            f"{m.max_joint_speed} (the machine's), got dt = {rc.dt}, "
+            f"max_joint_speed = {rc.max_joint_speed}"
+        )
+    return crane, CartesianResolver(crane, cc.solver, rc)
 
 
 class World:
@@ -164,8 +134,7 @@ class World:
         self.dt = 1.0 / m.control_hz
         self.seed = int(seed)
         self.rng = np.random.default_rng(self.seed)
-        self.crane = CraneModel.default()
-        self.resolver = make_resolver(self.crane, m.max_joint_speed)
+        self.crane, self.resolver = make_crane(self.config)
         self.client = self._p.connect(self._p.DIRECT)
         self.crane_id = -1
         self.ground_ids: list[int] = []
@@ -326,7 +295,7 @@ class World:
         vmax = m.max_joint_speed
         q = np.minimum(np.maximum(self.state().q, self.crane.lower), self.crane.upper)
         res = self.resolver.solve(q, cmd.v_tip)
-        qdot = np.minimum(np.maximum(np.asarray(res.qdot, dtype=float), -vmax), vmax)
+        qdot = res.qdot  # the resolver keeps |qdot| <= max_joint_speed (make_crane)
         rot = float(min(max(cmd.rotate * m.rotator_speed, -vmax), vmax))
         jaw = float(min(max(-cmd.grip * m.jaw_speed, -vmax), vmax))
         self._cmd = np.array([*qdot.tolist(), rot, jaw, jaw])
