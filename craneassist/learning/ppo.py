@@ -1,0 +1,213 @@
+"""The PPO stage: the paper's network and hyperparameters, its curriculum, and resuming.
+
+:func:`build_model` makes the SB3 ``PPO`` model of a run's settings (``ppo``, ``net``);
+:func:`resume_model` goes on from a checkpoint with the run's rollout and update sizes;
+:func:`learn` runs ``ppo_steps`` PPO steps with the curriculum and the stage evaluations
+(:mod:`craneassist.learning.callbacks`).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import shutil
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from craneassist.learning.config import TrainConfig, env_config
+
+log = logging.getLogger(__name__)
+
+
+def _make_env_fn(env_cfg, rank: int, seed: int):
+    def _init():
+        import torch
+
+        torch.set_num_threads(1)
+        from stable_baselines3.common.monitor import Monitor
+
+        from craneassist.sim.env import make_env
+
+        env = Monitor(make_env(env_cfg), info_keywords=("is_success",))
+        env.reset(seed=seed + rank)
+        return env
+
+    return _init
+
+
+def training_envs(cfg: TrainConfig):
+    """The vectorised envs PPO collects its rollouts in: ``ppo.n_envs`` processes (one env in
+    this process if 1) when the run has PPO steps, else one env for the model's spaces.
+    Returns (vec env, whether it holds processes to close)."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    from craneassist.sim.env import make_env
+
+    ecfg = env_config(cfg)
+    if cfg.ppo_steps > 0:
+        n = cfg.ppo.n_envs
+        fns = [_make_env_fn(ecfg, i, cfg.seed * 1000) for i in range(n)]
+        return (SubprocVecEnv(fns, start_method="forkserver") if n > 1 else DummyVecEnv(fns)), True
+    return DummyVecEnv([lambda: make_env(ecfg)]), False
+
+
+def build_model(cfg: TrainConfig, env, log_std: float | None = None):
+    """A new SB3 ``PPO`` model on ``env``: the paper's network (``net``), the ``ppo`` settings
+    and seed; ``log_std`` replaces ``ppo.log_std_init``."""
+    from stable_baselines3 import PPO
+
+    from craneassist.policies.network import policy_kwargs
+
+    p = cfg.ppo
+    kw = policy_kwargs(cfg.net)
+    kw["log_std_init"] = p.log_std_init if log_std is None else log_std
+    batch = min(p.batch_size, p.n_steps * env.num_envs)  # one env when only cloning
+    return PPO(
+        "MultiInputPolicy",
+        env,
+        n_steps=p.n_steps,
+        batch_size=batch,
+        learning_rate=p.learning_rate,
+        gamma=p.gamma,
+        n_epochs=p.n_epochs,
+        ent_coef=p.ent_coef,
+        vf_coef=p.vf_coef,
+        max_grad_norm=p.max_grad_norm,
+        gae_lambda=p.gae_lambda,
+        clip_range=p.clip_range,
+        target_kl=p.target_kl,
+        policy_kwargs=kw,
+        seed=cfg.seed,
+        device="cpu",
+        verbose=0,
+    )
+
+
+def resume_model(
+    path: Path, env, cfg: TrainConfig, counter, workers: int, note: Callable[[str], None]
+):
+    """Checkpoint ``path`` on ``env``, going on with the run's rollout and update sizes and
+    discount (a checkpoint's own are only its history), ``resume_learning_rate`` and
+    ``resume_log_std`` where set; with ``resume_value_warmup`` episodes its value head is
+    refitted first (:func:`~craneassist.learning.imitation.fit_value`). The warm-up episodes'
+    env steps are added to ``counter.env_steps``."""
+    import torch
+    from stable_baselines3 import PPO
+
+    from craneassist.learning.demonstrations import rollouts, stack
+    from craneassist.learning.imitation import fit_value
+
+    p = cfg.ppo
+    custom = {
+        "n_steps": p.n_steps,
+        "batch_size": min(p.batch_size, p.n_steps * env.num_envs),
+        "n_epochs": p.n_epochs,
+        "gamma": p.gamma,
+        "gae_lambda": p.gae_lambda,
+        "target_kl": p.target_kl,
+    }
+    if cfg.resume_learning_rate is not None:
+        custom["learning_rate"] = float(cfg.resume_learning_rate)
+    model = PPO.load(path, env=env, device="cpu", custom_objects=custom)
+    note(
+        f"resumed from {path} at {model.num_timesteps} PPO steps (n_steps {model.n_steps}, "
+        f"batch {model.batch_size}, epochs {model.n_epochs}, learning rate {model.learning_rate:g}, "
+        f"gamma {model.gamma:g}, lambda {model.gae_lambda:g})"
+    )
+    if cfg.resume_log_std is not None:
+        with torch.no_grad():
+            model.policy.log_std.fill_(float(cfg.resume_log_std))
+        note(f"action log std set to {cfg.resume_log_std} (std {math.exp(cfg.resume_log_std):.3f})")
+    if cfg.resume_value_warmup > 0:
+        wrng = np.random.default_rng(cfg.seed + 7919)
+        seeds = [int(x) for x in wrng.integers(0, 2**31 - 1, cfg.resume_value_warmup)]
+        eps = rollouts(
+            env_config(cfg),
+            seeds,
+            cfg.difficulty,
+            cfg.ppo.gamma,
+            workers,
+            str(path),
+            desc="value warm-up",
+        )
+        counter.env_steps += sum(e["steps"] for e in eps)
+        k = max(1, len(eps) // 5)  # a fifth of the episodes judges the fit
+        fit_value(
+            model,
+            stack(eps[k:] or eps),
+            stack(eps[:k]),
+            cfg.resume_value_epochs,
+            cfg.bc_batch,
+            1e-3,
+            cfg.seed,
+            note,
+        )
+    return model
+
+
+def learn(
+    model,
+    cfg: TrainConfig,
+    out: Path,
+    counter,
+    consider: Callable[[str, Path], None],
+    note: Callable[[str], None],
+    resumed: bool,
+) -> None:
+    """``cfg.ppo_steps`` PPO steps with the curriculum (from ``cfg.difficulty`` after cloning):
+    a checkpoint at every lesson (``lesson_K.zip``) and ``ppo_evals`` stage checkpoints
+    (``ppo_N.zip``, copied to ``last.zip``), each judged by ``consider(stage, path)``. Writes
+    ``curriculum.json`` and the SB3 logs (``logs/``)."""
+    from stable_baselines3.common.callbacks import CallbackList
+    from stable_baselines3.common.logger import configure
+
+    from craneassist.learning.callbacks import CurriculumCallback, StageEval
+    from craneassist.learning.checkpoint import save_checkpoint
+    from craneassist.sim.env import make_env
+
+    fmt = ["csv"]
+    try:
+        import tensorboard  # noqa: F401
+
+        fmt.append("tensorboard")
+    except ImportError:
+        pass
+    model.set_logger(configure(str(out / "logs"), fmt))
+    cur_cfg = cfg.curriculum
+    if cfg.clones:
+        cur_cfg = replace(cur_cfg, start=cfg.difficulty)
+    eval_env = make_env(env_config(cfg, library=None))
+    steps0 = counter.env_steps
+
+    def on_lesson(cb) -> None:
+        p = save_checkpoint(
+            model, out / f"lesson_{cb.lesson}.zip", cfg, {"difficulty": cb.difficulty}
+        )
+        note(
+            f"lesson {cb.lesson} (d={cb.difficulty:.1f}) at {model.num_timesteps} PPO steps: {p.name}"
+        )
+
+    def stage() -> None:
+        # every stage keeps its own checkpoint (60-episode evaluations are too noisy to pick
+        # by: the candidates get judged on more piles), and last.zip resumes
+        path = save_checkpoint(model, out / f"ppo_{model.num_timesteps}.zip", cfg)
+        shutil.copyfile(path, out / "last.zip")
+        consider(f"ppo {model.num_timesteps}", path)
+
+    cur = CurriculumCallback(eval_env, cur_cfg, on_lesson=on_lesson)
+    every = max(cfg.ppo_steps // max(cfg.ppo_evals, 1), 1)
+    stage_cb = StageEval(stage, every=every, counter=counter, steps0=steps0)
+    try:
+        model.learn(
+            cfg.ppo_steps,
+            callback=CallbackList([cur, stage_cb]),
+            progress_bar=True,
+            reset_num_timesteps=not resumed,
+        )
+        (out / "curriculum.json").write_text(json.dumps(cur.log, indent=1))
+    finally:
+        eval_env.close()
