@@ -1,14 +1,27 @@
-"""``craneassist demo``: the main job. Runs the best shipped policy on a few evaluation
-piles at d=1, prints a table and writes the grasp of one pile as frames: the scene seen
-from the side beside what the virtual camera shows (``--out``, default runs/demo)."""
+"""Run the best shipped policy on a few evaluation piles at full difficulty, print a table of
+the grasps and write the grasp of the first pile as frames.
+
+Each frame shows the scene from the side beside what the virtual camera shows
+(``--out``/grasp.gif and four stills grasp_NNN.png). With ``--bridge`` the policy drives the
+crane through the Zenoh nodes instead (``craneassist bridge all``).
+"""
 
 from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+
+from craneassist.argtypes import (
+    HelpFormatter,
+    description,
+    nonnegative_float,
+    positive_int,
+    unit_interval,
+)
 
 #: success of the scripted expert at d=1 on 2-5-log piles in the evaluation of record
 #: (README, "Results"); the shipped agent is the demo's default only if it does better.
@@ -27,17 +40,17 @@ def best_policy_name() -> str:
 
 
 def _side_view(env, size=(360, 270)) -> np.ndarray:
-    st = env.world.state()
+    """The scene seen from beside the line from the crane to the target (RGB, h x w x 3)."""
     tgt = np.asarray(env.target[:3])
     mid = 0.5 * (tgt + np.array([0.0, 0.0, 1.5]))
     d = tgt[:2] / (np.linalg.norm(tgt[:2]) + 1e-9)
     side = np.array([-d[1], d[0]])
     eye = (mid[0] + 9.0 * side[0] - 2.0 * d[0], mid[1] + 9.0 * side[1] - 2.0 * d[1], 4.5)
-    del st
     return env.world.render_rgb(eye=eye, target=tuple(mid), size=size)
 
 
 def _camera_panel(obs: dict, height: int) -> np.ndarray:
+    """The observation's camera channels stacked, scaled up to ``height`` pixels (RGB)."""
     cam = obs["camera"]
     tiles = []
     for ch in cam:
@@ -51,11 +64,62 @@ def _camera_panel(obs: dict, height: int) -> np.ndarray:
     return rgb[:height]
 
 
-def run_demo(policy_name: str, piles: int, out: Path, difficulty: float = 1.0, frames_every: int = 4,
-             progress: bool = True) -> list[dict]:
+class FrameRecorder:
+    """A ``run_episode`` recorder that keeps a frame every ``every`` control ticks."""
+
+    def __init__(self, env, every: int = 4):
+        self.env = env.unwrapped
+        self.every = every
+        self.frames: list[np.ndarray] = []
+
+    def frame(self, obs: dict) -> np.ndarray:
+        """The side view beside the camera panel of ``obs``."""
+        side = _side_view(self.env)
+        return np.concatenate([side, _camera_panel(obs, side.shape[0])], axis=1)
+
+    def __call__(self, obs: dict, action: np.ndarray, info: dict) -> None:
+        if self.env.steps % self.every == 0:
+            self.frames.append(self.frame(obs))
+
+
+class _LastObservation:
+    """An env that keeps the observation of its last step (for the final frame)."""
+
+    def __init__(self, env):
+        self.env = env
+        self.obs = None
+
+    def step(self, action):
+        out = self.env.step(action)
+        self.obs = out[0]
+        return out
+
+    def __getattr__(self, name: str):
+        return getattr(self.env, name)
+
+
+def _save_frames(frames: list[np.ndarray], out: Path) -> None:
     from PIL import Image
 
+    imgs = [Image.fromarray(f) for f in frames]
+    imgs[0].save(out / "grasp.gif", save_all=True, append_images=imgs[1:], duration=200, loop=0)
+    for k in (0, len(imgs) // 3, 2 * len(imgs) // 3, len(imgs) - 1):
+        imgs[k].save(out / f"grasp_{k:03d}.png")
+
+
+def run_demo(
+    policy_name: str,
+    piles: int,
+    out: Path,
+    difficulty: float = 1.0,
+    frames_every: int = 4,
+    on_pile: Callable[[dict], None] | None = None,
+) -> list[dict]:
+    """``policy_name`` on the evaluation library's piles 0 .. ``piles`` - 1; pile 0's grasp is
+    written as frames to ``out``. Returns one row per pile (``on_pile`` gets each as it ends):
+    pile, logs, success, grasped, steps, return, wall_s [s]."""
     from craneassist.policies import load
+    from craneassist.rollout import EpisodeSpec, run_episode
     from craneassist.sim.config import EnvConfig
     from craneassist.sim.env import make_env
 
@@ -66,62 +130,101 @@ def run_demo(policy_name: str, piles: int, out: Path, difficulty: float = 1.0, f
     try:
         for i in range(piles):
             t0 = time.perf_counter()
-            obs, info = env.reset(seed=i, options={"pile": i, "difficulty": difficulty})
-            policy.reset()
-            frames = []
-            ret, done = 0.0, False
-            while not done:
-                if i == 0 and env.steps % frames_every == 0:
-                    side = _side_view(env)
-                    frames.append(np.concatenate([side, _camera_panel(obs, side.shape[0])], axis=1))
-                cmd = policy.act(obs, info)
-                obs, r, term, trunc, info = env.step(env.action_from_command(cmd))
-                ret += r
-                done = term or trunc
+            spec = EpisodeSpec(episode=i, pile_seed=i, n_logs=None, difficulty=difficulty, pile=i)
             if i == 0:
-                side = _side_view(env)
-                frames.append(np.concatenate([side, _camera_panel(obs, side.shape[0])], axis=1))
-                imgs = [Image.fromarray(f) for f in frames]
-                imgs[0].save(out / "grasp.gif", save_all=True, append_images=imgs[1:], duration=200, loop=0)
-                for k in (0, len(imgs) // 3, 2 * len(imgs) // 3, len(imgs) - 1):
-                    imgs[k].save(out / f"grasp_{k:03d}.png")
-            rows.append({"pile": i, "logs": info["n_logs"], "success": bool(info.get("is_success")),
-                         "grasped": info["n_grasped"], "steps": info["steps"], "return": ret,
-                         "wall_s": time.perf_counter() - t0})
-            if progress:
-                r = rows[-1]
-                print(f"  pile {i}: {r['logs']} logs, {'success' if r['success'] else 'failure'}, "
-                      f"{r['grasped']} grasped, {r['steps']} steps, return {r['return']:.1f}", flush=True)
+                watched = _LastObservation(env)
+                frames = FrameRecorder(env, frames_every)
+                rec = run_episode(watched, policy, spec, recorder=frames)
+                _save_frames([*frames.frames, frames.frame(watched.obs)], out)
+            else:
+                rec = run_episode(env, policy, spec)
+            row = {
+                "pile": i,
+                "logs": rec["n_logs"],
+                "success": rec["success"],
+                "grasped": rec["n_grasped"],
+                "steps": rec["steps"],
+                "return": rec["return"],
+                "wall_s": time.perf_counter() - t0,
+            }
+            rows.append(row)
+            if on_pile is not None:
+                on_pile(row)
     finally:
         env.close()
     return rows
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="craneassist demo", description=__doc__.splitlines()[0])
-    ap.add_argument("--policy", default=None, help="policy name or checkpoint (default: best shipped)")
-    ap.add_argument("--piles", type=int, default=5)
-    ap.add_argument("--difficulty", type=float, default=1.0)
-    ap.add_argument("--out", type=Path, default=Path("runs/demo"))
-    ap.add_argument("--bridge", action="store_true",
-                    help="run sim, agent, operator and mixer as Zenoh nodes on loopback")
-    ap.add_argument("--duration", type=float, default=20.0,
-                    help="--bridge: seconds to run once the agent drives (0: until Ctrl-C)")
-    ap.add_argument("--hub", default="tcp/127.0.0.1:7447", help="--bridge: the mixer's endpoint")
-    a = ap.parse_args(argv)
-    if a.bridge:
-        from craneassist.bridge.nodes import main as bridge_main
+def _result(row: dict) -> str:
+    return "success" if row["success"] else "failure"
 
-        return bridge_main(["all", "--policy", a.policy or best_policy_name(),
-                            "--duration", str(a.duration), "--hub", a.hub])
-    name = a.policy or best_policy_name()
-    print(f"craneassist demo: policy {name!r} on {a.piles} evaluation piles at d={a.difficulty}")
-    rows = run_demo(name, a.piles, a.out, a.difficulty)
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """The options of ``craneassist demo``."""
+    parser.add_argument(
+        "--policy", default=None, help="policy name or checkpoint (default: the best shipped)"
+    )
+    parser.add_argument("--piles", type=positive_int, default=5, help="evaluation piles to run")
+    parser.add_argument(
+        "--difficulty", type=unit_interval, default=1.0, help="pile difficulty d in [0, 1]"
+    )
+    parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="frames folder")
+    parser.add_argument(
+        "--bridge",
+        action="store_true",
+        help="run sim, agent, operator and mixer as Zenoh nodes on loopback",
+    )
+    parser.add_argument(
+        "--duration",
+        type=nonnegative_float,
+        default=20.0,
+        help="--bridge: seconds to run once the agent drives (0: until Ctrl-C)",
+    )
+    parser.add_argument(
+        "--hub", default="tcp/127.0.0.1:7447", help="--bridge: the mixer's endpoint"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the demo (or the bridge) and print the table of grasps."""
+    name = args.policy or best_policy_name()
+    if args.bridge:
+        from craneassist.cli import main as cli_main
+
+        return cli_main(
+            ["bridge", "all", "--policy", name, "--duration", str(args.duration), "--hub", args.hub]
+        )
+    from craneassist.rollout import check_policy
+
+    check_policy(name)
+    print(
+        f"craneassist demo: policy {name!r} on {args.piles} evaluation piles at d={args.difficulty}"
+    )
+
+    def show(r: dict) -> None:
+        print(
+            f"  pile {r['pile']}: {r['logs']} logs, {_result(r)}, {r['grasped']} grasped, "
+            f"{r['steps']} steps, return {r['return']:.1f}",
+            flush=True,
+        )
+
+    rows = run_demo(name, args.piles, args.out, args.difficulty, on_pile=show)
     k = sum(r["success"] for r in rows)
     print()
     print("pile | logs | result  | grasped | steps | return")
     for r in rows:
-        print(f"{r['pile']:>4} | {r['logs']:>4} | {'success' if r['success'] else 'failure':<7} | "
-              f"{r['grasped']:>7} | {r['steps']:>5} | {r['return']:6.1f}")
-    print(f"\n{k}/{len(rows)} successful; frames of pile 0 in {a.out}/grasp.gif and grasp_*.png")
+        print(
+            f"{r['pile']:>4} | {r['logs']:>4} | {_result(r):<7} | "
+            f"{r['grasped']:>7} | {r['steps']:>5} | {r['return']:6.1f}"
+        )
+    print(f"\n{k}/{len(rows)} successful; frames of pile 0 in {args.out}/grasp.gif and grasp_*.png")
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``craneassist demo ARGS`` as a function."""
+    parser = argparse.ArgumentParser(
+        prog="craneassist demo", description=description(__doc__), formatter_class=HelpFormatter
+    )
+    configure(parser)
+    return run(parser.parse_args(argv))

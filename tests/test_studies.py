@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from craneassist.errors import InvalidInput
-from craneassist.studies import main as study_main
-from craneassist.studies import noise_eval, perturb, recording, retrain, sensitivity
+from craneassist.studies import noise_eval, observations, perturb, recording, retrain, sensitivity
 
 # difficulty 0 and library piles that the scripted expert grasps: fast, robust episodes
 LIB = "eval"
@@ -53,7 +55,7 @@ def test_grid_offsets_even_and_centred():
 # -- perturb ----------------------------------------------------------------------------
 def test_perturb_3x3_grasps_follow_the_offsets(tmp_path):
     kw = dict(pile=0, grid=3, size=1.0, difficulty=0.0, library=LIB, progress=False)
-    s1 = perturb.run("scripted", tmp_path / "w1", workers=1, **kw)
+    s1 = perturb.run_study("scripted", tmp_path / "w1", workers=1, **kw)
     assert (tmp_path / "w1" / "perturb.png").stat().st_size > 0
     js = json.loads((tmp_path / "w1" / "perturb.json").read_text())
     assert js["attempts"] == 9 and js["grasp_minus_target"]["n"] == s1["grasp_minus_target"]["n"]
@@ -78,18 +80,18 @@ def _attempts(folder: Path) -> dict:
 
 def test_perturb_resume_runs_only_missing_attempts_and_workers_agree(tmp_path):
     kw = dict(pile=2, grid=2, size=0.4, difficulty=0.0, library=LIB, progress=False)
-    perturb.run("scripted", tmp_path / "w2", workers=2, **kw)
+    perturb.run_study("scripted", tmp_path / "w2", workers=2, **kw)
     tmp_path = tmp_path / "w1"
-    perturb.run("scripted", tmp_path, **kw)
+    perturb.run_study("scripted", tmp_path, **kw)
     assert _attempts(tmp_path) == _attempts(tmp_path.parent / "w2")  # same as one worker
     path = tmp_path / "attempts.jsonl"
     lines = path.read_text().splitlines()
     path.write_text("\n".join(lines[:2]) + "\n" + lines[2][: len(lines[2]) // 2])  # torn line
     with pytest.raises(InvalidInput, match="--resume"):
-        perturb.run("scripted", tmp_path, **kw)
+        perturb.run_study("scripted", tmp_path, **kw)
     with pytest.raises(InvalidInput, match="settings"):
-        perturb.run("scripted", tmp_path, resume=True, **{**kw, "grid": 3})
-    perturb.run("scripted", tmp_path, resume=True, **kw)
+        perturb.run_study("scripted", tmp_path, resume=True, **{**kw, "grid": 3})
+    perturb.run_study("scripted", tmp_path, resume=True, **kw)
     again = path.read_text().splitlines()
     assert len(again) == 4 and [json.loads(x) for x in again[:2]] == [
         json.loads(x) for x in lines[:2]
@@ -99,7 +101,7 @@ def test_perturb_resume_runs_only_missing_attempts_and_workers_agree(tmp_path):
 
 # -- recording format ---------------------------------------------------------------------
 def test_recording_round_trip_with_numpy(tmp_path):
-    from craneassist.policies.evaluate import episode_specs
+    from craneassist.rollout import episode_specs
 
     specs = episode_specs(2, 5, (2, 3), 0.0)
     index = recording.record("scripted", tmp_path, specs, {"pile_library": LIB}, show=False)
@@ -139,7 +141,7 @@ def test_recording_round_trip_with_numpy(tmp_path):
 
 # -- noise-eval ---------------------------------------------------------------------------
 def test_noise_eval_large_noise_on_relative_position_costs_return(tmp_path):
-    s = noise_eval.run(
+    s = noise_eval.run_study(
         "scripted",
         tmp_path,
         episodes=2,
@@ -172,9 +174,18 @@ def test_noise_eval_large_noise_on_relative_position_costs_return(tmp_path):
 
 
 def test_noise_eval_resumes_into_a_noisy_episode_on_a_fresh_env(tmp_path):
-    kw = dict(episodes=1, sigma_episodes=1, levels=(3,), groups=["rotator_angle"],
-              difficulty=0.0, logs=(2, 2), library=LIB, progress=False, workers=1)
-    first = noise_eval.run("scripted", tmp_path, **kw)
+    kw = dict(
+        episodes=1,
+        sigma_episodes=1,
+        levels=(3,),
+        groups=["rotator_angle"],
+        difficulty=0.0,
+        logs=(2, 2),
+        library=LIB,
+        progress=False,
+        workers=1,
+    )
+    first = noise_eval.run_study("scripted", tmp_path, **kw)
     lines = (tmp_path / "results.jsonl").read_text().splitlines()
     assert len(lines) == 2
     # keep only the noise-free baseline: the resumed run's first task is a noisy episode on
@@ -182,7 +193,7 @@ def test_noise_eval_resumes_into_a_noisy_episode_on_a_fresh_env(tmp_path):
     (tmp_path / "results.jsonl").write_text(
         "".join(x + "\n" for x in lines if json.loads(x)["group"] is None)
     )
-    again = noise_eval.run("scripted", tmp_path, resume=True, **kw)
+    again = noise_eval.run_study("scripted", tmp_path, resume=True, **kw)
     assert again["mean_return"] == first["mean_return"]  # the same episode, the same noise
     from craneassist.sim.world import World
 
@@ -208,7 +219,7 @@ def test_noisy_policy_noises_only_its_group_and_mirrors_the_target():
 
     obs = {"state": np.zeros(16, np.float32), "camera": np.zeros((2, 64, 64), np.float32)}
     info = {"target": np.array([1.0, 2.0, 3.0, 0.0])}
-    p = noise_eval.NoisyPolicy(Echo(), {0: 0.5, 1: 0.5}, {1: 0.1}, np.random.default_rng(0))
+    p = observations.NoisyPolicy(Echo(), {0: 0.5, 1: 0.5}, {1: 0.1}, np.random.default_rng(0))
     p.act(obs, info)
     o, i = seen[-1]
     assert o["state"][0] != 0 and o["state"][1] != 0 and np.all(o["state"][2:] == 0)
@@ -216,7 +227,7 @@ def test_noisy_policy_noises_only_its_group_and_mirrors_the_target():
     assert np.allclose(i["target"][:2], [1.0 - o["state"][0], 2.0 - o["state"][1]])
     assert np.all(obs["state"] == 0) and info["target"][0] == 1.0  # inputs untouched
     with pytest.raises(ValueError, match="unknown observation group"):
-        noise_eval.resolve_group("elbow", 16, ["depth", "grey"])
+        observations.resolve_group("elbow", 16, ["depth", "grey"])
 
 
 # -- sensitivity --------------------------------------------------------------------------
@@ -243,7 +254,7 @@ def random_checkpoint(tmp_path_factory) -> Path:
 def test_sensitivity_shapes_zero_noise_and_refusal(tmp_path, random_checkpoint):
     groups = ["rel_x", "load", "grey"]
     kw = dict(episodes=2, groups=groups, difficulty=0.0, logs=(2, 3), library=LIB, progress=False)
-    s = sensitivity.run(str(random_checkpoint), tmp_path / "a", noise=0.2, **kw)
+    s = sensitivity.run_study(str(random_checkpoint), tmp_path / "a", noise=0.2, **kw)
     m = np.array(s["mean_abs_change"])
     assert m.shape == (3, 5) and np.all(m >= 0)
     assert np.all(m.sum(1) > 1e-4)  # a network that reads its observations moves with them
@@ -254,9 +265,13 @@ def test_sensitivity_shapes_zero_noise_and_refusal(tmp_path, random_checkpoint):
 
     for name in ("zero", "big"):
         shutil.copytree(tmp_path / "a" / "recording", tmp_path / name / "recording")
-    z = sensitivity.run(str(random_checkpoint), tmp_path / "zero", noise=0.0, resume=True, **kw)
+    z = sensitivity.run_study(
+        str(random_checkpoint), tmp_path / "zero", noise=0.0, resume=True, **kw
+    )
     assert np.all(np.array(z["mean_abs_change"]) == 0.0)
-    b = sensitivity.run(str(random_checkpoint), tmp_path / "big", noise=0.8, resume=True, **kw)
+    b = sensitivity.run_study(
+        str(random_checkpoint), tmp_path / "big", noise=0.8, resume=True, **kw
+    )
     assert np.array(b["mean_abs_change"]).sum() > m.sum()
     assert (tmp_path / "a" / "sensitivity.png").stat().st_size > 0
     rows = (tmp_path / "a" / "sensitivity.md").read_text().splitlines()[2:]
@@ -264,7 +279,7 @@ def test_sensitivity_shapes_zero_noise_and_refusal(tmp_path, random_checkpoint):
     assert len(rows) == 3 and totals == sorted(totals, reverse=True)
     assert totals[0] == pytest.approx(m.sum(1).max(), abs=1e-3)
     with pytest.raises(InvalidInput, match="observation alone"):
-        sensitivity.run("scripted", tmp_path / "s", **kw)
+        sensitivity.run_study("scripted", tmp_path / "s", **kw)
 
 
 # -- retrain ------------------------------------------------------------------------------
@@ -296,18 +311,18 @@ def test_retrain_tiny_run_table_and_resume(tmp_path, capsys):
         "pile_library=eval",
         "difficulty=0.0",
     ]
-    s = retrain.run(tmp_path, ["-grey"], seeds=1, steps=100, overrides=tiny, progress=False)
+    s = retrain.run_study(tmp_path, ["-grey"], seeds=1, steps=100, overrides=tiny, progress=False)
     assert [r["variant"] for r in s["rows"]] == ["-grey"]
     assert s["rows"][0]["mean"] == 1.0 and s["rows"][0]["std"] == 0.0  # every evaluation passes
     assert s["rows"][0]["paper_mean"] == 47.0
     assert "| 0 | -grey | 1.0 (0.0) | 1 | 47.0 (30.9) |" in (tmp_path / "retrain.md").read_text()
     assert (tmp_path / "minus_grey" / "seed_0" / "last.zip").exists()
-    again = retrain.run(
+    again = retrain.run_study(
         tmp_path, ["-grey"], seeds=1, steps=100, overrides=tiny, resume=True, progress=False
     )
     assert again["runs"] == s["runs"]  # finished: not trained again
     with pytest.raises(ValueError, match="unknown observation variant"):
-        retrain.run(tmp_path / "x", ["+elbow"], steps=100)
+        retrain.run_study(tmp_path / "x", ["+elbow"], steps=100)
 
 
 def test_retrain_by_cloning_scores_success_with_the_variants_observations(tmp_path):
@@ -322,7 +337,7 @@ def test_retrain_by_cloning_scores_success_with_the_variants_observations(tmp_pa
         "difficulty=0.0",
     ]
     kw = dict(seeds=1, overrides=tiny, progress=False, method="clone", demos=2, dagger=1)
-    s = retrain.run(tmp_path, ["-cameras+target_angle"], **kw)
+    s = retrain.run_study(tmp_path, ["-cameras+target_angle"], **kw)
     (run,) = s["runs"]
     assert run["method"] == "clone" and run["lessons"] == 0  # no curriculum when cloning
     assert run["best_stage"] in ("bc", "dagger 1") and 0.0 <= run["best_success"] <= 1.0
@@ -335,30 +350,97 @@ def test_retrain_by_cloning_scores_success_with_the_variants_observations(tmp_pa
     layout = read_layout(tmp_path / retrain.folder_name(run["variant"]) / "seed_0" / "best.zip")
     assert layout["variant"] == "-cameras+target_angle"
     assert layout["channels"] == [] and layout["state"] == 17  # 16 scalars + target angle
-    assert retrain.run(tmp_path, ["-cameras+target_angle"], resume=True, **kw)["runs"] == s["runs"]
+    assert (
+        retrain.run_study(tmp_path, ["-cameras+target_angle"], resume=True, **kw)["runs"]
+        == s["runs"]
+    )
     with pytest.raises(ValueError, match="does not go with --method clone"):
-        retrain.run(tmp_path / "p", ["-grey"], paper=True, method="clone")
+        retrain.run_study(tmp_path / "p", ["-grey"], paper=True, method="clone")
     with pytest.raises(ValueError, match="--method must be one of"):
-        retrain.run(tmp_path / "m", ["-grey"], method="sac")
+        retrain.run_study(tmp_path / "m", ["-grey"], method="sac")
 
 
 # -- CLI and Ray --------------------------------------------------------------------------
-def test_study_cli_dispatch_and_errors(capsys):
-    assert study_main([]) == 0 and "noise-eval" in capsys.readouterr().out
-    with pytest.raises(ValueError, match="Did you mean 'perturb'"):
-        study_main(["perturbb"])
-    with pytest.raises(SystemExit):
-        study_main(["perturb", "--help"])
+def exit_code(argv: list[str]) -> int:
+    """``craneassist.cli.main(argv)``'s exit code (argparse's refusals exit by SystemExit)."""
+    from craneassist.cli import main as cli
+
+    try:
+        return cli(argv)
+    except SystemExit as exc:
+        return int(exc.code)
+
+
+def test_study_cli_lists_the_studies_and_refuses_bad_input(capsys):
+    exit_code(["study"])
+    shown = capsys.readouterr()
+    for name in ("perturb", "noise-eval", "sensitivity", "retrain"):
+        assert name in shown.out + shown.err
+    assert exit_code(["study", "perturbb"]) == 2
+    assert "perturbb" in capsys.readouterr().err
+    assert exit_code(["study", "perturb", "--help"]) == 0
     assert "--ray" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["perturb", "--grid", "0"],
+        ["perturb", "--size", "-1"],
+        ["perturb", "--workers", "-1"],
+        ["noise-eval", "--levels", "x"],
+        ["noise-eval", "--episodes", "0"],
+        ["sensitivity", "--noise", "-0.1"],
+        ["sensitivity", "--logs", "1-9"],
+        ["retrain", "--seeds", "0"],
+    ],
+)
+def test_study_options_are_checked_before_any_work(tmp_path, capsys, argv):
+    assert exit_code(["study", *argv, "--out", str(tmp_path / "o")]) == 2
+    assert argv[1] in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_bad_policy_ends_a_study_at_once_with_one_line(tmp_path):
+    cmd = [
+        sys.executable,
+        "-m",
+        "craneassist.cli",
+        "study",
+        "perturb",
+        "--policy",
+        "nosuch",
+        "--grid",
+        "2",
+        "--workers",
+        "2",
+        "--no-progress",
+        "--out",
+        str(tmp_path / "o"),
+    ]
+    t0 = time.monotonic()
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert time.monotonic() - t0 < 20.0
+    assert proc.returncode == 2, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("craneassist study perturb: error: unknown policy 'nosuch'"), proc.stderr
+    assert "Traceback" not in proc.stderr
+    with pytest.raises(InvalidInput, match="checkpoint not found"):
+        perturb.run_study(str(tmp_path / "none.zip"), tmp_path / "p", grid=2, workers=2)
+
+
+def test_workers_0_needs_ray(tmp_path):
+    with pytest.raises(InvalidInput, match="--workers must be >= 1 without --ray"):
+        perturb.run_study("scripted", tmp_path / "p", grid=1, workers=0, progress=False)
 
 
 def test_ray_runs_the_same_attempts(tmp_path):
     ray = pytest.importorskip("ray")
     kw = dict(pile=0, grid=2, size=0.6, difficulty=0.0, library=LIB, progress=False)
-    perturb.run("scripted", tmp_path / "local", workers=1, **kw)
+    perturb.run_study("scripted", tmp_path / "local", workers=1, **kw)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        perturb.run("scripted", tmp_path / "ray", workers=2, ray_address="auto", **kw)
+        perturb.run_study("scripted", tmp_path / "ray", workers=2, ray_address="auto", **kw)
     finally:
         ray.shutdown()
 

@@ -1,4 +1,5 @@
-"""``craneassist study noise-eval``: Gaussian noise on one observation at a time during evaluation.
+"""Evaluate a policy with Gaussian noise on one observation at a time and rank the
+observations by what their noise costs.
 
 The paper (sec. 3, fig. "obs_noise_eval"): sigma_i of each observation from an evaluation
 (1000 grasps), then noise N(0, (k sigma_i)^2) on that observation alone at 8 levels
@@ -8,131 +9,33 @@ Here: phase 1 records ``--sigma-episodes`` noise-free episodes (the shared recor
 in ``OUT/sigma/``) and takes sigma_i over all their steps (a camera channel's sigma over all
 its pixels); phase 2 runs the same ``--episodes`` episode specs for every (observation,
 level) pair, plus a noise-free baseline, and writes ``results.jsonl`` (resumable),
-``noise_eval.json`` and ``noise_eval.png``.
+``noise_eval.json``, ``noise_eval.md`` and ``noise_eval.png``.
 
-The noise is on what the policy perceives, not on the simulation: :class:`NoisyPolicy` wraps
-the policy. A privileged policy (the scripted expert) reads the env's ``info`` rather than the
-observation, so the same noise is mirrored onto the info fields that carry the same quantity
-(relative position -> ``target``, velocity -> ``grapple_vel``, rotator angle ->
-``grapple_yaw``, jaw opening -> ``jaw_open_fraction``); observations without such a field
-do not reach it.
+The noise is on what the policy perceives, not on the simulation
+(:class:`craneassist.studies.observations.NoisyPolicy`, which mirrors it onto the info fields
+a privileged policy reads instead).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
+from craneassist.argtypes import HelpFormatter, description, positive_int
 from craneassist.errors import InvalidInput
-from craneassist.kinematics.types import TipCommand
-from craneassist.policies.base import Policy
-from craneassist.studies import recording
 from craneassist.studies.runner import add_common_args, add_episode_args, check_settings, run_logged
 
-#: named groups of scalars besides the single ones (noised together)
-ALIASES: dict[str, tuple[str, ...]] = {
-    "rel_pos": ("rel_x", "rel_y", "rel_z"),
-    "velocity": ("vel_x", "vel_y", "vel_z"),
-}
 DEFAULT_LEVELS: tuple[int, ...] = tuple(range(-4, 4))  # exponents: 2^-4 ... 2^3
-
-
-def default_groups(n_state: int, channels: list[str]) -> list[str]:
-    """Each scalar of the layout, then each camera channel."""
-    return recording.state_names(n_state) + list(channels)
-
-
-def resolve_group(name: str, n_state: int, channels: list[str]) -> tuple[list[int], list[int]]:
-    """(state indices, camera channel indices) that group ``name`` noises."""
-    names = recording.state_names(n_state)
-    if name in channels:
-        return [], [channels.index(name)]
-    members = ALIASES.get(name, (name,))
-    if all(m in names for m in members):
-        return [names.index(m) for m in members], []
-    from craneassist.errors import UnknownName
-
-    raise UnknownName("observation group", name, names + list(channels) + list(ALIASES))
-
-
-class NoisyPolicy(Policy):
-    """``policy`` acting on observations with Gaussian noise on some scalars / channels.
-
-    ``state_sigma[i]`` and ``camera_sigma[c]`` are the noise's standard deviations (same units
-    as the observation); ``rng`` draws them, fresh every tick. ``limits`` (the world's, or a
-    function giving them, read at the first tick: a fresh env knows them only after its first
-    reset) scale the mirror onto the info fields of privileged policies (see the module
-    docstring).
-    """
-
-    def __init__(
-        self,
-        policy: Policy,
-        state_sigma: dict[int, float],
-        camera_sigma: dict[int, float],
-        rng: np.random.Generator,
-        limits: dict[str, float] | Callable[[], dict[str, float]] | None = None,
-    ):
-        self.policy = policy
-        self.state_sigma = dict(state_sigma)
-        self.camera_sigma = dict(camera_sigma)
-        self.rng = rng
-        self._limits = limits
-        self.tip_speed = policy.tip_speed
-        self.name = f"noisy-{policy.name}"
-
-    @property
-    def limits(self) -> dict[str, float]:
-        if callable(self._limits):
-            self._limits = self._limits()
-        return self._limits or {}
-
-    def reset(self) -> None:
-        self.policy.reset()
-
-    def act(self, obs: Any, info: dict | None = None) -> TipCommand:
-        obs = dict(obs)
-        state = np.array(obs["state"], dtype=np.float32)
-        noise = {i: float(self.rng.normal(0.0, s)) for i, s in self.state_sigma.items()}
-        for i, n in noise.items():
-            state[i] += n
-        obs["state"] = state
-        if self.camera_sigma:
-            cam = np.array(obs["camera"], dtype=np.float32)
-            for c, s in self.camera_sigma.items():
-                cam[c] += self.rng.normal(0.0, s, cam[c].shape).astype(np.float32)
-            obs["camera"] = cam
-        if info is not None and noise:
-            info = self._mirror(dict(info), noise)
-        return self.policy.act(obs, info)
-
-    def _mirror(self, info: dict, noise: dict[int, float]) -> dict:
-        if any(i in noise for i in (0, 1, 2)) and "target" in info:
-            t = np.array(info["target"], dtype=float)
-            for i in (0, 1, 2):
-                t[i] -= noise.get(i, 0.0)  # rel = grapple - target
-            info["target"] = t
-        if any(i in noise for i in (3, 4, 5)) and "grapple_vel" in info:
-            info["grapple_vel"] = np.asarray(info["grapple_vel"], float) + [
-                noise.get(i, 0.0) for i in (3, 4, 5)
-            ]
-        if 7 in noise and "grapple_yaw" in info:
-            info["grapple_yaw"] = float(info["grapple_yaw"]) + noise[7] * self.limits.get(
-                "rotator_angle", 1.0
-            )
-        if 13 in noise and "jaw_open_fraction" in info:
-            info["jaw_open_fraction"] = float(info["jaw_open_fraction"]) + noise[13]
-        return info
 
 
 def measure_sigma(folder: Path) -> dict:
     """sigma_i of each scalar over all recorded steps and of each camera channel over all
     its pixels (streamed over the episodes, float64 sums)."""
+    from craneassist.studies import recording
+
     n, s1, s2 = 0, None, None
     cn, c1, c2 = 0, None, None
     channels: list[str] = []
@@ -162,7 +65,8 @@ class _NoisyEpisode:
         self.sigma, self.n_state, self.channels, self.seed = sigma, n_state, channels, seed
 
     def __call__(self, env, policy, task) -> dict:
-        from craneassist.policies.evaluate import run_episode
+        from craneassist.rollout import run_episode
+        from craneassist.studies.observations import NoisyPolicy, resolve_group
 
         key, gi, group, level, spec = task
         pol = policy
@@ -189,7 +93,7 @@ class _NoisyEpisode:
         }
 
 
-def run(
+def run_study(
     policy: str,
     out: Path,
     episodes: int = 100,
@@ -206,15 +110,18 @@ def run(
     progress: bool = True,
 ) -> dict:
     """Run (or finish) the study; returns the summary written to ``out/noise_eval.json``."""
-    from craneassist.policies.evaluate import episode_specs
+    from craneassist.rollout import check_policy, episode_specs
     from craneassist.sim.config import EnvConfig
-    from craneassist.sim.env import observation_layout
+    from craneassist.sim.observation import ObservationLayout
+    from craneassist.studies import recording
+    from craneassist.studies.observations import default_groups, resolve_group
 
     if not levels:
         raise InvalidInput("--levels needs at least one exponent")
+    check_policy(policy)
     out = Path(out)
-    layout = observation_layout(EnvConfig().obs)
-    n_state, channels = layout["state"], layout["channels"]
+    layout = ObservationLayout.from_config(EnvConfig().obs)
+    n_state, channels = layout.n_state, list(layout.channels)
     groups = list(groups) if groups else default_groups(n_state, channels)
     for g in groups:
         resolve_group(g, n_state, channels)
@@ -377,53 +284,82 @@ def parse_levels(text: str) -> tuple[int, ...]:
     try:
         if ".." in text:
             lo, hi = (int(p) for p in text.split(".."))
-            return tuple(range(lo, hi + 1))
-        return tuple(int(p) for p in text.split(","))
+            levels = tuple(range(lo, hi + 1))
+        else:
+            levels = tuple(int(p) for p in text.split(","))
     except ValueError as exc:
         raise InvalidInput(f"--levels must look like -4..3 or -4,3, got {text!r}") from exc
+    if not levels:
+        raise InvalidInput(f"--levels needs at least one exponent, got {text!r}")
+    return levels
 
 
-def main(argv: list[str] | None = None) -> int:
-    from craneassist.policies.evaluate import parse_logs
+def levels_arg(text: str) -> tuple[int, ...]:
+    """:func:`parse_levels` as an ``argparse`` type."""
+    try:
+        return parse_levels(text)
+    except InvalidInput as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--levels ")) from None
 
-    ap = argparse.ArgumentParser(
-        prog="craneassist study noise-eval", description=__doc__.splitlines()[0]
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """The options of ``craneassist study noise-eval``."""
+    add_common_args(parser)
+    parser.add_argument(
+        "--episodes", type=positive_int, default=100, help="evaluations per level (paper 100)"
     )
-    add_common_args(ap)
-    ap.add_argument("--episodes", type=int, default=100, help="evaluations per level (paper 100)")
-    ap.add_argument(
-        "--sigma-episodes", type=int, default=100, help="episodes for sigma_i (paper 1000)"
+    parser.add_argument(
+        "--sigma-episodes", type=positive_int, default=100, help="episodes for sigma_i (paper 1000)"
     )
-    ap.add_argument("--levels", default="-4..3", help="exponents k of 2^k sigma_i (default -4..3)")
-    ap.add_argument(
+    parser.add_argument(
+        "--levels",
+        type=levels_arg,
+        default=DEFAULT_LEVELS,
+        help="exponents k of 2^k sigma_i, e.g. -4..3 or -4,3",
+    )
+    parser.add_argument(
         "--groups",
         default=None,
         help="comma-separated observations (default: each scalar and camera channel; "
         "aliases rel_pos, velocity)",
     )
-    add_episode_args(ap)
-    a = ap.parse_args(argv)
-    out = a.out or Path("runs") / f"noise-eval-{Path(a.policy).stem}"
-    groups = a.groups.split(",") if a.groups else None
-    s = run(
-        a.policy,
+    add_episode_args(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the study and print the table of mean returns."""
+    out = args.out or Path("runs") / f"noise-eval-{Path(args.policy).stem}"
+    groups = args.groups.split(",") if args.groups else None
+    s = run_study(
+        args.policy,
         out,
-        a.episodes,
-        a.sigma_episodes,
-        parse_levels(a.levels),
+        args.episodes,
+        args.sigma_episodes,
+        tuple(args.levels),
         groups,
-        a.seed,
-        a.difficulty,
-        parse_logs(a.logs),
-        a.library,
-        a.workers,
-        a.ray,
-        a.resume,
-        not a.no_progress,
+        args.seed,
+        args.difficulty,
+        tuple(args.logs),
+        args.library,
+        args.workers,
+        args.ray,
+        args.resume,
+        not args.no_progress,
     )
     print(f"baseline mean return {s['baseline']['mean_return']:.2f}")
     print("observation | " + " | ".join(f"2^{lv}" for lv in s["levels"]))
     for g, row in zip(s["groups"], s["mean_return"]):
         print(f"{g:>13} | " + " | ".join(f"{v:.2f}" for v in row))
-    print(f"wrote {out}/results.jsonl, noise_eval.json, noise_eval.png, sigma.json")
+    print(f"wrote {out}/results.jsonl, noise_eval.json, noise_eval.md, noise_eval.png, sigma.json")
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``craneassist study noise-eval ARGS`` as a function."""
+    parser = argparse.ArgumentParser(
+        prog="craneassist study noise-eval",
+        description=description(__doc__),
+        formatter_class=HelpFormatter,
+    )
+    configure(parser)
+    return run(parser.parse_args(argv))

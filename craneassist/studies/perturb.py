@@ -1,4 +1,5 @@
-"""``craneassist study perturb``: offset the target grasp position over a grid, record the grasps.
+"""Offset the target grasp position over a grid on one pile and record where the grasps
+land.
 
 The paper (sec. 3, fig. "attempt_perturbations"): 625 attempts on one pile, the target
 position offset evenly within a 1 x 1 m square (25 x 25), heatmap of the actual grasp
@@ -17,22 +18,33 @@ import json
 import math
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 
+from craneassist.argtypes import (
+    HelpFormatter,
+    description,
+    nonnegative_int,
+    positive_float,
+    positive_int,
+    unit_interval,
+)
 from craneassist.errors import InvalidInput
 from craneassist.studies.runner import add_common_args, check_settings, run_logged
 
 
-class ResetOptions(gym.Wrapper):
-    """Adds fixed options to every ``reset`` (a study's pile index, target offset, ...)."""
+class ResetOptions:
+    """An env whose every ``reset`` gets fixed extra options (a study's pile index, target
+    offset, ...); everything else is the wrapped env's."""
 
-    def __init__(self, env: gym.Env, **extra):
-        super().__init__(env)
+    def __init__(self, env, **extra):
+        self.env = env
         self.extra = extra
 
     def reset(self, *, seed=None, options=None):
         return self.env.reset(seed=seed, options={**(options or {}), **self.extra})
+
+    def __getattr__(self, name: str):
+        return getattr(self.env, name)
 
 
 def grid_offsets(n: int, size: float) -> np.ndarray:
@@ -49,7 +61,7 @@ def grid_offsets(n: int, size: float) -> np.ndarray:
 
 def _attempt(env, policy, task: tuple) -> dict:
     """One attempt: task = (index, dx, dy, pile_index or None, seed, n_logs, difficulty)."""
-    from craneassist.policies.evaluate import EpisodeSpec, run_episode
+    from craneassist.rollout import EpisodeSpec, run_episode
 
     i, dx, dy, pile, seed, n_logs, d = task
     extra = {"target_offset": (dx, dy)}
@@ -190,7 +202,7 @@ def plot(attempts: list[dict], summary: dict, path: Path, size: float, title: st
     return path
 
 
-def run(
+def run_study(
     policy: str,
     out: Path,
     pile: int | None = 0,
@@ -212,8 +224,11 @@ def run(
     ``seed``: the placement seed shared by all attempts; ``grid`` x ``grid`` offsets within
     ``size`` x ``size`` m; ``difficulty`` in [0, 1].
     """
+    from craneassist.rollout import check_policy
+
     if (pile is None) == (pile_seed is None):
         raise InvalidInput("give exactly one of --pile (library index) and --pile-seed")
+    check_policy(policy)
     if not (0.0 <= difficulty <= 1.0):
         raise InvalidInput(f"--difficulty must lie in [0, 1], got {difficulty}")
     offsets = grid_offsets(grid, size)
@@ -264,39 +279,53 @@ def run(
     return summary
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="craneassist study perturb", description=__doc__.splitlines()[0]
+def configure(parser: argparse.ArgumentParser) -> None:
+    """The options of ``craneassist study perturb``."""
+    add_common_args(parser)
+    parser.add_argument(
+        "--pile", type=nonnegative_int, default=None, help="library pile index (default 0)"
     )
-    add_common_args(ap)
-    ap.add_argument("--pile", type=int, default=None, help="library pile index (default 0)")
-    ap.add_argument(
-        "--pile-seed", type=int, default=None, help="a fresh pile from this seed instead"
+    parser.add_argument(
+        "--pile-seed",
+        type=nonnegative_int,
+        default=None,
+        help="a fresh pile from this seed instead of --pile",
     )
-    ap.add_argument("--n-logs", type=int, default=3, help="logs of the --pile-seed pile")
-    ap.add_argument("--library", default="eval", help="pile library of --pile")
-    ap.add_argument("--grid", type=int, default=25, help="n: n x n offsets (paper 25)")
-    ap.add_argument("--size", type=float, default=1.0, help="side of the offset square [m]")
-    ap.add_argument("--difficulty", type=float, default=1.0)
-    ap.add_argument("--seed", type=int, default=0, help="placement seed of every attempt")
-    a = ap.parse_args(argv)
-    pile = a.pile if a.pile is not None or a.pile_seed is not None else 0
-    out = a.out or Path("runs") / f"perturb-{Path(a.policy).stem}"
-    s = run(
-        a.policy,
+    parser.add_argument(
+        "--n-logs", type=positive_int, default=3, help="logs of the --pile-seed pile"
+    )
+    parser.add_argument("--library", default="eval", help="pile library of --pile")
+    parser.add_argument("--grid", type=positive_int, default=25, help="n: n x n offsets (paper 25)")
+    parser.add_argument(
+        "--size", type=positive_float, default=1.0, help="side of the offset square [m]"
+    )
+    parser.add_argument(
+        "--difficulty", type=unit_interval, default=1.0, help="pile difficulty d in [0, 1]"
+    )
+    parser.add_argument(
+        "--seed", type=nonnegative_int, default=0, help="placement seed of every attempt"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the study and print the spread of the grasps."""
+    pile = args.pile if args.pile is not None or args.pile_seed is not None else 0
+    out = args.out or Path("runs") / f"perturb-{Path(args.policy).stem}"
+    s = run_study(
+        args.policy,
         out,
         pile,
-        a.pile_seed,
-        a.n_logs,
-        a.grid,
-        a.size,
-        a.difficulty,
-        a.seed,
-        a.library,
-        a.workers,
-        a.ray,
-        a.resume,
-        not a.no_progress,
+        args.pile_seed,
+        args.n_logs,
+        args.grid,
+        args.size,
+        args.difficulty,
+        args.seed,
+        args.library,
+        args.workers,
+        args.ray,
+        args.resume,
+        not args.no_progress,
     )
     g = s["grasp_minus_target"]
     print(
@@ -309,3 +338,14 @@ def main(argv: list[str] | None = None) -> int:
         )
     print(f"wrote {out}/attempts.jsonl, perturb.json, perturb.png")
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``craneassist study perturb ARGS`` as a function."""
+    parser = argparse.ArgumentParser(
+        prog="craneassist study perturb",
+        description=description(__doc__),
+        formatter_class=HelpFormatter,
+    )
+    configure(parser)
+    return run(parser.parse_args(argv))

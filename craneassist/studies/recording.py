@@ -18,7 +18,7 @@ Arrays in ``KEY.npz`` (T = steps; row t is what the policy saw at tick t and wha
 name               shape, dtype        meaning
 =================  ==================  =========================================================
 ``state``          (T, S) float32      the observation's scalars (S = 16 for the paper's layout,
-                                       names in :data:`STATE_NAMES`)
+                                       names in :data:`STATE_NAMES`, :func:`state_names`)
 ``camera``         (T, C, 64, 64) f16  the virtual camera channels (``channels`` says which);
                                        absent for a camera-less variant
 ``action``         (T, 5) float32      normalised action: tip velocity x, y, z, rotate, grip
@@ -48,55 +48,19 @@ from typing import Any
 import numpy as np
 
 from craneassist.errors import InvalidInput
+from craneassist.sim.observation import PAPER_LAYOUT, RECORDED_INFO, ObservationLayout
 
 #: names of the paper's 16 observation scalars, in the env's order
-STATE_NAMES: tuple[str, ...] = (
-    "rel_x",
-    "rel_y",
-    "rel_z",  # grapple position relative to the target [m]
-    "vel_x",
-    "vel_y",
-    "vel_z",  # grapple velocity [m/s]
-    "speed",  # grapple speed [m/s]
-    "rotator_angle",
-    "rotator_speed",  # scaled by their limits
-    "swing1_angle",
-    "swing1_speed",
-    "swing2_angle",
-    "swing2_speed",
-    "jaw_opening",
-    "jaw_speed",
-    "load",  # (weight - empty grapple weight) / empty weight
-)
-#: info fields stored per step (numeric ones of the env's info)
-INFO_FIELDS: tuple[str, ...] = (
-    "stage",
-    "n_grasped",
-    "r_target",
-    "r_guide",
-    "r_energy",
-    "target",
-    "grapple_pos",
-    "grasp_point",
-    "grapple_yaw",
-    "jaw_open_fraction",
-    "grapple_vel",
-    "head_contact",
-    "tip",
-)
+STATE_NAMES: tuple[str, ...] = PAPER_LAYOUT.scalars
+#: info fields stored per step (the numeric ones of the env's info)
+INFO_FIELDS: tuple[str, ...] = RECORDED_INFO
 CAMERA_DTYPE = np.float16  # half precision: 1e-3 relative error on values in [0, 1]
 
 
 def state_names(n_state: int) -> list[str]:
-    """Names of an observation's scalars: the paper's 16, then a variant's extras."""
-    names = list(STATE_NAMES)
-    if n_state in (17, 21):  # +target_angle (16) comes before +joint_angles
-        names.append("target_angle")
-    if n_state >= 20:
-        names += ["joint_a", "joint_b", "joint_c", "joint_d"]
-    if len(names) != n_state:
-        raise InvalidInput(f"no observation layout has {n_state} scalars")
-    return names
+    """Names of an observation's ``n_state`` scalars: the paper's 16, then a variant's extras
+    (:class:`craneassist.sim.observation.ObservationLayout`)."""
+    return list(ObservationLayout.from_record({"state": n_state, "channels": []}).scalars)
 
 
 class EpisodeRecorder:
@@ -210,9 +174,9 @@ def iter_episodes(folder: Path) -> Iterator[tuple[dict, dict[str, np.ndarray]]]:
 
 
 def record_episode(env: Any, policy: Any, spec: Any, folder: Path) -> dict:
-    """Run one episode (``craneassist.policies.evaluate.run_episode``), save its arrays and
+    """Run one episode (:func:`craneassist.rollout.run_episode`), save its arrays and
     return its index line (the caller appends it, so only one process writes the index)."""
-    from craneassist.policies.evaluate import run_episode
+    from craneassist.rollout import run_episode
 
     rec = EpisodeRecorder(env.unwrapped.layout["channels"])
     record = run_episode(env, policy, spec, recorder=rec)
@@ -243,7 +207,7 @@ def record(
     show: bool = True,
     desc: str = "record",
 ) -> list[dict]:
-    """Record the episodes ``specs`` (``craneassist.policies.evaluate.EpisodeSpec``) of
+    """Record the episodes ``specs`` (:class:`craneassist.rollout.EpisodeSpec`) of
     ``policy`` into ``folder`` on ``workers`` processes (or Ray); on ``resume`` only those not
     yet in the index. Returns the index lines in the order of ``specs``."""
     from craneassist.studies.runner import map_tasks, progress

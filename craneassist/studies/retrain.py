@@ -1,4 +1,5 @@
-"""``craneassist study retrain``: retrain with observation variants; lessons passed per variant.
+"""Retrain the agent with each observation variant and count the curriculum lessons it
+passes, as in the paper's ablation table.
 
 The paper (sec. 3, table "obs_ablation"): PPO from scratch with the curriculum, 20 M steps,
 5 seeds per variant (+target angle, +joint angles, -depth, -greyscale, -cameras +target
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import shutil
 import time
 from dataclasses import replace
@@ -34,8 +36,11 @@ from pathlib import Path
 
 import numpy as np
 
+from craneassist.argtypes import HelpFormatter, description, nonnegative_int, positive_int
 from craneassist.errors import InvalidInput
 from craneassist.studies.runner import ResultLog, check_settings, map_tasks
+
+log = logging.getLogger(__name__)
 
 VARIANTS: tuple[str, ...] = (
     "",
@@ -75,11 +80,20 @@ CLONE_SMALL = [
 ]
 
 
+def training():
+    """The training entry points: (TrainConfig, apply_overrides, read_evals, train)."""
+    from craneassist.policies.train import TrainConfig, apply_overrides, read_evals, train
+
+    return TrainConfig, apply_overrides, read_evals, train
+
+
 def label(variant: str) -> str:
+    """A variant's name in the table ("baseline" for the paper's observations)."""
     return variant or "baseline"
 
 
 def folder_name(variant: str) -> str:
+    """A variant's folder name (no + or -)."""
     return label(variant).replace("+", "plus_").replace("-", "minus_")
 
 
@@ -117,7 +131,7 @@ class _TrainRun:
         self.method, self.demos, self.dagger = method, demos, dagger
 
     def __call__(self, env, policy, task) -> dict:
-        from craneassist.policies.train import TrainConfig, apply_overrides, read_evals, train
+        TrainConfig, apply_overrides, read_evals, train = training()
 
         key, variant, seed = task
         cfg = apply_overrides(TrainConfig(), self.overrides)
@@ -265,7 +279,7 @@ def plot(
     return path
 
 
-def run(
+def run_study(
     out: Path,
     variants: list[str] | None = None,
     seeds: int = 1,
@@ -290,8 +304,9 @@ def run(
     evaluations (and ``ppo.n_envs`` env processes); with ``ray_address`` each run is a Ray
     actor task, ``workers`` runs at a time (0: one per cluster CPU).
     """
-    from craneassist.policies.train import TrainConfig, apply_overrides
     from craneassist.sim.config import ObservationConfig
+
+    TrainConfig, apply_overrides, _, _ = training()
 
     variants = list(VARIANTS if variants is None else variants)
     for v in variants:
@@ -305,6 +320,8 @@ def run(
         raise InvalidInput(f"--demos must be >= 1 and --dagger >= 0, got {demos}, {dagger}")
     if clone and paper:
         raise InvalidInput("--paper is the paper's PPO budget; it does not go with --method clone")
+    if workers < 1 and not ray_address:
+        raise InvalidInput(f"--workers must be >= 1 without --ray, got {workers}")
     if paper:
         steps = PAPER_BUDGET
     small = CLONE_SMALL if clone else SMALL
@@ -315,16 +332,16 @@ def run(
     if clone:  # (a PPO run's settings stay as they were, so --resume of old runs still works)
         settings.update(method=method, demos=demos, dagger=dagger)
     check_settings(out, settings, resume)
-    log = ResultLog(out / "runs.jsonl")
-    done = log.start(resume)
+    results = ResultLog(out / "runs.jsonl")
+    done = results.start(resume)
     tasks = [(f"{label(v)}/{s}", v, s) for v in variants for s in range(seeds)]
     todo = [t for t in tasks if t[0] not in done]
     fn = _TrainRun(str(out), steps, pairs, 1 if ray_address else workers, method, demos, dagger)
     budget = f"{demos} demos + {dagger} DAgger rounds" if clone else f"{steps:,} steps"
     if progress:
-        print(f"retrain: {len(todo)} of {len(tasks)} runs to train, {budget} each", flush=True)
+        log.info("retrain: %d of %d runs to train, %s each", len(todo), len(tasks), budget)
     for rec in map_tasks(fn, todo, None, None, workers if ray_address else 1, ray_address):
-        log.append(rec)
+        results.append(rec)
         done[rec["key"]] = rec
         if progress:
             score = (
@@ -332,9 +349,13 @@ def run(
                 if clone
                 else f"{rec['lessons']} lessons"
             )
-            print(
-                f"retrain: {rec['key']}: {score} in {rec['wall_s']} s ({len(done)}/{len(tasks)})",
-                flush=True,
+            log.info(
+                "retrain: %s: %s in %s s (%d/%d)",
+                rec["key"],
+                score,
+                rec["wall_s"],
+                len(done),
+                len(tasks),
             )
     runs = [done[t[0]] for t in tasks]
     rows = table(runs, variants)
@@ -351,65 +372,81 @@ def run(
     return summary
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="craneassist study retrain", description=__doc__.splitlines()[0]
-    )
-    ap.add_argument("--out", type=Path, default=Path("runs/retrain"))
-    ap.add_argument(
+def configure(parser: argparse.ArgumentParser) -> None:
+    """The options of ``craneassist study retrain``."""
+    parser.add_argument("--out", type=Path, default=Path("runs/retrain"), help="output folder")
+    parser.add_argument(
         "--variants",
         default=None,
         help="comma-separated, 'baseline' for the paper's (default: all six)",
     )
-    ap.add_argument("--seeds", type=int, default=1, help="seeds per variant (paper 5)")
-    ap.add_argument("--steps", type=int, default=10_000, help="PPO steps per run (default 10,000)")
-    ap.add_argument(
+    parser.add_argument("--seeds", type=positive_int, default=1, help="seeds per variant (paper 5)")
+    parser.add_argument("--steps", type=positive_int, default=10_000, help="PPO steps per run")
+    parser.add_argument(
         "--paper", action="store_true", help="the paper's budget: 20 M steps, its curriculum"
     )
-    ap.add_argument(
+    parser.add_argument(
         "--method",
         choices=METHODS,
         default="ppo",
         help="ppo: the paper's (from scratch, lessons passed); clone: BC + DAgger from the "
         "servo expert (success at the training difficulty, d = 1 unless --set)",
     )
-    ap.add_argument("--demos", type=int, default=150, help="clone: expert demonstrations")
-    ap.add_argument("--dagger", type=int, default=2, help="clone: DAgger rounds")
-    ap.add_argument(
+    parser.add_argument(
+        "--demos", type=positive_int, default=150, help="clone: expert demonstrations"
+    )
+    parser.add_argument("--dagger", type=nonnegative_int, default=2, help="clone: DAgger rounds")
+    parser.add_argument(
         "--set",
         action="append",
         default=[],
         metavar="KEY=VALUE",
         help="a training setting (as in craneassist train), repeatable",
     )
-    ap.add_argument(
+    parser.add_argument(
         "--workers",
-        type=int,
+        type=nonnegative_int,
         default=1,
         help="evaluation processes per run (Ray: runs at a time, 0 = all CPUs)",
     )
-    ap.add_argument("--resume", action="store_true")
-    ap.add_argument("--ray", default=None, metavar="ADDRESS")
-    ap.add_argument("--no-progress", action="store_true")
-    a = ap.parse_args(argv)
-    variants = None
-    if a.variants:
-        variants = ["" if v in ("baseline", "paper") else v for v in a.variants.split(",")]
-    s = run(
-        a.out,
-        variants,
-        a.seeds,
-        a.steps,
-        a.paper,
-        a.set,
-        a.workers,
-        a.ray,
-        a.resume,
-        not a.no_progress,
-        a.method,
-        a.demos,
-        a.dagger,
+    parser.add_argument("--resume", action="store_true", help="skip the runs finished in --out")
+    parser.add_argument(
+        "--ray", default=None, metavar="ADDRESS", help="train the runs on a Ray cluster"
     )
-    print(markdown(s["rows"], s["settings"]["steps"], a.method, s["difficulty"]))
-    print(f"wrote {a.out}/runs.jsonl, retrain.json, retrain.md, retrain.png")
+    parser.add_argument("--no-progress", action="store_true", help="no progress lines")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Train the runs and print the table."""
+    variants = None
+    if args.variants:
+        variants = ["" if v in ("baseline", "paper") else v for v in args.variants.split(",")]
+    s = run_study(
+        args.out,
+        variants,
+        args.seeds,
+        args.steps,
+        args.paper,
+        args.set,
+        args.workers,
+        args.ray,
+        args.resume,
+        not args.no_progress,
+        args.method,
+        args.demos,
+        args.dagger,
+    )
+    print(markdown(s["rows"], s["settings"]["steps"], args.method, s["difficulty"]))
+    print(f"wrote {args.out}/runs.jsonl, retrain.json, retrain.md, retrain.png")
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``craneassist study retrain ARGS`` as a function."""
+    parser = argparse.ArgumentParser(
+        prog="craneassist study retrain",
+        description=description(__doc__),
+        formatter_class=HelpFormatter,
+    )
+    configure(parser)
+    return run(parser.parse_args(argv))

@@ -1,10 +1,11 @@
-"""Running study tasks in worker processes (or on a Ray cluster) and keeping them resumable.
+"""Running study tasks on worker processes (or on a Ray cluster) and keeping them resumable.
 
 Every study is a list of *tasks* (small picklable tuples, each fully fixed by its contents:
-the episode's seed, the noise level, ...) and a module-level function
-``fn(env, policy, task) -> dict``. :func:`map_tasks` runs them on ``workers`` processes
-(forkserver, one env and one policy per process, built once) or on Ray actors; results come
-back in any order and the caller sorts them by key, so they are identical to one worker's.
+the episode's seed, the noise level, ...) and a module-level function or picklable object
+``fn(env, policy, task) -> dict``. :func:`map_tasks` runs them on a
+:class:`craneassist.rollout.WorkerPool` (one env and one policy per worker, built once) or
+on Ray actors; results come back in any order and the caller keys them, so they are
+identical to one worker's.
 
 :class:`ResultLog` is the resumable side: one JSON line per finished task, flushed at once;
 ``--resume`` re-runs only the tasks without a line.
@@ -12,59 +13,36 @@ back in any order and the caller sorts them by key, so they are identical to one
 
 from __future__ import annotations
 
+import argparse
+import functools
 import json
 import os
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
+from craneassist.argtypes import nonnegative_int, unit_interval
 from craneassist.errors import InvalidInput
 
 TaskFn = Callable[[Any, Any, Any], dict]
 
-_W: dict = {}
 
-
-def _init(fn: TaskFn, policy: str | None, env_kwargs: dict | None) -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
-    _W["fn"] = fn
-    _W["env"] = None
-    _W["policy"] = None
-    if env_kwargs is not None:
-        from craneassist.sim.env import make_env
-
-        _W["env"] = make_env(**env_kwargs)
-    if policy is not None:
-        from craneassist.policies import load
-        from craneassist.policies.evaluate import load_for_env
-
-        _W["policy"] = load(policy) if _W["env"] is None else load_for_env(policy, _W["env"])
-
-
-def _run(task: Any) -> dict:
-    return _W["fn"](_W["env"], _W["policy"], task)
-
-
-def _close() -> None:
-    env = _W.pop("env", None)
-    if env is not None:
-        env.close()
+def _apply(fn: TaskFn, state: Any, task: Any) -> dict:
+    """A WorkerPool task: ``fn`` on the worker's env and policy."""
+    return fn(state.env, state.policy, task)
 
 
 class _RayWorker:
     """One env and one policy on a Ray worker (a Ray actor; the class is wrapped on use)."""
 
     def __init__(self, fn: TaskFn, policy: str | None, env_kwargs: dict | None):
-        _init(fn, policy, env_kwargs)
+        from craneassist.rollout import PolicyEnv
+
+        self.fn = fn
+        self.state = PolicyEnv.build(policy, env_kwargs)
 
     def run(self, task: Any) -> dict:
-        return _run(task)
+        return _apply(self.fn, self.state, task)
 
 
 def _ray_map(
@@ -98,33 +76,30 @@ def map_tasks(
 ) -> Iterator[dict]:
     """Yield ``fn(env, policy, task)`` for every task as each finishes (any order).
 
-    ``policy``: registry name or checkpoint path loaded once per worker (None: no policy);
-    ``env_kwargs``: :func:`craneassist.sim.env.make_env` arguments (None: no env);
-    ``workers``: processes (1: this process); ``ray_address``: run on Ray actors instead
-    (``"auto"``, ``"ray://host:10001"``, or any address ``ray.init`` takes; an already
-    initialised Ray is used as it is), ``workers`` actors (0: one per cluster CPU).
+    ``policy``: registry name or checkpoint path loaded once per worker (None: no policy),
+    checked here before any worker starts; ``env_kwargs``:
+    :func:`craneassist.sim.env.make_env` arguments (None: no env); ``workers``: processes (1:
+    this process); ``ray_address``: run on Ray actors instead (``"auto"``,
+    ``"ray://host:10001"``, or any address ``ray.init`` takes; an already initialised Ray is
+    used as it is), ``workers`` actors (0: one per cluster CPU). An error in a worker is
+    raised here and ends the run.
     """
+    from craneassist.rollout import PolicyEnv, WorkerPool, check_policy
+
     tasks = list(tasks)
+    if policy is not None:
+        check_policy(policy)
     if not tasks:
         return
     if ray_address:
         yield from _ray_map(fn, tasks, policy, env_kwargs, workers, ray_address)
         return
-    if workers <= 1:
-        _init(fn, policy, env_kwargs)
-        try:
-            for t in tasks:
-                yield _run(t)
-        finally:
-            _close()
-        return
-    import multiprocessing as mp
-
-    ctx = mp.get_context("forkserver")
-    with ctx.Pool(
-        min(workers, len(tasks)), initializer=_init, initargs=(fn, policy, env_kwargs)
+    if workers < 1:
+        raise InvalidInput(f"--workers must be >= 1 without --ray, got {workers}")
+    with WorkerPool(
+        PolicyEnv.build, (policy, env_kwargs), workers=min(workers, len(tasks))
     ) as pool:
-        yield from pool.imap_unordered(_run, tasks, chunksize=1)
+        yield from pool.imap(functools.partial(_apply, fn), tasks, ordered=False)
 
 
 def progress(total: int, initial: int, desc: str, enabled: bool):
@@ -240,28 +215,34 @@ def run_logged(
 
 
 def add_episode_args(
-    ap,
-    library_help: str = "draw piles from this library (default: fresh)",
+    ap: argparse.ArgumentParser,
+    library_help: str = "draw piles from this library (default: fresh piles)",
     library: str | None = None,
 ) -> None:
     """--seed, --difficulty, --logs, --library (the studies that draw evaluation episodes)."""
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--difficulty", type=float, default=1.0)
-    ap.add_argument("--logs", default="2-5", help="pile sizes, e.g. 2-5 or 3")
+    from craneassist.rollout.episode import logs_range
+
+    ap.add_argument(
+        "--seed", type=nonnegative_int, default=0, help="run seed: fixes every episode's pile"
+    )
+    ap.add_argument(
+        "--difficulty", type=unit_interval, default=1.0, help="pile difficulty d in [0, 1]"
+    )
+    ap.add_argument(
+        "--logs", type=logs_range, default=(2, 5), help="pile sizes [logs], e.g. 2-5 or 3"
+    )
     ap.add_argument("--library", default=library, help=library_help)
 
 
-def add_common_args(ap) -> None:
+def add_common_args(ap: argparse.ArgumentParser, policy: str = "ppo") -> None:
     """--policy, --out, --workers, --resume, --ray, --no-progress (every study has them)."""
-    ap.add_argument(
-        "--policy", default="ppo", help="registry name or checkpoint path (default ppo)"
-    )
+    ap.add_argument("--policy", default=policy, help="registry name or checkpoint path")
     ap.add_argument("--out", type=Path, default=None, help="output folder")
     ap.add_argument(
         "--workers",
-        type=int,
+        type=nonnegative_int,
         default=os.cpu_count() or 1,
-        help="worker processes (default: all cores); Ray actors with --ray (0: all CPUs)",
+        help="worker processes; Ray actors with --ray (0: one per cluster CPU)",
     )
     ap.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     ap.add_argument(
@@ -270,4 +251,4 @@ def add_common_args(ap) -> None:
         metavar="ADDRESS",
         help="run the episodes on a Ray cluster (pip install 'craneassist[ray]')",
     )
-    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -1,4 +1,5 @@
-"""``craneassist study sensitivity``: action change under noise on one observation, on recorded data.
+"""Measure how much each action of a policy changes under noise on one observation at a
+time, on recorded episodes.
 
 The paper (sec. 3, fig. "model_dependency"): record 1000 evaluations, add noise
 N(0, sigma_i^2) with sigma_i = 0.2 (max(o_i) - min(o_i)) to one observation at a time over
@@ -8,8 +9,9 @@ by stage of the grasp cycle too.
 Phase 1 records ``--episodes`` episodes into ``OUT/recording/`` (the shared format,
 resumable); phase 2 re-runs the policy on the recorded observations, clean and with noise on
 each observation group in turn, one task per episode (``changes.jsonl``, resumable), and
-writes ``sensitivity.json`` and ``sensitivity.png``. Actions are the normalised ones, in
-[-1, 1]; stages are the env's ``info["stage"]`` (1 approach, 2 close, 3 lift).
+writes ``sensitivity.json``, ``sensitivity.md`` and ``sensitivity.png``. Actions are the
+normalised ones, in [-1, 1]; stages are the env's ``info["stage"]`` (1 approach, 2 close,
+3 lift).
 
 The policy must act from the observation alone (a checkpoint); the scripted expert reads
 the env's info and is refused.
@@ -23,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from craneassist.argtypes import HelpFormatter, description, nonnegative_float, positive_int
 from craneassist.errors import InvalidInput
-from craneassist.studies import recording
 from craneassist.studies.runner import add_common_args, add_episode_args, check_settings, run_logged
 
 ACTIONS: tuple[str, ...] = ("tip_x", "tip_y", "tip_z", "rotate", "grip")
@@ -86,7 +88,8 @@ class _Changes:
         )
 
     def __call__(self, env, policy, task) -> dict:
-        from craneassist.studies.noise_eval import resolve_group
+        from craneassist.studies import recording
+        from craneassist.studies.observations import resolve_group
 
         key, episode = task
         ep = recording.load_episode(Path(self.folder), key)
@@ -198,7 +201,7 @@ def plot(summary: dict, path: Path, title: str) -> Path:
     return path
 
 
-def run(
+def run_study(
     policy: str,
     out: Path,
     episodes: int = 1000,
@@ -215,16 +218,18 @@ def run(
 ) -> dict:
     """Run (or finish) the study; returns the summary written to ``out/sensitivity.json``."""
     from craneassist.policies import load
-    from craneassist.policies.evaluate import episode_specs
+    from craneassist.rollout import check_policy, episode_specs
     from craneassist.sim.config import EnvConfig
-    from craneassist.sim.env import observation_layout
-    from craneassist.studies.noise_eval import default_groups, resolve_group
+    from craneassist.sim.observation import ObservationLayout
+    from craneassist.studies import recording
+    from craneassist.studies.observations import default_groups, resolve_group
 
     if not (noise >= 0 and np.isfinite(noise)):
         raise InvalidInput(f"--noise must be a non-negative fraction of the range, got {noise}")
+    check_policy(policy)
     out = Path(out)
-    layout = observation_layout(EnvConfig().obs)
-    n_state, channels = layout["state"], layout["channels"]
+    layout = ObservationLayout.from_config(EnvConfig().obs)
+    n_state, channels = layout.n_state, list(layout.channels)
     groups = list(groups) if groups else default_groups(n_state, channels)
     for g in groups:
         resolve_group(g, n_state, channels)
@@ -290,38 +295,59 @@ def run(
     return summary
 
 
-def main(argv: list[str] | None = None) -> int:
-    from craneassist.policies.evaluate import parse_logs
-
-    ap = argparse.ArgumentParser(
-        prog="craneassist study sensitivity", description=__doc__.splitlines()[0]
+def configure(parser: argparse.ArgumentParser) -> None:
+    """The options of ``craneassist study sensitivity``."""
+    add_common_args(parser)
+    parser.add_argument(
+        "--episodes", type=positive_int, default=1000, help="episodes to record (paper 1000)"
     )
-    add_common_args(ap)
-    ap.add_argument("--episodes", type=int, default=1000, help="episodes to record (paper 1000)")
-    ap.add_argument("--noise", type=float, default=0.2, help="sigma_i as a fraction of max - min")
-    ap.add_argument("--groups", default=None, help="comma-separated observations (default: all)")
-    add_episode_args(ap)
-    a = ap.parse_args(argv)
-    out = a.out or Path("runs") / f"sensitivity-{Path(a.policy).stem}"
-    groups = a.groups.split(",") if a.groups else None
-    s = run(
-        a.policy,
+    parser.add_argument(
+        "--noise",
+        type=nonnegative_float,
+        default=0.2,
+        help="sigma_i as a fraction of the observation's max - min",
+    )
+    parser.add_argument(
+        "--groups", default=None, help="comma-separated observations (default: all)"
+    )
+    add_episode_args(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the study and print the table of mean action changes."""
+    out = args.out or Path("runs") / f"sensitivity-{Path(args.policy).stem}"
+    groups = args.groups.split(",") if args.groups else None
+    s = run_study(
+        args.policy,
         out,
-        a.episodes,
-        a.noise,
+        args.episodes,
+        args.noise,
         groups,
-        a.seed,
-        a.difficulty,
-        parse_logs(a.logs),
-        a.library,
-        a.workers,
-        a.ray,
-        a.resume,
-        not a.no_progress,
+        args.seed,
+        args.difficulty,
+        tuple(args.logs),
+        args.library,
+        args.workers,
+        args.ray,
+        args.resume,
+        not args.no_progress,
     )
     print(f"{s['steps']} recorded steps; mean |action change| (normalised actions):")
     print(f"{'observation':>13} | " + " | ".join(f"{a:>6}" for a in s["actions"]))
     for g, row in zip(s["groups"], s["mean_abs_change"]):
         print(f"{g:>13} | " + " | ".join(f"{v:6.4f}" for v in row))
-    print(f"wrote {out}/recording/, changes.jsonl, sensitivity.json, sensitivity.png")
+    print(
+        f"wrote {out}/recording/, changes.jsonl, sensitivity.json, sensitivity.md, sensitivity.png"
+    )
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``craneassist study sensitivity ARGS`` as a function."""
+    parser = argparse.ArgumentParser(
+        prog="craneassist study sensitivity",
+        description=description(__doc__),
+        formatter_class=HelpFormatter,
+    )
+    configure(parser)
+    return run(parser.parse_args(argv))
