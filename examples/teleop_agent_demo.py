@@ -1,7 +1,8 @@
-"""Shared control, in one process, on the simulated crane: the scripted expert grasps logs
-in the PyBullet world, a scripted operator takes over mid-grasp, pushes the crane against
-the geo-fence around the forwarder's cab (it holds), releases, and the agent resumes and
-finishes its grasp. Prints a timeline and writes a PNG (tip path, zones, who was in control).
+"""Shared control, in one process, on the simulated crane: an agent (the shipped PPO agent by
+default, ``--policy scripted`` for the scripted expert) grasps logs in the PyBullet world, a
+scripted operator takes over mid-grasp, pushes the crane against the geo-fence around the
+forwarder's cab (it holds), releases, and the agent resumes and finishes its grasp. Prints a
+timeline and writes a PNG (tip path, zones, who was in control).
 
 The same objects as the Zenoh mixer node (``craneassist.bridge.Mixer``: Arbiter + GeoFence)
 sit between the command sources and the crane; the crane is the grasping env's PyBullet
@@ -9,7 +10,8 @@ world (``env.step`` resolves the filtered tip velocity into joint drives). The c
 read from the bundled URDF (``examples/zones.toml``, kind ``urdf_box``).
 Over Zenoh instead: ``craneassist bridge all --zones examples/zones.toml``.
 
-    python examples/teleop_agent_demo.py --out docs/img/teleop_demo.png
+    python examples/teleop_agent_demo.py                 # writes runs/teleop_demo.png
+    python examples/teleop_agent_demo.py --policy scripted --out runs/teleop_scripted.png
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from craneassist.argtypes import positive_float
 from craneassist.bridge import Arbiter, GeoFence, Mixer
 from craneassist.bridge.profile import OperatorProfile
 from craneassist.policies import load
@@ -28,49 +31,82 @@ from craneassist.sim.env import make_env
 
 HERE = Path(__file__).resolve().parent
 DT = 0.05
-PILE = 0  # evaluation pile: the expert descends onto it about 6 s in
+PILE = 0  # evaluation pile
+DEFAULT_OUT = Path("runs") / "teleop_demo.png"
+# The operator takes over mid-grasp: once the grasp point is within TAKEOVER_XY [m]
+# horizontally of the agent's target and TAKEOVER_Z [m] above it (the agent descends onto
+# the pile, its jaws still open), whichever agent drives and however fast it gets there.
+TAKEOVER_XY = 0.5
+TAKEOVER_Z = 0.3
 
-# Operator: idle, takes over as the expert descends (deadman), lifts, drives along the
-# vehicle and then against the cab's side (the fence holds), releases.
+# Operator, from the take-over: lifts (deadman held), drives along the vehicle and then
+# against the cab's side (the fence holds), releases.
 PROFILE = {
     "rate": 20.0,
     "segment": [
-        {"duration": 6.2, "deadman": False, "label": "idle"},
         {"duration": 1.0, "deadman": True, "v_tip": [0.0, 0.0, 0.6], "label": "take over: lift"},
-        {"duration": 7.4, "deadman": True, "v_tip": [1.0, 0.0, 0.0], "label": "drive along the vehicle"},
-        {"duration": 3.0, "deadman": True, "v_tip": [0.0, 0.9, 0.0], "label": "push against the cab"},
+        {
+            "duration": 7.4,
+            "deadman": True,
+            "v_tip": [1.0, 0.0, 0.0],
+            "label": "drive along the vehicle",
+        },
+        {
+            "duration": 3.0,
+            "deadman": True,
+            "v_tip": [0.0, 0.9, 0.0],
+            "label": "push against the cab",
+        },
         {"duration": 0.5, "deadman": True, "v_tip": [0.0, 0.0, 0.0], "label": "hold"},
         {"duration": 60.0, "deadman": False, "label": "release"},
     ],
 }
 
 
-def run(seconds: float = 34.0) -> dict:
+def run(seconds: float = 34.0, policy: str = "ppo") -> dict:
+    """Run the demo for ``seconds`` [s] of sim time with the agent ``policy`` (a registered
+    name or a checkpoint). Returns the timeline rows, the fence and whether the grasp succeeded.
+    """
     sim = SimConfig()
     steps = int(seconds / DT) + 1
-    env = make_env(EnvConfig(sim=replace(sim, episode=replace(sim.episode, steps=steps)), pile_library="eval"))
+    env = make_env(
+        EnvConfig(sim=replace(sim, episode=replace(sim.episode, steps=steps)), pile_library="eval")
+    )
     fence = GeoFence.from_file(HERE / "zones.toml")
     cab = next(k for k in fence.keepouts if k.name == "cab")
     mixer = Mixer(Arbiter(), fence)
     profile = OperatorProfile.from_dict(PROFILE)
-    agent = load("scripted")
+    agent = load(policy)
     agent.reset()
     obs, info = env.reset(seed=PILE, options={"pile": PILE})
     rows = []
+    t_op = None  # when the operator took over [s]
     try:
         for k in range(int(seconds / DT)):
             t = k * DT
             tip = env.world.state().tip.copy()
             mixer.update_tip(tip)
-            seg = profile.segment_at(t)
+            if t_op is None and _over_the_pile(info):
+                t_op = t
+            seg = profile.segment_at(t - t_op) if t_op is not None else None
             if seg is not None:
                 mixer.arbiter.submit("operator", seg.cmd, t, deadman=seg.deadman)
-            # the expert keeps watching while overridden: its phase follows the state
+            # the agent keeps watching while overridden: it acts on every state
             mixer.arbiter.submit("agent", agent.act(obs, info), t)
             out = mixer.output(t)
             obs, _, done, _, info = env.step(env.action_from_command(out.cmd))
-            rows.append((t, *tip, out.source, out.limited, cab.signed_distance(tip)[0], agent.phase,
-                         seg.label if seg else "", info["n_grasped"]))
+            rows.append(
+                (
+                    t,
+                    *tip,
+                    out.source,
+                    out.limited,
+                    cab.signed_distance(tip)[0],
+                    getattr(agent, "phase", "-"),
+                    seg.label if seg else ("idle" if t_op is None else ""),
+                    info["n_grasped"],
+                )
+            )
             if done:
                 break
     finally:
@@ -78,13 +114,20 @@ def run(seconds: float = 34.0) -> dict:
     return {"rows": rows, "fence": fence, "success": bool(info.get("is_success"))}
 
 
+def _over_the_pile(info: dict) -> bool:
+    gp, target = np.asarray(info["grasp_point"]), np.asarray(info["target"])
+    return bool(np.hypot(*(gp[:2] - target[:2])) < TAKEOVER_XY and gp[2] - target[2] < TAKEOVER_Z)
+
+
 def timeline(rows) -> list[str]:
     lines, prev = [], None
     for t, x, y, z, src, lim, cab, phase, label, held in rows:
         key = (src, lim, phase, held)
         if key != prev:
-            lines.append(f"  t={t:5.2f} s  {src:<8} {'LIMITED' if lim else '       '} agent:{phase:<8} "
-                         f"operator:{label:<24} tip=({x:5.2f}, {y:5.2f}, {z:5.2f}) cab {cab:5.2f} m  held {held}")
+            lines.append(
+                f"  t={t:5.2f} s  {src:<8} {'LIMITED' if lim else '       '} agent:{phase:<8} "
+                f"operator:{label:<24} tip=({x:5.2f}, {y:5.2f}, {z:5.2f}) cab {cab:5.2f} m  held {held}"
+            )
             prev = key
     return lines
 
@@ -103,11 +146,17 @@ def plot(rows, fence: GeoFence, out: Path) -> None:
     for k in fence.keepouts:
         if hasattr(k, "radius"):
             ax.add_patch(Circle(k.center, k.radius, color="k", alpha=0.25))
-            ax.add_patch(Circle(k.center, k.radius + fence.config.margin, fill=False, ls="--", color="k"))
+            ax.add_patch(
+                Circle(k.center, k.radius + fence.config.margin, fill=False, ls="--", color="k")
+            )
         else:
             ax.add_patch(Rectangle(k.min[:2], *(k.max - k.min)[:2], color="k", alpha=0.25))
             m = fence.config.margin
-            ax.add_patch(Rectangle(k.min[:2] - m, *((k.max - k.min)[:2] + 2 * m), fill=False, ls="--", color="k"))
+            ax.add_patch(
+                Rectangle(
+                    k.min[:2] - m, *((k.max - k.min)[:2] + 2 * m), fill=False, ls="--", color="k"
+                )
+            )
         c = k.center if hasattr(k, "radius") else 0.5 * (k.min + k.max)[:2]
         ax.annotate(k.name, c, ha="center", va="center")
     if fence.max_reach:
@@ -143,19 +192,27 @@ def plot(rows, fence: GeoFence, out: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--out", type=Path, default=Path("teleop_demo.png"))
-    p.add_argument("--seconds", type=float, default=34.0)
+    p.add_argument(
+        "--policy", default="ppo", help="the agent: a registered policy name or a checkpoint"
+    )
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="where the figure goes (PNG)")
+    p.add_argument("--seconds", type=positive_float, default=34.0, help="sim time to run [s]")
     args = p.parse_args(argv)
-    res = run(args.seconds)
+    res = run(args.seconds, args.policy)
     rows, fence = res["rows"], res["fence"]
     print("timeline (source, fence, agent phase, operator segment):")
     print("\n".join(timeline(rows)))
     cab = min(r[6] for r in rows)
-    inside = sum(bool(fence.violations(r[1:4])) and any(
-        k.signed_distance(np.array(r[1:4]))[0] < 0 for k in fence.keepouts) for r in rows)
-    print(f"closest approach to the cab: {cab:.3f} m (margin {fence.config.margin} m); "
-          f"ticks inside a keep-out volume: {inside}; final agent phase: {rows[-1][7]}, "
-          f"logs held {rows[-1][9]}, grasp {'succeeded' if res['success'] else 'not finished'}")
+    inside = sum(
+        bool(fence.violations(r[1:4]))
+        and any(k.signed_distance(np.array(r[1:4]))[0] < 0 for k in fence.keepouts)
+        for r in rows
+    )
+    print(
+        f"closest approach to the cab: {cab:.3f} m (margin {fence.config.margin} m); "
+        f"ticks inside a keep-out volume: {inside}; final agent phase: {rows[-1][7]}, "
+        f"logs held {rows[-1][9]}, grasp {'succeeded' if res['success'] else 'not finished'}"
+    )
     plot(rows, fence, args.out)
     print(f"wrote {args.out}")
     return 0

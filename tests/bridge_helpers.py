@@ -40,9 +40,16 @@ def free_port() -> int:
 
 
 def spawn(*args: str) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]))
-    return subprocess.Popen([sys.executable, "-m", "craneassist.bridge.nodes", *args], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    env = dict(
+        os.environ, PYTHONPATH=os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])
+    )
+    return subprocess.Popen(
+        [sys.executable, "-m", "craneassist.bridge.nodes", *args],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def session_conf(port: int):
@@ -61,10 +68,21 @@ class Listener:
 
     def __init__(self, session, prefix: str = "craneassist/crane1/"):
         self.lock = threading.Lock()
-        self.log: dict[str, list] = {"cmd/out": [], "cmd/operator": [], "cmd/agent": [], "mixer/stats": []}
-        decoders = {"cmd/out": schema.decode_command, "cmd/operator": schema.decode_command,
-                    "cmd/agent": schema.decode_command, "mixer/stats": json.loads}
-        self.subs = [session.declare_subscriber(prefix + k, self._cb(k, decoders[k])) for k in self.log]
+        self.log: dict[str, list] = {
+            "cmd/out": [],
+            "cmd/operator": [],
+            "cmd/agent": [],
+            "mixer/stats": [],
+        }
+        decoders = {
+            "cmd/out": schema.decode_command,
+            "cmd/operator": schema.decode_command,
+            "cmd/agent": schema.decode_command,
+            "mixer/stats": json.loads,
+        }
+        self.subs = [
+            session.declare_subscriber(prefix + k, self._cb(k, decoders[k])) for k in self.log
+        ]
 
     def _cb(self, key, dec):
         def cb(sample):
@@ -72,6 +90,7 @@ class Listener:
             msg = dec(sample.payload.to_bytes())
             with self.lock:
                 self.log[key].append((t, msg))
+
         return cb
 
     def get(self, key: str) -> list:

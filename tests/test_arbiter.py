@@ -72,7 +72,9 @@ def test_shared_mode_blends_with_growing_operator_authority():
         out = a.output(0.0)
         assert out.authority > prev
         prev = out.authority
-        np.testing.assert_allclose(out.cmd.v_tip, [out.authority * s, (1 - out.authority) * 0.5, 0.0])
+        np.testing.assert_allclose(
+            out.cmd.v_tip, [out.authority * s, (1 - out.authority) * 0.5, 0.0]
+        )
     a.submit("operator", TipCommand(v_tip=(0.0, 0.0, -0.6)), 0.0, deadman=True)
     out = a.output(0.0)
     assert out.authority == 1.0
@@ -114,7 +116,11 @@ def test_bad_input():
 vel = st.floats(-2.0, 2.0, allow_nan=False)
 cmds = st.builds(
     lambda x, y, z, r, g: TipCommand(v_tip=(x, y, z), rotate=r, grip=g),
-    vel, vel, vel, st.floats(-1, 1), st.floats(-1, 1),
+    vel,
+    vel,
+    vel,
+    st.floats(-1, 1),
+    st.floats(-1, 1),
 )
 events = st.lists(
     st.one_of(

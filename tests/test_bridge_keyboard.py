@@ -29,15 +29,19 @@ from bridge_helpers import free_port
 from craneassist.bridge import schema
 
 zenoh = pytest.importorskip("zenoh")
-pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="pty + TIOCSCTTY: Linux")
+pytestmark = pytest.mark.skipif(
+    not sys.platform.startswith("linux"), reason="pty + TIOCSCTTY: Linux"
+)
 
 SPEED = 0.4  # --speed [m/s]
 HOLD = 0.3  # --hold: how long one key press holds the deadman [s]
 WAIT = 15.0  # deadline for anything to arrive on a loaded machine [s]
 
 # Make fd 0 (the pty slave) the controlling terminal of the new session, then become the node.
-_CTTY = ("import fcntl, os, sys, termios; fcntl.ioctl(0, termios.TIOCSCTTY, 0); "
-         "os.execv(sys.executable, [sys.executable, '-m', 'craneassist.bridge.nodes'] + sys.argv[1:])")
+_CTTY = (
+    "import fcntl, os, sys, termios; fcntl.ioctl(0, termios.TIOCSCTTY, 0); "
+    "os.execv(sys.executable, [sys.executable, '-m', 'craneassist.bridge.nodes'] + sys.argv[1:])"
+)
 
 
 def _listen_conf(port: int):
@@ -55,19 +59,43 @@ class Keyboard:
     def __init__(self, session, port: int, crane_id: str):
         self.lock = threading.Lock()
         self.log: dict[str, list] = {"cmd/operator": [], "mode": [], "estop": []}
-        dec = {"cmd/operator": schema.decode_command, "mode": schema.decode_mode, "estop": schema.decode_estop}
-        self.subs = [session.declare_subscriber(f"craneassist/{crane_id}/{k}", self._cb(k, dec[k]))
-                     for k in self.log]
+        dec = {
+            "cmd/operator": schema.decode_command,
+            "mode": schema.decode_mode,
+            "estop": schema.decode_estop,
+        }
+        self.subs = [
+            session.declare_subscriber(f"craneassist/{crane_id}/{k}", self._cb(k, dec[k]))
+            for k in self.log
+        ]
         self.master, self.slave = os.openpty()
         self.tty_before = termios.tcgetattr(self.slave)
         self.out = bytearray()
         self._done = threading.Event()
         self.proc = subprocess.Popen(
-            [sys.executable, "-c", _CTTY, "operator", "--connect", f"tcp/127.0.0.1:{port}",
-             "--crane-id", crane_id, "--speed", str(SPEED), "--hold", str(HOLD)],
-            stdin=self.slave, stdout=self.slave, stderr=self.slave, start_new_session=True, close_fds=True,
+            [
+                sys.executable,
+                "-c",
+                _CTTY,
+                "operator",
+                "--connect",
+                f"tcp/127.0.0.1:{port}",
+                "--crane-id",
+                crane_id,
+                "--speed",
+                str(SPEED),
+                "--hold",
+                str(HOLD),
+            ],
+            stdin=self.slave,
+            stdout=self.slave,
+            stderr=self.slave,
+            start_new_session=True,
+            close_fds=True,
         )
-        self._reader = threading.Thread(target=self._drain, daemon=True)  # a full pty would block the node
+        self._reader = threading.Thread(
+            target=self._drain, daemon=True
+        )  # a full pty would block the node
         self._reader.start()
 
     def _cb(self, key, dec):
@@ -75,6 +103,7 @@ class Keyboard:
             msg = dec(sample.payload.to_bytes())
             with self.lock:
                 self.log[key].append(msg)
+
         return cb
 
     def _drain(self) -> None:
@@ -100,7 +129,9 @@ class Keyboard:
         with self.lock:
             return self.out.decode(errors="replace")
 
-    def wait(self, pred, key: str = "cmd/operator", start: int = 0, what: str = "a matching message"):
+    def wait(
+        self, pred, key: str = "cmd/operator", start: int = 0, what: str = "a matching message"
+    ):
         """Index and message of the first message on ``key`` from index ``start`` that ``pred`` accepts."""
         end = time.monotonic() + WAIT
         while time.monotonic() < end:
@@ -108,7 +139,9 @@ class Keyboard:
                 if pred(m):
                     return start + i, m
             if self.proc.poll() is not None:
-                raise AssertionError(f"operator exited ({self.proc.returncode}) before {what}:\n{self.output()}")
+                raise AssertionError(
+                    f"operator exited ({self.proc.returncode}) before {what}:\n{self.output()}"
+                )
             time.sleep(0.01)
         raise AssertionError(f"no {what} on {key} within {WAIT} s; node output:\n{self.output()}")
 
@@ -149,7 +182,9 @@ class Keyboard:
 
 
 def released(m) -> bool:
-    return m.deadman is False and not np.any(m.cmd.v_tip) and m.cmd.rotate == 0.0 and m.cmd.grip == 0.0
+    return (
+        m.deadman is False and not np.any(m.cmd.v_tip) and m.cmd.rotate == 0.0 and m.cmd.grip == 0.0
+    )
 
 
 def axes(m) -> np.ndarray:
@@ -158,9 +193,18 @@ def axes(m) -> np.ndarray:
 
 # the help text's layout, written out here rather than read from the node: (x, y, z, rotate, grip)
 # per key, tip axes in units of --speed, rotate and grip at full scale
-LAYOUT = {"w": (1, 0, 0, 0, 0), "s": (-1, 0, 0, 0, 0), "a": (0, 1, 0, 0, 0), "d": (0, -1, 0, 0, 0),
-          "r": (0, 0, 1, 0, 0), "f": (0, 0, -1, 0, 0), "q": (0, 0, 0, 1, 0), "e": (0, 0, 0, -1, 0),
-          "g": (0, 0, 0, 0, 1), "h": (0, 0, 0, 0, -1)}
+LAYOUT = {
+    "w": (1, 0, 0, 0, 0),
+    "s": (-1, 0, 0, 0, 0),
+    "a": (0, 1, 0, 0, 0),
+    "d": (0, -1, 0, 0, 0),
+    "r": (0, 0, 1, 0, 0),
+    "f": (0, 0, -1, 0, 0),
+    "q": (0, 0, 0, 1, 0),
+    "e": (0, 0, 0, -1, 0),
+    "g": (0, 0, 0, 0, 1),
+    "h": (0, 0, 0, 0, -1),
+}
 
 
 def expected(key: str, speed: float = SPEED) -> np.ndarray:
@@ -200,7 +244,9 @@ def idle_kb(kb):
 
 def test_the_terminal_is_in_cbreak_mode_while_it_runs_and_the_help_is_shown(idle_kb):
     lflag = termios.tcgetattr(idle_kb.slave)[3]
-    assert not lflag & termios.ICANON and not lflag & termios.ECHO  # keys arrive one by one, unechoed
+    assert (
+        not lflag & termios.ICANON and not lflag & termios.ECHO
+    )  # keys arrive one by one, unechoed
     assert lflag & termios.ISIG  # Ctrl-C still raises SIGINT
     assert "deadman" in idle_kb.output() and "Ctrl-C quits" in idle_kb.output()
 
@@ -209,8 +255,11 @@ def test_each_movement_key_drives_its_axis_with_its_sign_and_the_set_speed(idle_
     before = np.zeros(5)
     for key in "wsadrfqegh":  # each pressed while the previous one still holds the deadman
         n = idle_kb.type(key)
-        _, m = idle_kb.wait(lambda m, b=before: m.deadman and not np.allclose(axes(m), b), start=n,
-                            what=f"a new deadman command after {key!r}")
+        _, m = idle_kb.wait(
+            lambda m, b=before: m.deadman and not np.allclose(axes(m), b),
+            start=n,
+            what=f"a new deadman command after {key!r}",
+        )
         # the first new command is the new key's alone: a new key replaces the previous one
         np.testing.assert_allclose(axes(m), expected(key), err_msg=f"key {key!r}")
         before = axes(m)
@@ -254,7 +303,9 @@ def test_keys_that_arrive_together_are_all_handled_at_once(idle_kb):
     # in a buffer for the next key press
     n_mode, n_estop = idle_kb.mark("mode"), idle_kb.mark("estop")
     n = idle_kb.type("wd")
-    _, m = idle_kb.wait(lambda m: m.deadman and m.cmd.v_tip[1] < 0, start=n, what="the second key's command")
+    _, m = idle_kb.wait(
+        lambda m: m.deadman and m.cmd.v_tip[1] < 0, start=n, what="the second key's command"
+    )
     np.testing.assert_allclose(axes(m), expected("d"))
     idle_kb.type("m ")
     idle_kb.wait(lambda m: True, key="mode", start=n_mode, what="a mode change")
@@ -269,7 +320,10 @@ def test_mode_key_cycles_and_estop_keys_latch_and_reset(idle_kb):
     for k in "mmm":
         idle_kb.type(k)
         idle_kb.wait_consumed()
-    modes = [idle_kb.wait(lambda m: True, key="mode", start=n_mode + i, what="a mode")[1] for i in range(3)]
+    modes = [
+        idle_kb.wait(lambda m: True, key="mode", start=n_mode + i, what="a mode")[1]
+        for i in range(3)
+    ]
     assert sorted(modes) == ["auto", "manual", "shared"]  # one full cycle, each mode once
     idle_kb.type(" ")
     _, latch = idle_kb.wait(lambda m: True, key="estop", start=n_estop, what="an e-stop")
@@ -288,7 +342,9 @@ def test_speed_keys_scale_the_tip_speed(idle_kb):
     idle_kb.type("z")
     idle_kb.wait_consumed()
     n = idle_kb.type("s")
-    _, m = idle_kb.wait(lambda m: m.deadman and m.cmd.v_tip[0] < 0, start=n, what="a command at the old speed")
+    _, m = idle_kb.wait(
+        lambda m: m.deadman and m.cmd.v_tip[0] < 0, start=n, what="a command at the old speed"
+    )
     np.testing.assert_allclose(axes(m), expected("s", SPEED * 1.25 * 0.8))
     assert "speed 0.50 m/s" in idle_kb.output()
     idle_kb.idle()
@@ -322,7 +378,14 @@ def test_ctrl_c_quits_cleanly_and_restores_the_terminal(session):
 
 
 def test_without_a_terminal_it_says_so_and_exits():
-    p = subprocess.run([sys.executable, "-m", "craneassist.bridge.nodes", "operator"], stdin=subprocess.DEVNULL,
-                       capture_output=True, text=True, timeout=60)
+    p = subprocess.run(
+        [sys.executable, "-m", "craneassist.bridge.nodes", "operator"],
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert p.returncode == 2, p.stderr
-    assert "terminal" in p.stderr and "--profile" in p.stderr and "Traceback" not in p.stderr, p.stderr
+    assert "terminal" in p.stderr and "--profile" in p.stderr and "Traceback" not in p.stderr, (
+        p.stderr
+    )

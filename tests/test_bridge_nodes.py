@@ -41,7 +41,9 @@ def hub():
 def test_operator_commands_flow_and_killing_the_operator_stops_within_a_tick(hub, tmp_path):
     port, mixer, session, lis = hub
     prof = tmp_path / "op.toml"
-    prof.write_text("rate = 20.0\n[[segment]]\nduration = 60\nv_tip = [0.2, -0.1, 0.05]\ngrip = 0.5\ndeadman = true\n")
+    prof.write_text(
+        "rate = 20.0\n[[segment]]\nduration = 60\nv_tip = [0.2, -0.1, 0.05]\ngrip = 0.5\ndeadman = true\n"
+    )
     op = spawn("operator", "--connect", f"tcp/127.0.0.1:{port}", "--profile", str(prof))
     try:
         _, m = lis.wait_for("cmd/out", lambda m: m.source == "operator", timeout=15)
@@ -68,10 +70,13 @@ def test_malformed_messages_are_dropped_and_counted_and_the_mixer_keeps_running(
     port, mixer, session, lis = hub
     good = json.loads(schema.encode_command(TipCommand(v_tip=(0.1, 0, 0)), 1.0, deadman=True))
     bad = {
-        "cmd/operator": [b"{oops", b'{"v_tip": [NaN, 0, 0], "rotate": 0, "grip": 0, "stamp": 1}',
-                         json.dumps({**good, "v_tip": [0, 0]}).encode(),
-                         json.dumps({**good, "v_tip": [1e200, 0, 0]}).encode(),
-                         b"\x00\xff" * 20000],
+        "cmd/operator": [
+            b"{oops",
+            b'{"v_tip": [NaN, 0, 0], "rotate": 0, "grip": 0, "stamp": 1}',
+            json.dumps({**good, "v_tip": [0, 0]}).encode(),
+            json.dumps({**good, "v_tip": [1e200, 0, 0]}).encode(),
+            b"\x00\xff" * 20000,
+        ],
         "cmd/agent": [b"[]", json.dumps({**good, "grip": 7}).encode()],
         "state": [b'{"stamp": 1, "q": [0,0,0,0], "qdot": [0,0,0,0], "tip": [0, 0]}'],
         "mode": [b'"warp"'],
@@ -107,7 +112,9 @@ def test_killing_the_agent_mid_grasp_leaves_the_crane_stopped(hub):
     done = threading.Event()
     st_pub = session.declare_publisher("craneassist/crane1/state")
     cam_pub = session.declare_publisher("craneassist/crane1/camera")
-    out_sub = session.declare_subscriber("craneassist/crane1/cmd/out", zenoh.handlers.RingChannel(1))
+    out_sub = session.declare_subscriber(
+        "craneassist/crane1/cmd/out", zenoh.handlers.RingChannel(1)
+    )
     cam = schema.encode_camera(np.zeros((2, 64, 64), np.float32))
 
     def crane():
@@ -121,15 +128,23 @@ def test_killing_the_agent_mid_grasp_leaves_the_crane_stopped(hub):
             with lock:
                 trace.append((time.monotonic(), pos.copy(), v.copy()))
             obs = np.concatenate([pos - target, v, [np.linalg.norm(v)], np.zeros(9)])
-            st_pub.put(schema.StateMsg(time.time(), np.zeros(4), np.zeros(4), pos, obs=obs).to_json())
+            st_pub.put(
+                schema.StateMsg(time.time(), np.zeros(4), np.zeros(4), pos, obs=obs).to_json()
+            )
             cam_pub.put(cam)
             time.sleep(TICK)
 
     th = threading.Thread(target=crane, daemon=True)
     th.start()
-    agent = spawn("agent", "--connect", f"tcp/127.0.0.1:{port}", "--policy", "bridge_helpers:ApproachPolicy")
+    agent = spawn(
+        "agent", "--connect", f"tcp/127.0.0.1:{port}", "--policy", "bridge_helpers:ApproachPolicy"
+    )
     try:
-        lis.wait_for("cmd/out", lambda m: m.source == "agent" and np.linalg.norm(m.cmd.v_tip) > 0.1, timeout=20)
+        lis.wait_for(
+            "cmd/out",
+            lambda m: m.source == "agent" and np.linalg.norm(m.cmd.v_tip) > 0.1,
+            timeout=20,
+        )
         time.sleep(0.6)
         with lock:
             moved = np.linalg.norm(trace[-1][1] - trace[0][1])
@@ -157,20 +172,32 @@ def test_lowlatency_nodes_carry_commands_and_a_standard_peer_still_hears_them(tm
     operator: the command reaches ``cmd/out``, and this test's standard-transport session
     (connected to the same hub) receives both."""
     from craneassist.bridge.config import TransportConfig
-    from craneassist.bridge.nodes import session_config
+    from craneassist.bridge.nodes.transport import session_config
 
-    assert session_config(TransportConfig(lowlatency=True)).get_json("transport/unicast/lowlatency") == "true"
+    assert (
+        session_config(TransportConfig(lowlatency=True)).get_json("transport/unicast/lowlatency")
+        == "true"
+    )
     assert session_config(TransportConfig()).get_json("transport/unicast/lowlatency") == "false"
     port = free_port()
     mixer = spawn("mixer", "--listen", f"tcp/127.0.0.1:{port}", "--lowlatency")
     prof = tmp_path / "op.toml"
-    prof.write_text("rate = 20.0\n[[segment]]\nduration = 60\nv_tip = [-0.1, 0.2, 0.0]\ndeadman = true\n")
+    prof.write_text(
+        "rate = 20.0\n[[segment]]\nduration = 60\nv_tip = [-0.1, 0.2, 0.0]\ndeadman = true\n"
+    )
     op = None
     try:
         with zenoh.open(session_conf(port)) as session:
             lis = Listener(session)
             lis.wait_for("cmd/out", lambda m: m.source == "none", timeout=15)
-            op = spawn("operator", "--connect", f"tcp/127.0.0.1:{port}", "--profile", str(prof), "--lowlatency")
+            op = spawn(
+                "operator",
+                "--connect",
+                f"tcp/127.0.0.1:{port}",
+                "--profile",
+                str(prof),
+                "--lowlatency",
+            )
             _, m = lis.wait_for("cmd/out", lambda m: m.source == "operator", timeout=15)
             np.testing.assert_allclose(m.cmd.v_tip, [-0.1, 0.2, 0.0])
             lis.wait_for("cmd/operator", lambda m: m.deadman is True, timeout=5)
@@ -185,7 +212,7 @@ def test_session_config_sets_the_shared_runtime_pool_unless_the_user_did(monkeyp
     """Nodes run zenoh's runtimes on one pool of two threads; a ZENOH_RUNTIME of the user's wins.
     The node processes of the tests above run with it, so they show that zenoh accepts it."""
     from craneassist.bridge.config import TransportConfig
-    from craneassist.bridge.nodes import ZENOH_RUNTIME, session_config
+    from craneassist.bridge.nodes.transport import ZENOH_RUNTIME, session_config
 
     monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
     session_config(TransportConfig())

@@ -66,7 +66,10 @@ GOOD = {"v_tip": [0.1, 0.2, 0.3], "rotate": 0.0, "grip": 0.0, "stamp": 1.0}
         (json.dumps({**GOOD, "stamp": 1e300}).encode(), "stamp"),
         (json.dumps({**GOOD, "deadman": "yes"}).encode(), "deadman"),
         (json.dumps({**GOOD, "source": "ghost"}).encode(), "source"),
-        (json.dumps({k: v for k, v in GOOD.items() if k != "stamp"}).encode(), "missing field 'stamp'"),
+        (
+            json.dumps({k: v for k, v in GOOD.items() if k != "stamp"}).encode(),
+            "missing field 'stamp'",
+        ),
         (b"[1, 2, 3]", "JSON object"),
         (b"1e999", "non-finite|bad JSON|object"),
         (b"[" * 100_000, "exceeds"),
@@ -87,13 +90,24 @@ def test_drop_counter_counts_and_keeps_going():
 
 
 def test_state_camera_mode_estop():
-    st_ = schema.StateMsg(stamp=2.0, q=np.zeros(4), qdot=np.ones(4), tip=np.array([1.0, 2, 3]),
-                          load=112.0, mode="shared", obs=np.arange(16.0))
+    st_ = schema.StateMsg(
+        stamp=2.0,
+        q=np.zeros(4),
+        qdot=np.ones(4),
+        tip=np.array([1.0, 2, 3]),
+        load=112.0,
+        mode="shared",
+        obs=np.arange(16.0),
+    )
     back = schema.decode_state(st_.to_json())
-    assert back.mode == "shared" and back.load == 112.0 and np.array_equal(back.obs, np.arange(16.0))
+    assert (
+        back.mode == "shared" and back.load == 112.0 and np.array_equal(back.obs, np.arange(16.0))
+    )
     assert np.array_equal(back.tip, [1, 2, 3])
     with pytest.raises(InvalidInput, match="tip"):
-        schema.decode_state(json.dumps({"stamp": 1, "q": [0] * 4, "qdot": [0] * 4, "tip": [0, 0]}).encode())
+        schema.decode_state(
+            json.dumps({"stamp": 1, "q": [0] * 4, "qdot": [0] * 4, "tip": [0, 0]}).encode()
+        )
     img = np.random.default_rng(0).random((2, 64, 64)).astype(np.float32)
     assert np.array_equal(schema.decode_camera(schema.encode_camera(img)), img)
     with pytest.raises(InvalidInput, match="32768 bytes"):
@@ -114,14 +128,19 @@ def test_state_camera_mode_estop():
 def test_operator_profile_loads_and_rejects_bad_segments(tmp_path):
     from craneassist.bridge.profile import OperatorProfile
 
-    prof = OperatorProfile.from_file(__import__("pathlib").Path(__file__).parents[1] / "examples" / "operator_takeover.toml")
+    prof = OperatorProfile.from_file(
+        __import__("pathlib").Path(__file__).parents[1] / "examples" / "operator_takeover.toml"
+    )
     assert prof.duration == pytest.approx(31.5)
     seg = prof.segment_at(8.0)
     assert seg.deadman and np.allclose(seg.cmd.v_tip, [-0.9, 0.3, 0.0])
     assert prof.segment_at(40.0) is None and not prof.segment_at(1.0).deadman
-    for text, match in [("rate = 5", "segment"), ("[[segment]]\nduration = -1", "duration"),
-                        ("[[segment]]\nduration = 1\ngrip = 3", "grip"),
-                        ("[[segment]]\nduration = 1\nmode = 'x'", "mode")]:
+    for text, match in [
+        ("rate = 5", "segment"),
+        ("[[segment]]\nduration = -1", "duration"),
+        ("[[segment]]\nduration = 1\ngrip = 3", "grip"),
+        ("[[segment]]\nduration = 1\nmode = 'x'", "mode"),
+    ]:
         p = tmp_path / "p.toml"
         p.write_text(text)
         with pytest.raises(InvalidInput, match=match):
@@ -132,29 +151,56 @@ vec = st.floats(-100.0, 100.0, allow_nan=False)
 
 
 @settings(max_examples=100, deadline=None)
-@given(st.lists(vec, min_size=4, max_size=4), st.lists(vec, min_size=3, max_size=3), vec,
-       st.floats(0, 1), st.booleans(), st.integers(0, 12), st.integers(0, 10**6))
+@given(
+    st.lists(vec, min_size=4, max_size=4),
+    st.lists(vec, min_size=3, max_size=3),
+    vec,
+    st.floats(0, 1),
+    st.booleans(),
+    st.integers(0, 12),
+    st.integers(0, 10**6),
+)
 def test_state_info_round_trip(target, gp, yaw, frac, contact, held, episode):
-    info = {"target": np.array(target), "grasp_point": np.array(gp), "grapple_yaw": yaw,
-            "jaw_open_fraction": frac, "head_contact": contact, "n_grasped": held, "episode": episode,
-            "log_poses": np.zeros((3, 7)), "pile_seed": 5}  # the last two are not sent
+    info = {
+        "target": np.array(target),
+        "grasp_point": np.array(gp),
+        "grapple_yaw": yaw,
+        "jaw_open_fraction": frac,
+        "head_contact": contact,
+        "n_grasped": held,
+        "episode": episode,
+        "log_poses": np.zeros((3, 7)),
+        "pile_seed": 5,
+    }  # the last two are not sent
     msg = schema.StateMsg(1.0, np.zeros(4), np.zeros(4), np.zeros(3), obs=np.zeros(16), info=info)
     back = schema.decode_state(msg.to_json()).info
-    assert set(back) == {"target", "grasp_point", "grapple_yaw", "jaw_open_fraction", "head_contact",
-                         "n_grasped", "episode"}
+    assert set(back) == {
+        "target",
+        "grasp_point",
+        "grapple_yaw",
+        "jaw_open_fraction",
+        "head_contact",
+        "n_grasped",
+        "episode",
+    }
     np.testing.assert_array_equal(back["target"], target)
     np.testing.assert_array_equal(back["grasp_point"], gp)
     assert back["grapple_yaw"] == yaw and back["jaw_open_fraction"] == frac
-    assert back["head_contact"] is contact and back["n_grasped"] == held and back["episode"] == episode
+    assert (
+        back["head_contact"] is contact and back["n_grasped"] == held and back["episode"] == episode
+    )
 
 
-@pytest.mark.parametrize("bad, why", [
-    ({"target": [0, 0, 0]}, "target"),  # wrong size
-    ({"grasp_point": [0, 0, 1e9]}, "grasp_point"),  # huge
-    ({"head_contact": 1}, "head_contact"),  # not a bool
-    ({"n_grasped": -1}, "n_grasped"),
-    ([1, 2], "info"),  # not an object
-])
+@pytest.mark.parametrize(
+    "bad, why",
+    [
+        ({"target": [0, 0, 0]}, "target"),  # wrong size
+        ({"grasp_point": [0, 0, 1e9]}, "grasp_point"),  # huge
+        ({"head_contact": 1}, "head_contact"),  # not a bool
+        ({"n_grasped": -1}, "n_grasped"),
+        ([1, 2], "info"),  # not an object
+    ],
+)
 def test_malformed_state_info_is_rejected_with_the_field_named(bad, why):
     d = json.loads(schema.StateMsg(1.0, np.zeros(4), np.zeros(4), np.zeros(3)).to_json())
     d["info"] = bad

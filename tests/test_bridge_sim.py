@@ -69,10 +69,14 @@ def test_scripted_agent_drives_the_pybullet_crane_and_killing_it_mid_grasp_stops
             assert first.info is not None and first.obs is not None
             assert first.info["target"].shape == (4,) and first.info["episode"] == 0
             # the agent's commands come back on cmd/out and the sim applies them
-            st.wait_for(lambda r: r[2]["source"] == "agent" and np.linalg.norm(r[2]["v_tip"]) > 0.5, 10)
+            st.wait_for(
+                lambda r: r[2]["source"] == "agent" and np.linalg.norm(r[2]["v_tip"]) > 0.5, 10
+            )
             # mid-grasp: the grasp point is over the target, on its way down
             _, mid, _ = st.wait_for(
-                lambda r: np.hypot(*(r[1].info["grasp_point"][:2] - r[1].info["target"][:2])) < 0.5, 15)
+                lambda r: np.hypot(*(r[1].info["grasp_point"][:2] - r[1].info["target"][:2])) < 0.5,
+                15,
+            )
             assert np.linalg.norm(mid.tip - first.tip) > 3.0  # the simulated crane really moved
             assert mid.info["n_grasped"] == 0
             agent.send_signal(signal.SIGKILL)
@@ -85,7 +89,9 @@ def test_scripted_agent_drives_the_pybullet_crane_and_killing_it_mid_grasp_stops
             zero_from = next(t for t, _, a in rows if a["source"] in ("none", "stale"))
             assert zero_from - t_kill <= AGENT_TIMEOUT + 2 * TICK + 0.1, zero_from - t_kill
             after = [(t, m, a) for t, m, a in rows if t >= zero_from]
-            assert all(a["source"] in ("none", "stale") and not np.any(a["v_tip"]) for _, _, a in after)
+            assert all(
+                a["source"] in ("none", "stale") and not np.any(a["v_tip"]) for _, _, a in after
+            )
             # the crane brakes and stays at rest: tip speed ~0, no drift in the last second
             late = [m for t, m, _ in after if t > zero_from + 1.5]
             assert len(late) > 15
@@ -105,13 +111,19 @@ def test_scripted_agent_drives_the_pybullet_crane_and_killing_it_mid_grasp_stops
 def test_demo_bridge_runs_all_nodes_and_prints_the_timeline():
     port = free_port()
     proc = subprocess.run(
-        [sys.executable, "-c", "import sys; from craneassist.demo import main; "
-         f"sys.exit(main(['--bridge', '--policy', 'scripted', '--duration', '16', '--hub', 'tcp/127.0.0.1:{port}']))"],
-        capture_output=True, text=True, timeout=120,
+        [
+            sys.executable,
+            "-c",
+            "import sys; from craneassist.demo import main; "
+            f"sys.exit(main(['--bridge', '--policy', 'scripted', '--duration', '16', '--hub', 'tcp/127.0.0.1:{port}']))",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     out = proc.stdout
-    lines = out[out.index("timeline"):].splitlines()
+    lines = out[out.index("timeline") :].splitlines()
     rows = [ln for ln in lines if ln.strip().startswith("t=")]
     sources = [re.search(r"episode \d+\s+(\w+)", ln).group(1) for ln in rows]
     assert sources[0] == "agent"
@@ -120,5 +132,7 @@ def test_demo_bridge_runs_all_nodes_and_prints_the_timeline():
     share_line = next(ln for ln in lines if ln.startswith("seconds in control: "))
     shares = dict(kv.split() for kv in share_line.removeprefix("seconds in control: ").split(", "))
     assert float(shares["operator"]) == pytest.approx(4.0, abs=0.6)  # the profile's 4 s deadman
-    tips = np.array([[float(v) for v in ln.split("tip=(")[1].split(")")[0].split(",")] for ln in rows])
+    tips = np.array(
+        [[float(v) for v in ln.split("tip=(")[1].split(")")[0].split(",")] for ln in rows]
+    )
     assert np.ptp(tips[:, :2], axis=0).max() > 3.0  # the simulated crane moved

@@ -44,7 +44,10 @@ def test_zone_file_loads(fence):
         ("[[keepout]]\nname='a'\nkind='box'\nmin=[0,0,0]", "lacks field 'max'"),
         ("[[keepout]]\nname='a'\nkind='box'\nmin=[0,0,0]\nmax=[1,-1,1]", "must exceed min"),
         ("[[keepout]]\nname='t'\nkind='cylinder'\ncenter=[0,0]\nradius=-1", "radius must be > 0"),
-        ("[[keepout]]\nname='t'\nkind='cylinder'\ncenter=[0,0,0]\nradius=1", "center must have shape"),
+        (
+            "[[keepout]]\nname='t'\nkind='cylinder'\ncenter=[0,0,0]\nradius=1",
+            "center must have shape",
+        ),
         ("[[keepout]]\nname='c'\nkind='urdf_box'\nlink='pillar'", "moves with a joint"),
         ("[[keepout]]\nname='c'\nkind='urdf_box'\nlink='cabin'", "no link 'cabin'"),
         ("[[keepout]]\nname='c'\nkind='urdf_box'\nbox=3", "2 axis-aligned collision boxes"),
@@ -167,8 +170,10 @@ def test_point_tip_never_enters_a_keepout_in_closed_loop(fence, seed, kind):
 
 
 def test_infeasible_constraints_stop_the_tip():
-    f = GeoFence([Box("a", [-1, -1, 0], [0, 1, 3]), Box("b", [0.4, -1, 0], [1.4, 1, 3])],
-                 config=FenceConfig(margin=0.25))
+    f = GeoFence(
+        [Box("a", [-1, -1, 0], [0, 1, 3]), Box("b", [0.4, -1, 0], [1.4, 1, 3])],
+        config=FenceConfig(margin=0.25),
+    )
     p = np.array([0.2, 0.0, 1.0])  # inside both inflated boxes
     res = f.filter(TipCommand(v_tip=(1.0, 0.0, 0.0)), p)
     assert res.limited and (not res.feasible or res.cmd.v_tip[0] <= 0.0)

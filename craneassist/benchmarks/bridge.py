@@ -1,4 +1,5 @@
-"""``craneassist bench bridge``: Zenoh command round trip and the mixer's own cost.
+"""Measure the Zenoh command round trip through the mixer node and the mixer's own cost per
+command.
 
 Round trip: this process publishes ``cmd/operator`` (deadman held), a mixer node in a
 separate process (Arbiter + GeoFence) passes it on, and this process receives the
@@ -26,6 +27,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from craneassist.argtypes import (
+    HelpFormatter,
+    description,
+    existing_file,
+    positive_float,
+    positive_int,
+)
 
 ZONES = """
 [reach]
@@ -64,18 +73,21 @@ def echo_node(endpoint: str, lowlatency: bool = False) -> None:
     import zenoh
 
     from craneassist.bridge.config import TransportConfig
-    from craneassist.bridge.nodes import _Stop, session_config
+    from craneassist.bridge.nodes.transport import StopSignal, session_config
 
-    stop = _Stop().event  # SIGTERM/SIGINT, as every node
+    stop = StopSignal().event  # SIGTERM/SIGINT, as every node
     tc = TransportConfig(listen=(endpoint,), lowlatency=lowlatency)
     with zenoh.open(session_config(tc)) as session:
-        out = session.declare_publisher(tc.key("cmd/out"), express=True,
-                                        allowed_destination=zenoh.Locality.REMOTE)
+        out = session.declare_publisher(
+            tc.key("cmd/out"), express=True, allowed_destination=zenoh.Locality.REMOTE
+        )
 
         def cb(sample) -> None:
             out.put(json.dumps({"ref": json.loads(sample.payload.to_bytes())["stamp"]}).encode())
 
-        sub = session.declare_subscriber(tc.key("cmd/operator"), zenoh.handlers.Callback(cb, indirect=False))
+        sub = session.declare_subscriber(
+            tc.key("cmd/operator"), zenoh.handlers.Callback(cb, indirect=False)
+        )
         stop.wait()
         sub.undeclare()
 
@@ -90,15 +102,28 @@ def round_trip(
 
     from craneassist.bridge import schema
     from craneassist.bridge.config import TransportConfig
-    from craneassist.bridge.nodes import session_config
+    from craneassist.bridge.nodes.transport import session_config
     from craneassist.kinematics.types import TipCommand
 
     port = _free_port()
-    node = (["-m", "craneassist.benchmarks.bridge", "--echo-node", f"tcp/127.0.0.1:{port}"] if echo else
-            ["-m", "craneassist.bridge.nodes", "mixer", "--listen", f"tcp/127.0.0.1:{port}", "--zones", str(zones)])
+    node = (
+        ["-m", "craneassist.benchmarks.bridge", "--echo-node", f"tcp/127.0.0.1:{port}"]
+        if echo
+        else [
+            "-m",
+            "craneassist.bridge.nodes",
+            "mixer",
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            "--zones",
+            str(zones),
+        ]
+    )
     mixer = subprocess.Popen(
         [sys.executable] + node + (["--lowlatency"] if lowlatency else []),
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     tc = TransportConfig(connect=(f"tcp/127.0.0.1:{port}",), lowlatency=lowlatency)
     conf = session_config(tc)
@@ -118,8 +143,9 @@ def round_trip(
         with zenoh.open(conf) as session:
             # indirect=False: stamp the arrival on zenoh's network thread, not after a hop to
             # a Python thread (the default), which would add a wake-up to every measurement
-            sub = session.declare_subscriber(tc.key("cmd/out"),
-                                             zenoh.handlers.Callback(on_out, indirect=False))
+            sub = session.declare_subscriber(
+                tc.key("cmd/out"), zenoh.handlers.Callback(on_out, indirect=False)
+            )
             pub = session.declare_publisher(tc.key("cmd/operator"), express=True)
             state = session.declare_publisher(tc.key("state"))
             st = schema.StateMsg(0.0, np.zeros(4), np.zeros(4), np.array([5.0, 0.0, 2.0]))
@@ -129,7 +155,9 @@ def round_trip(
                 pub.put(schema.encode_command(TipCommand(), time.time(), deadman=True))
                 time.sleep(0.1)
             if not arrived:
-                raise RuntimeError(f"mixer did not answer: {mixer.stderr.read() if mixer.poll() else ''}")
+                raise RuntimeError(
+                    f"mixer did not answer: {mixer.stderr.read() if mixer.poll() else ''}"
+                )
             time.sleep(0.2)
             sent: dict[float, float] = {}
             rng = np.random.default_rng(0)
@@ -159,8 +187,10 @@ def mixer_cost(n: int, zones: Path) -> dict[str, float]:
     from craneassist.kinematics.types import TipCommand
 
     out = {}
-    for label, tip, v in (("identity (far from zones)", (5.0, -2.0, 2.5), (0.3, 0.1, 0.0)),
-                          ("QP active (pushing the cab)", (1.3, 0.0, 1.5), (-0.8, 0.2, 0.0))):
+    for label, tip, v in (
+        ("identity (far from zones)", (5.0, -2.0, 2.5), (0.3, 0.1, 0.0)),
+        ("QP active (pushing the cab)", (1.3, 0.0, 1.5), (-0.8, 0.2, 0.0)),
+    ):
         m = Mixer(Arbiter(), GeoFence.from_file(zones))
         m.update_tip(tip)
         cmd = TipCommand(v_tip=v)
@@ -175,14 +205,24 @@ def mixer_cost(n: int, zones: Path) -> dict[str, float]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="craneassist bench bridge", description=__doc__.split("\n\n")[0])
-    p.add_argument("-n", type=int, default=500, help="commands per round-trip run")
-    p.add_argument("--hz", type=float, default=50.0, help="pace of the paced run [Hz]")
-    p.add_argument("--zones", type=Path, default=None, help="zone file (default: the DESIGN.md example)")
-    p.add_argument("--echo-node", metavar="ENDPOINT", help=argparse.SUPPRESS)  # the baseline's node
-    p.add_argument("--lowlatency", action="store_true", help=argparse.SUPPRESS)
-    args = p.parse_args(argv)
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("-n", type=positive_int, default=500, help="commands per round-trip run")
+    parser.add_argument(
+        "--hz", type=positive_float, default=50.0, help="pace of the paced run [Hz]"
+    )
+    parser.add_argument(
+        "--zones",
+        type=existing_file,
+        default=None,
+        help="zone file (default: a reach limit, ground clearance, a cab box and a tree)",
+    )
+    parser.add_argument(
+        "--echo-node", metavar="ENDPOINT", help=argparse.SUPPRESS
+    )  # the baseline's node
+    parser.add_argument("--lowlatency", action="store_true", help=argparse.SUPPRESS)
+
+
+def run(args: argparse.Namespace) -> int:
     if args.echo_node:
         echo_node(args.echo_node, args.lowlatency)
         return 0
@@ -191,28 +231,50 @@ def main(argv: list[str] | None = None) -> int:
         if zones is None:
             zones = Path(d) / "zones.toml"
             zones.write_text(ZONES)
-        print(f"craneassist bench bridge  (python {sys.version.split()[0]}, {os.cpu_count()} CPUs; "
-              "separate processes over loopback, express=True)")
+        print(
+            f"craneassist bench bridge  (python {sys.version.split()[0]}, {os.cpu_count()} CPUs; "
+            "separate processes over loopback, express=True)"
+        )
         cost = mixer_cost(5000, zones)
         print("mixer per-command cost, Arbiter + GeoFence, in-process (median):")
         for k, v in cost.items():
             print(f"  {k:<30} {v:8.1f} us")
-        print(f"round trip operator publish -> mixer -> cmd/out received, n = {args.n} (target p50 <= 1 ms, p99 <= 3 ms):")
-        runs = [(f"paced at {args.hz:g} Hz", args.hz, False, False), ("back to back", None, False, False),
-                ("paced, --lowlatency", args.hz, True, False),
-                ("baseline: bare echo, paced", args.hz, False, True)]
+        print(
+            f"round trip operator publish -> mixer -> cmd/out received, n = {args.n} "
+            "(target p50 <= 1 ms, p99 <= 3 ms):"
+        )
+        runs = [
+            (f"paced at {args.hz:g} Hz", args.hz, False, False),
+            ("back to back", None, False, False),
+            ("paced, --lowlatency", args.hz, True, False),
+            ("baseline: bare echo, paced", args.hz, False, True),
+        ]
         p50s = []
         for label, hz, ll, echo in runs:
             rtt, lost = round_trip(args.n, hz, zones, lowlatency=ll, echo=echo)
             p50, p99 = _pct(rtt)
             p50s.append(p50)
             ok = "" if echo else f"   ({'meets' if p50 <= 1.0 and p99 <= 3.0 else 'misses'} target)"
-            print(f"  {label:<27} p50 {p50:6.3f} ms   p99 {p99:6.3f} ms   max {max(rtt) * 1e3:6.2f} ms   "
-                  f"lost {lost}{ok}")
+            print(
+                f"  {label:<27} p50 {p50:6.3f} ms   p99 {p99:6.3f} ms   max {max(rtt) * 1e3:6.2f} ms   "
+                f"lost {lost}{ok}"
+            )
         print(f"  paced p50, --lowlatency / standard transport: {p50s[2] / p50s[0]:.2f}")
-        print(f"  paced p50, mixer / bare echo (the same transport, no Arbiter, GeoFence or "
-              f"validation): {p50s[0] / p50s[3]:.2f} (+{p50s[0] - p50s[3]:.3f} ms)")
+        print(
+            f"  paced p50, mixer / bare echo (the same transport, no Arbiter, GeoFence or "
+            f"validation): {p50s[0] / p50s[3]:.2f} (+{p50s[0] - p50s[3]:.3f} ms)"
+        )
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="craneassist bench bridge",
+        description=description(__doc__),
+        formatter_class=HelpFormatter,
+    )
+    configure(p)
+    return run(p.parse_args(argv))
 
 
 if __name__ == "__main__":

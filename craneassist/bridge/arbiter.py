@@ -153,7 +153,9 @@ class Arbiter:
         if self._mode == "shared" and human is not None and machine is not None:
             (_, h), (_, m) = human, machine
             speed = float(np.linalg.norm(h.cmd.v_tip))
-            a = self.config.alpha + (1.0 - self.config.alpha) * min(1.0, speed / self.config.full_input)
+            a = self.config.alpha + (1.0 - self.config.alpha) * min(
+                1.0, speed / self.config.full_input
+            )
             cmd = TipCommand(
                 v_tip=a * h.cmd.v_tip + (1.0 - a) * m.cmd.v_tip,
                 rotate=float(np.clip(a * h.cmd.rotate + (1.0 - a) * m.cmd.rotate, -1.0, 1.0)),

@@ -1,11 +1,13 @@
 """Every number of the bridge in one place: wire limits, arbitration, geo-fence, transport.
 
-Frozen dataclasses; defaults follow the paper's 20 Hz control tick (PAPER.md) and the
-wire format of DESIGN.md.
+Frozen dataclasses; defaults follow the paper's 20 Hz control tick and the bridge's wire
+format (docs/bridge.md).
 """
 
 from __future__ import annotations
 
+import math
+import re
 from dataclasses import dataclass, field
 
 from craneassist.errors import InvalidInput
@@ -21,7 +23,7 @@ SOURCE_NAMES = ("operator", "agent", "blend", "none")
 class WireLimits:
     """What a message on the wire may contain; anything else is dropped and counted."""
 
-    max_speed: float = 5.0  # largest accepted |v_tip| component [m/s]; "huge values" beyond
+    max_speed: float = 5.0  # largest accepted |v_tip| component [m/s]
     max_stamp: float = 1.0e11  # largest accepted |stamp| [s] (year 5138 in Unix time)
     max_json_bytes: int = 16_384  # largest accepted JSON payload [bytes]
     max_joint_value: float = 1.0e3  # largest accepted |q|, |qdot|, |tip| entry in a state message
@@ -102,6 +104,52 @@ class FenceConfig:
             raise InvalidInput(f"margin must be >= 0 m, got {self.margin!r}")
 
 
+#: zenoh link protocols an endpoint may name
+PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
+_IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+_CRANE_ID = re.compile(r"[A-Za-z0-9_.-]+")
+_HOST = re.compile(r"\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+")
+
+
+def check_endpoint(text: str, option: str = "endpoint") -> str:
+    """``text`` if it is a zenoh endpoint ``<protocol>/<address>[?<metadata>][#<config>]``
+    with a known protocol and, for IP protocols, ``host:port`` (port 0..65535).
+
+    Raises:
+        InvalidInput: naming ``option`` and what is wrong.
+    """
+    if not isinstance(text, str) or "/" not in text:
+        raise InvalidInput(
+            f"{option} {text!r}: an endpoint is <protocol>/<address>, e.g. tcp/127.0.0.1:7447"
+        )
+    proto, rest = text.split("/", 1)
+    if proto not in PROTOCOLS:
+        raise InvalidInput(
+            f"{option} {text!r}: unknown protocol {proto!r}; known: {', '.join(PROTOCOLS)}"
+        )
+    addr = rest.split("#", 1)[0].split("?", 1)[0]
+    if proto in _IP_PROTOCOLS:
+        host, sep, port = addr.rpartition(":")
+        if not sep or not _HOST.fullmatch(host):
+            raise InvalidInput(
+                f"{option} {text!r}: the address must be host:port, e.g. 127.0.0.1:7447"
+            )
+        if not port.isdigit() or not 0 <= int(port) <= 65535:
+            raise InvalidInput(
+                f"{option} {text!r}: the port must be an integer in 0..65535, got {port!r}"
+            )
+    elif not addr:
+        raise InvalidInput(f"{option} {text!r}: the address is empty")
+    return text
+
+
+def check_crane_id(text: str) -> str:
+    """``text`` if it is a valid crane id (one key chunk: letters, digits, ``_``, ``-``, ``.``)."""
+    if not isinstance(text, str) or not _CRANE_ID.fullmatch(text):
+        raise InvalidInput(f"crane id must be letters, digits, '_', '-' or '.', got {text!r}")
+    return text
+
+
 @dataclass(frozen=True)
 class TransportConfig:
     """Zenoh session settings: peer mode on loopback, multicast scouting off."""
@@ -112,9 +160,25 @@ class TransportConfig:
     connect: tuple[str, ...] = ()
     multicast_scouting: bool = False
     tick_hz: float = CONTROL_HZ  # mixer and sim rate [Hz]
-    # zenoh's low-latency unicast transport (QoS priorities off): ``--lowlatency``; a peer
-    # with the standard transport still connects to one with it
+    # zenoh's low-latency unicast transport (QoS priorities off); a peer with the standard
+    # transport still connects to one with it
     lowlatency: bool = False
+
+    def __post_init__(self) -> None:
+        check_crane_id(self.crane_id)
+        if self.mode not in ("peer", "client"):
+            raise InvalidInput(f"zenoh mode must be 'peer' or 'client', got {self.mode!r}")
+        object.__setattr__(self, "listen", tuple(check_endpoint(e, "listen") for e in self.listen))
+        object.__setattr__(
+            self, "connect", tuple(check_endpoint(e, "connect") for e in self.connect)
+        )
+        hz = self.tick_hz
+        if (
+            isinstance(hz, bool)
+            or not isinstance(hz, (int, float))
+            or not (math.isfinite(hz) and 0 < hz <= 1000)
+        ):
+            raise InvalidInput(f"tick rate must lie in (0, 1000] Hz, got {hz!r}")
 
     def key(self, suffix: str) -> str:
         """The full key expression ``craneassist/<crane-id>/<suffix>``."""

@@ -56,7 +56,9 @@ class Box:
         lo = as_vector(self.min, 3, f"keepout {self.name!r} min")
         hi = as_vector(self.max, 3, f"keepout {self.name!r} max")
         if np.any(hi <= lo):
-            raise InvalidInput(f"keepout {self.name!r}: max {hi.tolist()} must exceed min {lo.tolist()}")
+            raise InvalidInput(
+                f"keepout {self.name!r}: max {hi.tolist()} must exceed min {lo.tolist()}"
+            )
         object.__setattr__(self, "min", lo)
         object.__setattr__(self, "max", hi)
 
@@ -76,7 +78,9 @@ class Box:
         return float(qv[i]), g
 
 
-def urdf_box(name: str, link: str = "forwarder", index: int = 1, urdf: str | Path | None = None) -> Box:
+def urdf_box(
+    name: str, link: str = "forwarder", index: int = 1, urdf: str | Path | None = None
+) -> Box:
     """The ``index``-th (1-based) ``<collision>`` box of the URDF's root ``link`` as a keep-out
     :class:`Box`, world frame [m] (the root link is fixed at the world origin, as PyBullet
     loads it). ``urdf`` None: the bundled crane, so a zone like the cab is never written twice.
@@ -98,21 +102,30 @@ def urdf_box(name: str, link: str = "forwarder", index: int = 1, urdf: str | Pat
     if link not in links:
         raise InvalidInput(f"URDF {urdf} has no link {link!r}; links: {sorted(links)}")
     if link in children:
-        raise InvalidInput(f"link {link!r} moves with a joint: only the fixed root link gives a keep-out box")
+        raise InvalidInput(
+            f"link {link!r} moves with a joint: only the fixed root link gives a keep-out box"
+        )
     boxes = []
     for col in links[link].iter("collision"):
         geom = col.find("geometry/box")
         if geom is None:
             continue
         origin = col.find("origin")
-        xyz = np.array([float(v) for v in (origin.get("xyz", "0 0 0") if origin is not None else "0 0 0").split()])
+        xyz = np.array(
+            [
+                float(v)
+                for v in (origin.get("xyz", "0 0 0") if origin is not None else "0 0 0").split()
+            ]
+        )
         rpy = (origin.get("rpy", "0 0 0") if origin is not None else "0 0 0").split()
         if any(float(v) != 0.0 for v in rpy):
             continue  # a rotated box is no axis-aligned keep-out volume
         size = np.array([float(v) for v in geom.get("size").split()])
         boxes.append((xyz - size / 2, xyz + size / 2))
     if not (index <= len(boxes)):
-        raise InvalidInput(f"link {link!r} has {len(boxes)} axis-aligned collision boxes, asked for #{index}")
+        raise InvalidInput(
+            f"link {link!r} has {len(boxes)} axis-aligned collision boxes, asked for #{index}"
+        )
     lo, hi = boxes[index - 1]
     return Box(name, lo, hi)
 
@@ -133,7 +146,9 @@ class Cylinder:
         if not (math.isfinite(r) and r > 0.0):
             raise InvalidInput(f"keepout {self.name!r}: radius must be > 0 m, got {self.radius!r}")
         if z[1] <= z[0]:
-            raise InvalidInput(f"keepout {self.name!r}: z must be [low, high] with low < high, got {z.tolist()}")
+            raise InvalidInput(
+                f"keepout {self.name!r}: z must be [low, high] with low < high, got {z.tolist()}"
+            )
         object.__setattr__(self, "center", c)
         object.__setattr__(self, "z", z)
         object.__setattr__(self, "radius", r)
@@ -204,7 +219,9 @@ class GeoFence:
         names = [k.name for k in self.keepouts]
         if len(set(names)) != len(names):
             raise InvalidInput(f"keep-out names must be unique, got {names}")
-        if self.max_reach is not None and not (math.isfinite(self.max_reach) and self.max_reach > 0):
+        if self.max_reach is not None and not (
+            math.isfinite(self.max_reach) and self.max_reach > 0
+        ):
             raise InvalidInput(f"max_reach must be > 0 m, got {self.max_reach!r}")
         if self.ground_clearance is not None and not math.isfinite(self.ground_clearance):
             raise InvalidInput(f"ground clearance must be finite, got {self.ground_clearance!r}")
@@ -215,7 +232,7 @@ class GeoFence:
     def from_file(
         cls, path: str | Path, terrain: Terrain = flat_terrain, config: FenceConfig | None = None
     ) -> GeoFence:
-        """Load a zone file (TOML, or YAML where PyYAML is installed); see DESIGN.md."""
+        """Load a zone file (TOML, or YAML where PyYAML is installed); see docs/bridge.md."""
         path = Path(path)
         if not path.is_file():
             raise InvalidInput(f"zone file not found: {path}")
@@ -224,7 +241,9 @@ class GeoFence:
             try:
                 import yaml
             except ImportError as exc:
-                raise InvalidInput(f"{path}: YAML zone files need PyYAML (pip install pyyaml); use TOML") from exc
+                raise InvalidInput(
+                    f"{path}: YAML zone files need PyYAML (pip install pyyaml); use TOML"
+                ) from exc
             try:
                 data = yaml.safe_load(text)
             except yaml.YAMLError as exc:
@@ -251,7 +270,9 @@ class GeoFence:
             raise InvalidInput(f"{where}: the zone file must be a table, got {type(data).__name__}")
         unknown = set(data) - {"reach", "ground", "keepout", "fence"}
         if unknown:
-            raise InvalidInput(f"{where}: unknown sections {sorted(unknown)}; known: reach, ground, keepout, fence")
+            raise InvalidInput(
+                f"{where}: unknown sections {sorted(unknown)}; known: reach, ground, keepout, fence"
+            )
 
         def table(key: str) -> dict:
             t = data.get(key, {})
@@ -288,14 +309,26 @@ class GeoFence:
                 if kind == "box":
                     keepouts.append(Box(name, item["min"], item["max"]))
                 elif kind == "urdf_box":
-                    keepouts.append(urdf_box(name, item.get("link", "forwarder"), item.get("box", 1),
-                                             item.get("urdf")))
+                    keepouts.append(
+                        urdf_box(
+                            name,
+                            item.get("link", "forwarder"),
+                            item.get("box", 1),
+                            item.get("urdf"),
+                        )
+                    )
                 elif kind == "cylinder":
-                    keepouts.append(Cylinder(name, item["center"], item["radius"], item.get("z", (-1e3, 1e3))))
+                    keepouts.append(
+                        Cylinder(name, item["center"], item["radius"], item.get("z", (-1e3, 1e3)))
+                    )
                 else:
-                    raise InvalidInput(f"kind must be 'box', 'urdf_box' or 'cylinder', got {kind!r}")
+                    raise InvalidInput(
+                        f"kind must be 'box', 'urdf_box' or 'cylinder', got {kind!r}"
+                    )
             except KeyError as exc:
-                raise InvalidInput(f"{where}: keepout {name!r} ({kind}) lacks field {exc.args[0]!r}") from None
+                raise InvalidInput(
+                    f"{where}: keepout {name!r} ({kind}) lacks field {exc.args[0]!r}"
+                ) from None
             except InvalidInput as exc:
                 raise InvalidInput(f"{where}: keepout {name!r}: {exc}") from None
         try:
@@ -375,8 +408,10 @@ class FenceAt:
         self.fence, self.names, self.A, self.b = fence, names, A, b
         # plain-Python rows for the check every command makes (numpy's overhead on a 3 x 5
         # product is several times the arithmetic)
-        self._rows = tuple((float(r[0]), float(r[1]), float(r[2]), float(bi) + fence.config.tolerance)
-                           for r, bi in zip(A, b))
+        self._rows = tuple(
+            (float(r[0]), float(r[1]), float(r[2]), float(bi) + fence.config.tolerance)
+            for r, bi in zip(A, b)
+        )
 
     def admits(self, u) -> bool:
         """Whether tip velocity ``u`` (3 finite numbers) satisfies every row (within tolerance)."""

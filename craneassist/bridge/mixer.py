@@ -60,6 +60,8 @@ class Mixer:
         if self._fence is None or arb.source == "none":
             return MixerOutput(cmd, arb.source, False, arb)
         if self._at is None:
-            return MixerOutput(TipCommand(rotate=cmd.rotate, grip=cmd.grip), arb.source, True, arb, ("no-state",))
+            return MixerOutput(
+                TipCommand(rotate=cmd.rotate, grip=cmd.grip), arb.source, True, arb, ("no-state",)
+            )
         res = self._at.filter(cmd)
         return MixerOutput(res.cmd, arb.source, res.limited, arb, res.active)

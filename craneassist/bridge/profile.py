@@ -58,7 +58,11 @@ class OperatorProfile:
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "profile") -> OperatorProfile:
-        if not isinstance(data, dict) or not isinstance(data.get("segment"), list) or not data["segment"]:
+        if (
+            not isinstance(data, dict)
+            or not isinstance(data.get("segment"), list)
+            or not data["segment"]
+        ):
             raise InvalidInput(f"{where}: needs a non-empty array of [[segment]] tables")
         rate = data.get("rate", 20.0)
         if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not (0 < rate <= 1000):
@@ -69,10 +73,18 @@ class OperatorProfile:
             if not isinstance(s, dict):
                 raise InvalidInput(f"{tag} must be a table")
             d = s.get("duration")
-            if isinstance(d, bool) or not isinstance(d, (int, float)) or not (math.isfinite(d) and d > 0):
+            if (
+                isinstance(d, bool)
+                or not isinstance(d, (int, float))
+                or not (math.isfinite(d) and d > 0)
+            ):
                 raise InvalidInput(f"{tag}: duration must be > 0 s, got {d!r}")
             try:
-                cmd = TipCommand(v_tip=s.get("v_tip", (0, 0, 0)), rotate=s.get("rotate", 0.0), grip=s.get("grip", 0.0))
+                cmd = TipCommand(
+                    v_tip=s.get("v_tip", (0, 0, 0)),
+                    rotate=s.get("rotate", 0.0),
+                    grip=s.get("grip", 0.0),
+                )
             except InvalidInput as exc:
                 raise InvalidInput(f"{tag}: {exc}") from None
             dm, mode, es = s.get("deadman", False), s.get("mode"), s.get("estop")

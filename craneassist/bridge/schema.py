@@ -1,4 +1,4 @@
-"""The wire format of DESIGN.md ("Wire format"): encode and strictly decode every message.
+"""The bridge's wire format (docs/bridge.md): encode and strictly decode every message.
 
 Decoders raise :class:`~craneassist.errors.InvalidInput` saying what was wrong; a node wraps
 them in a :class:`DropCounter`, which drops a malformed message, counts it by key and
@@ -186,7 +186,7 @@ def decode_command(payload: bytes, limits: WireLimits = DEFAULT_LIMITS) -> Comma
 class StateMsg:
     """A decoded ``state`` message (units: s, rad or m, rad/s or m/s, m, rad, -, kg).
 
-    Two optional fields extend DESIGN.md's minimum:
+    Two optional fields extend the minimum a crane must send:
 
     - ``obs``: the policy's state vector, so an agent node on another machine sees what the
       in-process agent sees;
@@ -302,8 +302,11 @@ def decode_info(d: Any, limits: WireLimits = DEFAULT_LIMITS) -> dict:
             if kind == "bool":
                 out[k] = bool(_bool(d, k))
             elif kind == 0:
-                out[k] = _number(d, k, -big, big) if k not in ("n_grasped", "n_logs", "episode", "steps") \
+                out[k] = (
+                    _number(d, k, -big, big)
+                    if k not in ("n_grasped", "n_logs", "episode", "steps")
                     else int(_number(d, k, 0, 1e9))
+                )
             else:
                 out[k] = _vector(d, k, int(kind), big)
         except InvalidInput as exc:
