@@ -154,9 +154,19 @@ def garbage(path):
     return path
 
 
-def not_a_checkpoint(path):
+def without_layout(path):
     with zipfile.ZipFile(path, "w") as z:
-        z.writestr("hello.txt", "a zip, but no model in it")
+        z.writestr("hello.txt", "a zip, but not a checkpoint")
+    return path
+
+
+def without_model(path):
+    """A zip that passes the quick check (a layout record) but holds no model: it fails in
+    the worker processes, which must end the run just as fast."""
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr(
+            "craneassist_layout.json", json.dumps({"channels": ["depth", "grey"], "state": 16})
+        )
     return path
 
 
@@ -166,9 +176,10 @@ def not_a_checkpoint(path):
         (lambda tmp: "nosuch", "unknown policy 'nosuch'"),
         (lambda tmp: str(tmp / "missing.zip"), "checkpoint not found"),
         (lambda tmp: str(garbage(tmp / "x.zip")), "is not a craneassist/SB3 checkpoint"),
-        (lambda tmp: str(not_a_checkpoint(tmp / "y.zip")), "y.zip"),
+        (lambda tmp: str(without_layout(tmp / "y.zip")), "not written by craneassist train"),
+        (lambda tmp: str(without_model(tmp / "z.zip")), "cannot load checkpoint"),
     ],
-    ids=["unknown-name", "missing-checkpoint", "corrupt-checkpoint", "zip-without-model"],
+    ids=["unknown-name", "missing-checkpoint", "corrupt", "zip-without-layout", "worker-fails"],
 )
 def test_a_bad_policy_exits_2_at_once_with_one_line(tmp_path, make_policy, message):
     policy = make_policy(tmp_path)

@@ -42,6 +42,19 @@ def where(state: Counter, x: int) -> tuple[int, int, int]:
     return x, os.getpid(), state.calls
 
 
+def die_on_two(state: Counter, x: int) -> int:
+    if x == 2:
+        os._exit(3)  # a worker that crashes (a segfault, the OOM killer)
+    return x
+
+
+def raise_local(state: Counter, x: int) -> int:
+    class Unpicklable(Exception):
+        pass
+
+    raise Unpicklable("local exception class")
+
+
 def fail_on_three(state: Counter, x: int) -> int:
     if x == 3:
         raise InvalidInput(f"item {x} is refused")
@@ -107,6 +120,22 @@ def test_a_task_that_raises_stops_the_other_workers():
     # the pool can run again afterwards (fresh workers)
     assert list(pool.imap(square_plus, [2, 3])) == [4, 9]
     pool.close()
+
+
+def test_a_worker_that_dies_ends_the_run_instead_of_hanging():
+    from concurrent.futures.process import BrokenProcessPool
+
+    t0 = time.monotonic()
+    with pytest.raises(BrokenProcessPool):
+        with WorkerPool(make_counter, (0,), workers=2) as pool:
+            list(pool.imap(die_on_two, range(50)))
+    assert time.monotonic() - t0 < 10.0
+
+
+def test_an_exception_that_does_not_pickle_still_surfaces():
+    with pytest.raises(RuntimeError, match="Unpicklable: local exception class"):
+        with WorkerPool(make_counter, (0,), workers=2) as pool:
+            list(pool.imap(raise_local, range(3)))
 
 
 @pytest.mark.parametrize("workers", [0, -1, 1.5])

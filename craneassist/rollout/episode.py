@@ -163,10 +163,9 @@ def check_policy(policy_name: str) -> None:
     if path.suffix in CHECKPOINT_SUFFIXES or path.exists():
         if not path.is_file():
             raise InvalidInput(f"checkpoint not found: {path}")
-        if path.suffix == ".zip":
-            from craneassist.policies.ppo import read_layout
+        from craneassist.policies.ppo import require_layout
 
-            read_layout(path)  # InvalidInput unless a readable zip
+        require_layout(path)  # InvalidInput unless a zip with craneassist's layout record
         return
     if key not in {ep.name for ep in entry_points(group=ENTRY_POINT_GROUP)}:
         raise UnknownName("policy", key, available(), hint="Or pass a checkpoint path (*.zip).")
