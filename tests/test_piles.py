@@ -11,17 +11,19 @@ from hypothesis import strategies as st
 from craneassist.errors import InvalidInput
 from craneassist.sim.config import LogConfig, PileConfig, SimConfig
 from craneassist.sim.library import load_library
-from craneassist.sim.piles import (
-    Pile,
-    configure_physics,
-    generate_pile,
+from craneassist.sim.pile_geometry import (
     log_yaws,
     occlusion_matrix,
     pile_to_world,
     select_target,
+    world_to_pile,
+)
+from craneassist.sim.piles import (
+    Pile,
+    configure_physics,
+    generate_pile,
     spawn_pile,
     stillness,
-    world_to_pile,
 )
 
 LC = LogConfig()
@@ -267,3 +269,15 @@ def test_bad_input(fresh_piles):
     with pytest.raises(InvalidInput, match="n_logs"):
         generate_pile(1, 0)
     assert isinstance(SimConfig().pile, PileConfig)
+
+
+def test_render_pile_shows_the_pile_with_its_target_tinted(eval_by_size, tmp_path):
+    from craneassist.sim.pile_render import render_pile, render_pile_png
+
+    pl = eval_by_size[3]
+    rgb = render_pile(pl, 96, 72)
+    assert rgb.shape == (72, 96, 3) and rgb.dtype == np.uint8
+    red = (rgb[:, :, 0] > rgb[:, :, 1] + 60) & (rgb[:, :, 0] > rgb[:, :, 2] + 60)
+    assert red.any()  # the target log, tinted red
+    out = render_pile_png(pl, tmp_path / "pile.png", width=160)
+    assert out.is_file() and out.stat().st_size > 1000

@@ -437,7 +437,7 @@ def main(argv: list[str] | None = None) -> int:
     lib = load_library(args.file)
     if not 0 <= args.index < len(lib):
         raise InvalidInput(f"--index {args.index} outside 0..{len(lib) - 1}")
-    from craneassist.sim.piles import render_pile_png
+    from craneassist.sim.pile_render import render_pile_png
 
     out = render_pile_png(lib[args.index], args.out, width=args.size)
     print(f"wrote {out}")

@@ -16,7 +16,6 @@ Example::
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -27,14 +26,12 @@ from craneassist.kinematics.resolver import CartesianResolver, ResolverConfig
 from craneassist.kinematics.types import TipCommand, as_vector
 from craneassist.sim import machine as mach
 from craneassist.sim.config import SimConfig
+from craneassist.sim.grapple import grapple_contacts
 from craneassist.sim.logs import create_log
+from craneassist.sim.state import GRAPPLE_POINT, GRASP_DEPTH, WorldState
 
-#: Point between the jaws in the grapple-head frame: on the axis at jaw-hinge height [m].
-GRAPPLE_POINT = (0.0, 0.0, -0.30)
-#: A log counts as held only if the grapple axis passes within this distance of its axis [m].
-HELD_RADIUS = 0.65
-#: Depth of the grasp point (centre of the closed jaws' hull) below grapple_pos [m].
-GRASP_DEPTH = 0.8
+__all__ = ["World", "WorldState", "make_crane"]
+
 #: A driven joint this close to a limit is at its end stop [rad or m] ...
 END_STOP_BAND = 0.005
 #: ... which holds this many times the cylinder's force limit.
@@ -44,54 +41,6 @@ _DRIVEN_OF_STATE = [0, 1, 2, 3, 6, 7, 8]
 #: Position-hold gain of joints (a)-(e) [1/s] and the largest reference lead [rad or m].
 HOLD_GAIN = 4.0
 HOLD_BAND = 0.05
-
-
-@dataclass(frozen=True)
-class WorldState:
-    """Everything an observer of the world reads after a step (world frame, SI units).
-
-    Attributes:
-        t: simulated time since reset [s].
-        q, qdot: crane joints (a)-(d) [rad, rad, rad, m] and their speeds, shape (4,).
-        tip, tip_vel: crane tip [m] and its velocity [m/s], shape (3,).
-        grapple_pos, grapple_vel: the point between the jaws at hinge height [m], [m/s].
-        grapple_yaw: heading of the grapple's x axis (along a held log) [rad].
-        grapple_tilt: angle of the grapple's z axis from vertical [rad].
-        grasp_point: the centre of the closed jaws' hull, GRASP_DEPTH below grapple_pos
-            along the grapple axis, where held logs gather [m].
-        rotator_angle, rotator_speed: rotator (e) angle [rad] and speed [rad/s].
-        swing_angles, swing_speeds: swing hinges (g, h) angles [rad], speeds [rad/s], (2,).
-        jaw_opening, jaw_speed: mean jaw angle (0 closed .. 0.683 open) [rad], speed [rad/s].
-        load: load-cell reading (w - w_empty) / w_empty; about N * 112 / 249 with N logs.
-        log_poses: (n, 7) log positions [m] and quaternions (x, y, z, w).
-        logs_in_grapple: indices into ``log_ids`` of the logs the grapple holds.
-        head_contact: the grapple head touches a log or the ground.
-        jaw_contact: each jaw touches anything, shape (2,).
-        power: summed actuator power of the driven joints, sum |tau * qdot| [W].
-    """
-
-    t: float
-    q: np.ndarray
-    qdot: np.ndarray
-    tip: np.ndarray
-    tip_vel: np.ndarray
-    grapple_pos: np.ndarray
-    grapple_vel: np.ndarray
-    grapple_yaw: float
-    grapple_tilt: float
-    grasp_point: np.ndarray
-    rotator_angle: float
-    rotator_speed: float
-    swing_angles: np.ndarray
-    swing_speeds: np.ndarray
-    jaw_opening: float
-    jaw_speed: float
-    load: float
-    log_poses: np.ndarray
-    logs_in_grapple: tuple[int, ...]
-    head_contact: bool
-    jaw_contact: tuple[bool, bool]
-    power: float
 
 
 def make_crane(config: SimConfig) -> tuple[CraneModel, CartesianResolver]:
@@ -434,74 +383,19 @@ class World:
         return self._state
 
     def _contacts(self, log_poses: np.ndarray, gp: np.ndarray, R: np.ndarray):
-        """Held logs, head contact and jaw contacts from one pass over all contact points.
-
-        A log is held when it touches no ground, is joined to the grapple by a chain of
-        contacts (grapple link - log - log ...), and the grapple axis passes within
-        HELD_RADIUS of its axis between its ends (so a log hanging off one jaw tip at its
-        end does not count).
-        """
-        p, c, b = self._p, self.client, self.crane_id
         head, jl, jr = self._idx.grapple_links
-        index = {lb: i for i, lb in enumerate(self.log_ids)}
-        ground = set(self.ground_ids)
-        on_ground: set[int] = set()
-        touching: set[int] = set()
-        neighbours: dict[int, set[int]] = {}
-        head_contact = False
-        jaw_l = jaw_r = False
-        # The crane's own contacts first: they decide head and jaw contact and which logs
-        # touch the grapple. Only if some log does is the whole contact graph needed
-        # (log-log chains, logs on the ground); most steps skip it.
-        crane_contacts = p.getContactPoints(bodyA=b, physicsClientId=c)
-        for cp in crane_contacts:
-            a, bb, la = cp[1], cp[2], cp[3]
-            lb_ = cp[4]
-            if bb == b and a != b:
-                a, bb, la, lb_ = bb, a, lb_, la
-            if la == head:
-                head_contact = True
-            elif la == jl:
-                jaw_l = True
-            elif la == jr:
-                jaw_r = True
-            if la in (head, jl, jr) and bb in index:
-                touching.add(index[bb])
-        if not touching:
-            return (), head_contact, (jaw_l, jaw_r)
-        for cp in p.getContactPoints(physicsClientId=c):
-            a, bb, la = cp[1], cp[2], cp[3]
-            lb_ = cp[4]
-            if bb == b and a != b:
-                a, bb, la, lb_ = bb, a, lb_, la
-            if a == b:
-                continue  # counted above
-            ia, ib = index.get(a), index.get(bb)
-            if ia is not None and ib is not None:
-                neighbours.setdefault(ia, set()).add(ib)
-                neighbours.setdefault(ib, set()).add(ia)
-            elif ia is not None and bb in ground:
-                on_ground.add(ia)
-            elif ib is not None and a in ground:
-                on_ground.add(ib)
-        reach = set(touching)
-        frontier = list(touching)
-        while frontier:
-            i = frontier.pop()
-            for k in neighbours.get(i, ()):
-                if k not in reach:
-                    reach.add(k)
-                    frontier.append(k)
-        half = self.config.log.length / 2
-        held = []
-        axis_g = R[:, 2]
-        for i in sorted(reach - on_ground):
-            centre = log_poses[i, :3]
-            Rl = mach.rotation_matrix(p, log_poses[i, 3:])
-            d = _line_distance(centre, Rl[:, 0], gp, axis_g, half)
-            if d < HELD_RADIUS:
-                held.append(i)
-        return tuple(held), head_contact, (jaw_l, jaw_r)
+        return grapple_contacts(
+            self._p,
+            self.client,
+            self.crane_id,
+            (head, jl, jr),
+            self.log_ids,
+            self.ground_ids,
+            log_poses,
+            gp,
+            R[:, 2],
+            self.config.log.length / 2,
+        )
 
     # -- rendering and lifetime -----------------------------------------------------------
     def render_rgb(
@@ -519,8 +413,14 @@ class World:
         view = p.computeViewMatrix(list(eye), list(target), [0, 0, 1], physicsClientId=c)
         proj = p.computeProjectionMatrixFOV(fov, w / h, 0.05, 100.0, physicsClientId=c)
         img = p.getCameraImage(
-            w, h, view, proj, renderer=p.ER_TINY_RENDERER, shadow=1,
-            lightDirection=[1, -1, 2], physicsClientId=c,
+            w,
+            h,
+            view,
+            proj,
+            renderer=p.ER_TINY_RENDERER,
+            shadow=1,
+            lightDirection=[1, -1, 2],
+            physicsClientId=c,
         )
         return np.asarray(img[2], dtype=np.uint8).reshape(h, w, 4)[:, :, :3].copy()
 
@@ -558,20 +458,3 @@ class World:
 
     def __del__(self) -> None:
         self.close()
-
-
-def _line_distance(
-    c1: np.ndarray, u1: np.ndarray, c2: np.ndarray, u2: np.ndarray, half: float
-) -> float:
-    """Distance between the segment c1 + s u1 (|s| <= half) and the line c2 + t u2 [m]."""
-    w = c1 - c2
-    b = float(u1 @ u2)
-    denom = 1.0 - b * b
-    if denom < 1e-9:
-        s = 0.0
-    else:
-        s = (b * float(u2 @ w) - float(u1 @ w)) / denom
-    s = max(-half, min(half, s))
-    pt = c1 + s * u1
-    r = pt - c2
-    return float(np.linalg.norm(r - (r @ u2) * u2))
