@@ -238,7 +238,9 @@ def random_checkpoint(tmp_path_factory) -> Path:
     import torch
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from craneassist.policies.train import TrainConfig, build_model, env_config, save_checkpoint
+    from craneassist.learning.checkpoint import save_checkpoint
+    from craneassist.learning.config import TrainConfig, env_config
+    from craneassist.learning.ppo import build_model
     from craneassist.sim.env import make_env
 
     cfg = TrainConfig(pile_library=LIB)

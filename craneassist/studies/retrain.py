@@ -80,13 +80,6 @@ CLONE_SMALL = [
 ]
 
 
-def training():
-    """The training entry points: (TrainConfig, apply_overrides, read_evals, train)."""
-    from craneassist.policies.train import TrainConfig, apply_overrides, read_evals, train
-
-    return TrainConfig, apply_overrides, read_evals, train
-
-
 def label(variant: str) -> str:
     """A variant's name in the table ("baseline" for the paper's observations)."""
     return variant or "baseline"
@@ -131,7 +124,9 @@ class _TrainRun:
         self.method, self.demos, self.dagger = method, demos, dagger
 
     def __call__(self, env, policy, task) -> dict:
-        TrainConfig, apply_overrides, read_evals, train = training()
+        from craneassist.learning.config import TrainConfig, apply_overrides
+        from craneassist.learning.pipeline import train
+        from craneassist.learning.report import read_evals
 
         key, variant, seed = task
         cfg = apply_overrides(TrainConfig(), self.overrides)
@@ -304,9 +299,8 @@ def run_study(
     evaluations (and ``ppo.n_envs`` env processes); with ``ray_address`` each run is a Ray
     actor task, ``workers`` runs at a time (0: one per cluster CPU).
     """
+    from craneassist.learning.config import TrainConfig, apply_overrides
     from craneassist.sim.config import ObservationConfig
-
-    TrainConfig, apply_overrides, _, _ = training()
 
     variants = list(VARIANTS if variants is None else variants)
     for v in variants:
