@@ -114,8 +114,6 @@ COMMANDS: tuple[Command, ...] = (
 
 # Transitional: old-style modules whose ``main(argv)`` parses the words after the group's.
 LEGACY: dict[str, tuple[str, int]] = {
-    "craneassist.rollout.evaluate": ("craneassist.policies.evaluate", 1),
-    "craneassist.learning.cli": ("craneassist.policies.train", 1),
     "craneassist.sim.library_cli": ("craneassist.sim.library", 1),
     "craneassist.sim.library_info": ("craneassist.sim.library", 1),
     "craneassist.studies.perturb": ("craneassist.studies", 1),
