@@ -10,10 +10,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import craneassist.sim  # noqa: F401  (registers the env)
+import craneassist  # noqa: F401  (registers the env)
 from craneassist.policies import load
 from craneassist.sim.config import EnvConfig, ObservationConfig, RewardConfig
-from craneassist.sim.env import ENV_ID, make_env, observation_layout
+from craneassist.sim.env import make_env, observation_layout
+from craneassist.sim.registration import ENV_ID
 from craneassist.sim.reward import is_success, open_fraction, stage_reward, target_reward
 
 VARIANTS = ["", "+target_angle", "+joint_angles", "-depth", "-grey", "-cameras+target_angle"]

@@ -11,11 +11,9 @@ import math
 from collections import OrderedDict
 from dataclasses import replace
 
-import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
-from craneassist.errors import InvalidInput
+from craneassist.errors import InvalidInput, require
 from craneassist.kinematics.types import (
     TipCommand,
     action_from_command,
@@ -23,9 +21,13 @@ from craneassist.kinematics.types import (
 )
 from craneassist.sim.config import EnvConfig, ObservationConfig
 from craneassist.sim.observation import ObservationLayout, state_vector
+from craneassist.sim.registration import ENV_ID
 from craneassist.sim.reward import open_fraction, reward_terms
 
-ENV_ID = "craneassist/MultiLogGrasp-v0"
+gym = require("gymnasium", "sim")
+spaces = gym.spaces
+
+__all__ = ["ENV_ID", "MultiLogGraspEnv", "make_env", "observation_layout"]
 PILE_CACHE_SIZE = 8  # generated piles an env keeps (a few MB each at most)
 
 
@@ -251,8 +253,3 @@ class MultiLogGraspEnv(gym.Env):
 def make_env(config: EnvConfig | None = None, **overrides) -> MultiLogGraspEnv:
     """The env without gymnasium's wrappers (what evaluation and the demo use)."""
     return MultiLogGraspEnv(config, **overrides)
-
-
-def register() -> None:
-    if ENV_ID not in gym.registry:
-        gym.register(id=ENV_ID, entry_point="craneassist.sim.env:MultiLogGraspEnv", max_episode_steps=None)
