@@ -5,12 +5,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pybullet as p
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from craneassist.errors import InvalidInput
+from craneassist.sim.bullet import import_pybullet
 from craneassist.sim.capture import capture_reconstruction, orthographic_camera_image
 from craneassist.sim.config import LogConfig
 from craneassist.sim.logs import create_log
@@ -19,6 +19,8 @@ from craneassist.vcam import VcamConfig, VirtualCamera, rgb_to_grey
 GROUND_RGB = (0.55, 0.85, 0.35)
 LOG = LogConfig()
 LOG_GREY = 0.5
+
+p = import_pybullet()
 
 
 def _client_with_ground() -> int:

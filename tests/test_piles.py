@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
-import pybullet as p
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from craneassist.errors import InvalidInput
+from craneassist.sim.bullet import import_pybullet
 from craneassist.sim.config import LogConfig, PileConfig, SimConfig
 from craneassist.sim.library import load_library
 from craneassist.sim.pile_geometry import (
@@ -28,6 +28,8 @@ from craneassist.sim.piles import (
 
 LC = LogConfig()
 PC = PileConfig()
+
+p = import_pybullet()
 
 
 @pytest.fixture(scope="module")

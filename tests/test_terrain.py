@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
-import pybullet as p
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from craneassist.errors import InvalidInput
+from craneassist.sim.bullet import import_pybullet
 from craneassist.sim.config import TerrainConfig
 from craneassist.sim.terrain import (
     Terrain,
@@ -19,6 +19,8 @@ from craneassist.sim.terrain import (
 )
 
 CFG = TerrainConfig()
+
+p = import_pybullet()
 
 
 @settings(max_examples=60, deadline=None)

@@ -59,7 +59,9 @@ def test_same_actions_same_states():
             w.add_logs([[6.2, 0.0, 0.1, 0, 0, 0, 1], [6.2, 0.2, 0.1, 0, 0, 0, 1]])
             out = []
             for k in range(40):
-                w.apply(TipCommand(v_tip=(0.1, 0.05, -0.4), rotate=0.3, grip=-1.0 if k < 20 else 1.0))
+                w.apply(
+                    TipCommand(v_tip=(0.1, 0.05, -0.4), rotate=0.3, grip=-1.0 if k < 20 else 1.0)
+                )
                 s = w.step()
                 out.append(np.concatenate([s.q, s.tip, s.log_poses.ravel(), [s.load]]))
             return np.array(out)
@@ -124,3 +126,22 @@ def test_crane_and_resolver_come_from_the_config():
         World(SimConfig(crane=CraneConfig(resolver=ResolverConfig(dt=0.01))))
     with pytest.raises(UnknownName):
         World(SimConfig(crane=CraneConfig(solver="nope")))
+
+
+def test_pybullet_imports_without_its_banner():
+    import subprocess
+    import sys
+
+    def output(code: str) -> str:
+        run = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, timeout=60
+        )
+        assert run.returncode == 0, run.stderr
+        return run.stdout + run.stderr
+
+    if "pybullet build time" not in output("import pybullet"):
+        pytest.skip("this pybullet prints no banner")
+    quiet = "from craneassist.sim.bullet import import_pybullet; import_pybullet(); print('after')"
+    assert output(quiet) == "after\n"
+    world = "from craneassist.sim.world import World; World().close(); print('after')"
+    assert output(world) == "after\n"

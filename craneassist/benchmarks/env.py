@@ -90,7 +90,9 @@ def _timed(fn, acc: list[float]):
 
 def _profile(env, driver: _Driver, steps: int, seed: int) -> dict[str, float]:
     """Seconds per step in physics, camera, resolver and the rest (resets excluded)."""
-    import pybullet
+    from craneassist.sim.bullet import import_pybullet
+
+    pybullet = import_pybullet()
 
     world = env.world
     acc = {k: [0.0] for k in ("physics", "camera", "resolver", "policy")}

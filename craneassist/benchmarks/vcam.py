@@ -137,7 +137,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--strip", default=None, help="also save an approach strip PNG here")
     args = ap.parse_args(argv)
 
-    import pybullet as p
+    from craneassist.sim.bullet import import_pybullet
+
+    p = import_pybullet()
 
     from craneassist.sim.capture import capture_reconstruction, orthographic_projection
     from craneassist.sim.config import PileConfig

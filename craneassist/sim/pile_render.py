@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from craneassist.sim.bullet import import_pybullet
 from craneassist.sim.config import SimConfig
 from craneassist.sim.piles import Pile, spawn_pile
 
@@ -20,7 +21,7 @@ def render_pile(
 
     The target log is tinted red so the picture shows which log the agent should grasp.
     """
-    import pybullet as p
+    p = import_pybullet()
 
     client = p.connect(p.DIRECT)
     try:

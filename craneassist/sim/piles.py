@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from craneassist.errors import CraneAssistError, InvalidInput
+from craneassist.sim.bullet import import_pybullet
 from craneassist.sim.config import MachineConfig, PileConfig, SimConfig, TerrainConfig
 from craneassist.sim.logs import create_log
 from craneassist.sim.pile_geometry import pile_to_world, select_target, target_pose, wrap_log_yaw
@@ -220,7 +221,7 @@ def is_still(windows: np.ndarray, drift: float, cfg: PileConfig) -> bool:
 def verify_pile(pile: Pile, cfg: SimConfig | None = None) -> bool:
     """Spawn ``pile`` into a fresh client at the origin and check :func:`is_still` over
     ``verify_time``."""
-    import pybullet as p
+    p = import_pybullet()
 
     sim = cfg or SimConfig()
     client = p.connect(p.DIRECT)
@@ -267,7 +268,7 @@ def generate_pile(
         InvalidInput: a negative seed or an n_logs below 1.
         PileNotSettled: no draw settled in ``max_redraws + 1`` tries.
     """
-    import pybullet as p
+    p = import_pybullet()
 
     sim = cfg or SimConfig()
     pc = sim.pile
@@ -431,7 +432,7 @@ def remove_pile(p, client: int, spawned: SpawnedPile) -> None:
 
 def spawn_time_ms(pile: Pile, repeats: int = 20) -> float:
     """Median wall time of :func:`spawn_pile` + :func:`remove_pile` in a fresh client [ms]."""
-    import pybullet as p
+    p = import_pybullet()
 
     client = p.connect(p.DIRECT)
     try:

@@ -20,11 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from craneassist.errors import InvalidInput, require
+from craneassist.errors import InvalidInput
 from craneassist.kinematics.crane_model import CraneModel, bundled_urdf
 from craneassist.kinematics.resolver import CartesianResolver, ResolverConfig
 from craneassist.kinematics.types import TipCommand, as_vector
 from craneassist.sim import machine as mach
+from craneassist.sim.bullet import import_pybullet
 from craneassist.sim.config import SimConfig
 from craneassist.sim.grapple import grapple_contacts
 from craneassist.sim.logs import create_log
@@ -70,7 +71,7 @@ class World:
     """
 
     def __init__(self, config: SimConfig | None = None, seed: int = 0):
-        self._p = require("pybullet", "sim")
+        self._p = import_pybullet()
         self.config = config if config is not None else SimConfig()
         m = self.config.machine
         ratio = m.physics_hz / m.control_hz
