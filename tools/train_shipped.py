@@ -9,9 +9,9 @@ One command, run from the repository root, with every seed fixed (docs/training.
 It is resumable, as make is: a step runs only if its output file is missing and a later step
 that must run needs it, so an interrupted chain goes on from the step it was in (a training run
 that was cut short starts again, its old folder moved aside to FOLDER.cutK). The
-commands are those of record (docs/training.md); the chain was run in pieces over sessions 2-18,
-not in one go, and this script has not been run from nothing to its end (it takes hours), so
-its weights are not checked to be bit-identical to the shipped file's. (On the machine of record
+commands are those of record (docs/training.md); the chain of record was run in pieces, not
+in one go, and this script has not been run from nothing to its end (it takes hours), so its
+weights are not checked to be bit-identical to the shipped file's. (On the machine of record
 ``runs/agent22-distil`` has no ``dagger_3.zip``: that run was stopped by hand, so the plan would run
 it again if a later step had to run.)
 """
@@ -29,7 +29,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 #: the five learned agents the shipped network is distilled from (their order is the label's)
-MEMBERS = ("runs/ppo-g16.zip", "runs/a18d6-g16.zip", "runs/a20-d4.zip", "runs/a19-g16.zip", "runs/a20-bc.zip")
+MEMBERS = (
+    "runs/ppo-g16.zip",
+    "runs/a18d6-g16.zip",
+    "runs/a20-d4.zip",
+    "runs/a19-g16.zip",
+    "runs/a20-bc.zip",
+)
 ENSEMBLE = "teacher_ensemble=[" + ", ".join(f'"{m}"' for m in MEMBERS) + "]"
 #: the package's copy of the result (``load("ppo")``)
 SHIPPED = "craneassist/policies/data/ppo_grasp.zip"
@@ -51,7 +57,11 @@ class Step:
 
     def makes(self) -> str:
         """The file or folder this step writes."""
-        if self.argv[:1] in (("train",), ("eval",)) and "--out" in self.argv and "--grip-gain" not in self.argv:
+        if (
+            self.argv[:1] in (("train",), ("eval",))
+            and "--out" in self.argv
+            and "--grip-gain" not in self.argv
+        ):
             return self.argv[self.argv.index("--out") + 1]
         return self.out
 
@@ -65,15 +75,18 @@ class Step:
         if self.argv[:1] != ("train",) or "--grip-gain" in self.argv:  # not a training run
             found = set(re.findall(r"runs/[\w./-]+", " ".join(self.argv)))
         else:
-            from craneassist.policies.train import build_parser, config_from_args
+            from craneassist.learning.cli import build_parser, config_from_args
 
             args = list(self.argv[1:])
             if "--config" in args:
                 k = args.index("--config") + 1
                 args[k] = str(ROOT / args[k])
             cfg = config_from_args(build_parser().parse_args(args))
-            found = {p for p in (cfg.bc_data, cfg.init_from, cfg.pile_library, *cfg.teacher_ensemble)
-                     if isinstance(p, str) and p.startswith("runs/")}
+            found = {
+                p
+                for p in (cfg.bc_data, cfg.init_from, cfg.pile_library, *cfg.teacher_ensemble)
+                if isinstance(p, str) and p.startswith("runs/")
+            }
         mine = self.makes()
         return {f for f in found if f != mine and not f.startswith(mine + "/")}
 
@@ -106,73 +119,170 @@ def _sets(*pairs: str) -> tuple[str, ...]:
 
 
 def _piles(n: int, seed: int, split: str, out: str, note: str = "") -> Step:
-    return Step(out, ("piles", "generate", "--n", str(n), "--seed", str(seed), "--split", split, "--out", out),
-                note=note)
+    return Step(
+        out,
+        ("piles", "generate", "--n", str(n), "--seed", str(seed), "--split", split, "--out", out),
+        note=note,
+    )
 
 
 def _grip16(ckpt: str, out: str) -> Step:
     return Step(out, ("train", "--grip-gain", ckpt, "16", "--out", out))
 
 
-def _servo_clone(config: str, first: str, more: str, out: str, *first_sets: str) -> tuple[Step, ...]:
-    """Session 10's chain for one servo teacher: clone and 6 DAgger rounds, 4 more rounds, grip x16."""
-    return (_train("--config", config, *_sets(*first_sets), out=first, leaves="dagger_6.zip"),
-            _train("--config", config,
-                   *_sets(f"bc_data={first}/demonstrations.npz", f"init_from={first}/dagger_6.zip", "bc_epochs=5",
-                          "dagger=4", "dagger_beta=0.05", "dagger_episodes=200", "seed=1"),
-                   out=more, leaves="dagger_4.zip"),
-            _grip16(f"{more}/dagger_4.zip", out))
+def _servo_clone(
+    config: str, first: str, more: str, out: str, *first_sets: str
+) -> tuple[Step, ...]:
+    """The chain for one servo teacher: clone and 6 DAgger rounds, 4 more rounds, grip x16."""
+    return (
+        _train("--config", config, *_sets(*first_sets), out=first, leaves="dagger_6.zip"),
+        _train(
+            "--config",
+            config,
+            *_sets(
+                f"bc_data={first}/demonstrations.npz",
+                f"init_from={first}/dagger_6.zip",
+                "bc_epochs=5",
+                "dagger=4",
+                "dagger_beta=0.05",
+                "dagger_episodes=200",
+                "seed=1",
+            ),
+            out=more,
+            leaves="dagger_4.zip",
+        ),
+        _grip16(f"{more}/dagger_4.zip", out),
+    )
 
 
 def _distil(init: str, data: str, *sets: str, out: str, leaves: str, note: str = "") -> Step:
     """A run that distils the five members (their ensemble labels every state) into ``init``."""
-    return _train("--config", "configs/agent_press.json",
-                  *_sets(f"init_from={init}", f"bc_data={data}", ENSEMBLE, *sets, "bc_saturation=true",
-                         "dagger_epochs=3"),
-                  out=out, leaves=leaves, note=note)
+    return _train(
+        "--config",
+        "configs/agent_press.json",
+        *_sets(
+            f"init_from={init}",
+            f"bc_data={data}",
+            ENSEMBLE,
+            *sets,
+            "bc_saturation=true",
+            "dagger_epochs=3",
+        ),
+        out=out,
+        leaves=leaves,
+        note=note,
+    )
 
 
-NEW_PILES = ("ensemble_drives=0.25", "pile_library=runs/piles_train1000b.npz", "dagger_episodes=300")
+NEW_PILES = (
+    "ensemble_drives=0.25",
+    "pile_library=runs/piles_train1000b.npz",
+    "dagger_episodes=300",
+)
 
 STEPS: tuple[Step, ...] = (
     _piles(300, 11, "train", "runs/piles_train300.npz"),
     _piles(1000, 1000, "eval", "runs/piles_eval1000.npz", note="the piles of record"),
-    _train("--config", "configs/agent_demos.json", out="runs/agent-demos", leaves="demonstrations.npz",
-           note="600 servo demonstrations (session 2)"),
-    # member 1, the agent shipped in sessions 14-18 (session 10's chain, grip x16)
-    *_servo_clone("configs/agent_fast.json", "runs/agent13-fast", "runs/agent13-dagger", "runs/ppo-g16.zip"),
-    # member 2: the same chain's first run with DAgger on fresh piles (session 13), grip x16
-    _train("--config", "configs/agent_fast.json",
-           *_sets("bc_data=runs/agent-demos/demonstrations.npz", "pile_library=null"),
-           out="runs/agent18-fresh", leaves="dagger_6.zip"),
+    _train(
+        "--config",
+        "configs/agent_demos.json",
+        out="runs/agent-demos",
+        leaves="demonstrations.npz",
+        note="600 servo demonstrations",
+    ),
+    # member 1: the fast servo teacher's clone (the chain of _servo_clone, grip x16)
+    *_servo_clone(
+        "configs/agent_fast.json", "runs/agent13-fast", "runs/agent13-dagger", "runs/ppo-g16.zip"
+    ),
+    # member 2: the same teacher's first run with its DAgger rounds on fresh piles, grip x16
+    _train(
+        "--config",
+        "configs/agent_fast.json",
+        *_sets("bc_data=runs/agent-demos/demonstrations.npz", "pile_library=null"),
+        out="runs/agent18-fresh",
+        leaves="dagger_6.zip",
+    ),
     _grip16("runs/agent18-fresh/dagger_6.zip", "runs/a18d6-g16.zip"),
-    # member 3: the clone of servo-press (session 15), grip x16
-    *_servo_clone("configs/agent_press.json", "runs/agent19-press", "runs/agent19-dagger", "runs/a19-g16.zip"),
-    # members 4 and 5: member 1 refitted on servo-press labels, its grip kept (session 16)
-    _train("--config", "configs/agent_press.json",
-           *_sets("init_from=runs/ppo-g16.zip", "bc_data=runs/agent19-dagger/demonstrations.npz",
-                  "bc_saturation=true", "bc_epochs=3", "dagger=4", "dagger_beta=0.05", "dagger_episodes=200",
-                  "dagger_epochs=5", "seed=2"),
-           out="runs/agent20-sat", leaves="dagger_4.zip"),
+    # member 3: the press servo teacher's clone (the same chain), grip x16
+    *_servo_clone(
+        "configs/agent_press.json", "runs/agent19-press", "runs/agent19-dagger", "runs/a19-g16.zip"
+    ),
+    # members 4 and 5: member 1 refitted on the press teacher's labels, its grip kept
+    _train(
+        "--config",
+        "configs/agent_press.json",
+        *_sets(
+            "init_from=runs/ppo-g16.zip",
+            "bc_data=runs/agent19-dagger/demonstrations.npz",
+            "bc_saturation=true",
+            "bc_epochs=3",
+            "dagger=4",
+            "dagger_beta=0.05",
+            "dagger_episodes=200",
+            "dagger_epochs=5",
+            "seed=2",
+        ),
+        out="runs/agent20-sat",
+        leaves="dagger_4.zip",
+    ),
     Step("runs/a20-bc.zip", copy="runs/agent20-sat/bc.zip"),
     Step("runs/a20-d4.zip", copy="runs/agent20-sat/dagger_4.zip"),
-    # the five distilled into one network (sessions 17-18)
-    _distil("runs/ppo-g16.zip", "runs/agent20-sat/demonstrations.npz", "bc_epochs=3", "dagger=3",
-            "dagger_episodes=200", "seed=4", out="runs/agent22-distil", leaves="dagger_3.zip",
-            note="the run of record was stopped in its third refit; its dagger_3 is not used"),
+    # the five distilled into one network, in three runs
+    _distil(
+        "runs/ppo-g16.zip",
+        "runs/agent20-sat/demonstrations.npz",
+        "bc_epochs=3",
+        "dagger=3",
+        "dagger_episodes=200",
+        "seed=4",
+        out="runs/agent22-distil",
+        leaves="dagger_3.zip",
+        note="the run of record was stopped in its third refit; its dagger_3 is not used",
+    ),
     Step("runs/a22-d2.zip", copy="runs/agent22-distil/dagger_2.zip"),
     _piles(1000, 25000, "train", "runs/piles_train1000b.npz"),
-    _distil("runs/a22-d2.zip", "runs/agent22-distil/demonstrations.npz", *NEW_PILES, "bc_epochs=1", "dagger=4",
-            "seed=5", out="runs/agent23-wide", leaves="dagger_4.zip"),
+    _distil(
+        "runs/a22-d2.zip",
+        "runs/agent22-distil/demonstrations.npz",
+        *NEW_PILES,
+        "bc_epochs=1",
+        "dagger=4",
+        "seed=5",
+        out="runs/agent23-wide",
+        leaves="dagger_4.zip",
+    ),
     Step("runs/a23-d4.zip", copy="runs/agent23-wide/dagger_4.zip"),
-    _distil("runs/a23-d4.zip", "runs/agent23-wide/demonstrations.npz", *NEW_PILES, "bc_epochs=0", "dagger=6",
-            "seed=6", out="runs/agent24-more", leaves="dagger_6.zip",
-            note="its fifth round is the shipped network, named before any score of the run was seen"),
+    _distil(
+        "runs/a23-d4.zip",
+        "runs/agent23-wide/demonstrations.npz",
+        *NEW_PILES,
+        "bc_epochs=0",
+        "dagger=6",
+        "seed=6",
+        out="runs/agent24-more",
+        leaves="dagger_6.zip",
+        note="its fifth round is the shipped network, named before any score of the run was seen",
+    ),
     Step(RESULT, copy="runs/agent24-more/dagger_5.zip"),
-    Step("runs/record-a24-d5/summary.json",
-         ("eval", "--policy", RESULT, "--episodes", "1000", "--library", "runs/piles_eval1000.npz", "--seed", "1",
-          "--out", "runs/record-a24-d5", "--record", "--no-progress"),
-         note="the evaluation of record, written into the checkpoint"),
+    Step(
+        "runs/record-a24-d5/summary.json",
+        (
+            "eval",
+            "--policy",
+            RESULT,
+            "--episodes",
+            "1000",
+            "--library",
+            "runs/piles_eval1000.npz",
+            "--seed",
+            "1",
+            "--out",
+            "runs/record-a24-d5",
+            "--record",
+            "--no-progress",
+        ),
+        note="the evaluation of record, written into the checkpoint",
+    ),
 )
 
 
@@ -220,21 +330,25 @@ def run(steps: tuple[Step, ...], dry_run: bool, install: bool, log=print) -> lis
                 log(f"[{i}/{len(steps)}] its cut-short run moved aside to {aside}")
             rc = subprocess.run([sys.executable, "-m", "craneassist.cli", *step.argv]).returncode
             if rc != 0 or not Path(step.out).exists():
-                raise SystemExit(f"step {i} failed (exit {rc}; {step.out} not written): {describe(step)}")
+                raise SystemExit(
+                    f"step {i} failed (exit {rc}; {step.out} not written): {describe(step)}"
+                )
         log(f"[{i}/{len(steps)}] done in {(time.monotonic() - t0) / 60:.1f} min: {step.out}")
     if install:
         if dry_run:
             log(f"cp {RESULT} {SHIPPED}")
         else:
             shutil.copyfile(RESULT, SHIPPED)
-            log(f"installed {RESULT} as {SHIPPED} (load(\"ppo\"))")
+            log(f'installed {RESULT} as {SHIPPED} (load("ppo"))')
     return done
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
-    ap.add_argument("--install", action="store_true", help=f"at the end, copy {RESULT} to {SHIPPED}")
+    ap.add_argument(
+        "--install", action="store_true", help=f"at the end, copy {RESULT} to {SHIPPED}"
+    )
     a = ap.parse_args(argv)
     if not Path("configs/agent_press.json").is_file():
         raise SystemExit("run it from the repository root (configs/ is not here)")
