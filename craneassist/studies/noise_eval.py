@@ -159,7 +159,7 @@ def run_study(
     # episode-major order: an interrupted run has every (observation, level) cell part-filled
     # rather than some complete and others empty (each task's noise is seeded by its key, so
     # the order changes no result)
-    tasks = [(f"baseline/{s.episode}", -1, None, 0, s) for s in specs]
+    tasks: list[tuple] = [(f"baseline/{s.episode}", -1, None, 0, s) for s in specs]
     for s in specs:
         for gi, g in enumerate(groups):
             tasks += [(f"{g}/{lv}/{s.episode}", gi, g, int(lv), s) for lv in levels]

@@ -67,7 +67,7 @@ def _attempt(env, policy, task: tuple) -> dict:
     extra = {"target_offset": (dx, dy)}
     if pile is not None:
         extra["pile"] = pile
-    first = {}
+    first: dict[str, np.ndarray] = {}
 
     def rec(obs, action, info):
         if not first:

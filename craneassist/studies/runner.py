@@ -130,7 +130,7 @@ class ResultLog:
         self.key_field = key_field
 
     def read(self) -> dict:
-        out = {}
+        out: dict = {}
         if not self.path.exists():
             return out
         for line in self.path.read_text().splitlines():
