@@ -11,7 +11,6 @@ from hypothesis import strategies as st
 
 from craneassist.kinematics.types import wrap_half_pi
 from craneassist.policies import load
-from craneassist.policies.evaluate import episode_specs, run_episode
 from craneassist.policies.servo import (
     JAW,
     JAW_SPEED,
@@ -22,11 +21,14 @@ from craneassist.policies.servo import (
     rotator_turn,
     servo_command,
 )
+from craneassist.rollout import episode_specs, run_episode
 
 C = ServoConfig()
 
 
-def state(rel=(0.0, 0.0, 1.25), vel=(0.0, 0.0, 0.0), *, rotator=0.0, jaw=1.0, jaw_speed=0.0, load=0.0):
+def state(
+    rel=(0.0, 0.0, 1.25), vel=(0.0, 0.0, 0.0), *, rotator=0.0, jaw=1.0, jaw_speed=0.0, load=0.0
+):
     s = np.zeros(16)
     s[0:3] = rel
     s[3:6] = vel
@@ -67,7 +69,9 @@ def test_phases_are_read_from_the_state():
     v, rot, grip, phase = servo_command(state(rel=(0.05, 0.0, h + C.hover)), 0.0)
     assert phase == "descend" and v[2] < 0 and grip == -1.0
     # ... but not while it swings past
-    _, _, _, phase = servo_command(state(rel=(0.05, 0.0, h + C.hover + 0.02), vel=(0.8, 0.0, 0.0)), 0.0)
+    _, _, _, phase = servo_command(
+        state(rel=(0.05, 0.0, h + C.hover + 0.02), vel=(0.8, 0.0, 0.0)), 0.0
+    )
     assert phase == "approach"
     # at the target's depth: close
     _, _, grip, phase = servo_command(state(rel=(0.0, 0.0, h + 0.02), vel=(0, 0, -0.3)), 0.0)
@@ -111,8 +115,25 @@ def test_needs_the_envs_info_and_the_scalars():
         ServoExpert().act({"state": np.zeros(5)}, {"target": np.zeros(4), "grapple_yaw": 0.0})
 
 
-def test_registered():
-    assert isinstance(load("servo"), ServoExpert)
+def test_registered_as_the_press_teacher_and_presets_are_no_policy_names():
+    from craneassist.errors import UnknownName
+    from craneassist.policies import available
+    from craneassist.policies.servo import PRESETS, make_servo
+
+    pol = load("servo")
+    assert isinstance(pol, ServoExpert)
+    assert pol.config == make_servo("press").config
+    assert not [n for n in available() if n.startswith("servo-")]
+    with pytest.raises(UnknownName):
+        load("servo-press")
+    assert list(PRESETS) == ["base", "loose", "fast", "press"]
+    assert make_servo("base").config == ServoConfig()
+    with pytest.raises(UnknownName, match="preset"):
+        make_servo("quick")
+    # a preset sets its fields over a given config and keeps the others
+    mine = make_servo("loose", ServoConfig(rotate_gain=2.0, yaw_tolerance=0.01), tip_speed=2.0)
+    assert mine.config.rotate_gain == 2.0 and mine.config.yaw_tolerance == 0.35
+    assert mine.tip_speed == 2.0
 
 
 def test_servo_expert_grasps_and_lifts_piles_at_full_difficulty():
@@ -132,15 +153,14 @@ def test_servo_expert_grasps_and_lifts_piles_at_full_difficulty():
         assert math.dist(rec["grasp_xy"], rec["target_xy"]) < 0.65
 
 
-def test_the_loose_teacher_is_registered_with_the_shipped_agents_funnel():
+def test_the_loose_preset_has_the_shipped_agents_funnel():
     import json
 
-    from craneassist.policies import load
-    from craneassist.policies.servo import LOOSE_YAW
+    from craneassist.policies.servo import LOOSE_YAW, make_servo
 
-    pol = load("servo-loose")
+    pol = make_servo("loose")
     assert pol.config.yaw_tolerance == 0.35 and pol.config.yaw_tolerance_low == 0.5
-    assert pol.config.rotate_gain == load("servo").config.rotate_gain  # the rest as the default
+    assert pol.config.rotate_gain == ServoConfig().rotate_gain  # the rest as the default
     from pathlib import Path
 
     agent = Path(__file__).resolve().parents[1] / "configs" / "agent.json"
@@ -153,9 +173,9 @@ def test_the_fast_teacher_descends_faster_and_otherwise_is_the_loose_one():
     from dataclasses import asdict
     from pathlib import Path
 
-    from craneassist.policies.servo import FAST_DESCENT, LOOSE_YAW
+    from craneassist.policies.servo import FAST_DESCENT, LOOSE_YAW, make_servo
 
-    fast, loose = load("servo-fast"), load("servo-loose")
+    fast, loose = make_servo("fast"), make_servo("loose")
     diff = {k: v for k, v in asdict(fast.config).items() if asdict(loose.config)[k] != v}
     assert diff == FAST_DESCENT  # only the descent differs from the agent's teacher
     h = C.grasp_offset
@@ -168,7 +188,9 @@ def test_the_fast_teacher_descends_faster_and_otherwise_is_the_loose_one():
         assert -vf[2] <= FAST_DESCENT["descend_speed"] + 1e-12
     # it closes where the loose teacher closes
     s = state(rel=(0.0, 0.0, h + 0.02), vel=(0, 0, -0.3))
-    assert servo_command(s, 0.0, fast.config)[3] == servo_command(s, 0.0, loose.config)[3] == "close"
+    assert (
+        servo_command(s, 0.0, fast.config)[3] == servo_command(s, 0.0, loose.config)[3] == "close"
+    )
     agent = Path(__file__).resolve().parents[1] / "configs" / "agent_fast.json"
     cfg = json.loads(json.loads(agent.read_text())["expert_config"])
     assert cfg == {**LOOSE_YAW, **FAST_DESCENT}  # the training config clones exactly this teacher
@@ -179,15 +201,21 @@ def test_the_press_teacher_presses_down_longer_while_closing_and_otherwise_is_th
     from dataclasses import asdict
     from pathlib import Path
 
-    from craneassist.policies.servo import FAST_DESCENT, LOOSE_YAW, PRESS_CLOSE
-    from craneassist.policies.train import teacher_name
+    from craneassist.learning.demonstrations import teacher_name
+    from craneassist.policies.servo import FAST_DESCENT, LOOSE_YAW, PRESS_CLOSE, make_servo
 
-    press, fast = load("servo-press"), load("servo-fast")
+    press, fast = make_servo("press"), make_servo("fast")
     diff = {k: v for k, v in asdict(press.config).items() if asdict(fast.config)[k] != v}
     assert diff == PRESS_CLOSE
     h = C.grasp_offset
     closing = dict(vel=(0.0, 0.0, 0.0), jaw_speed=-0.8)
-    for jaw in (0.95, 0.7, 0.5, 0.35, 0.2):  # the jaws closing, the grasp point 0.2 m up (resting high)
+    for jaw in (
+        0.95,
+        0.7,
+        0.5,
+        0.35,
+        0.2,
+    ):  # the jaws closing, the grasp point 0.2 m up (resting high)
         s = state(rel=(0.03, 0.0, h + 0.2), jaw=jaw, **closing)
         vp, _, gp, pp = servo_command(s, 0.0, press.config)
         vf, _, gf, pf = servo_command(s, 0.0, fast.config)
@@ -204,7 +232,9 @@ def test_the_press_teacher_presses_down_longer_while_closing_and_otherwise_is_th
     agent = Path(__file__).resolve().parents[1] / "configs" / "agent_press.json"
     cfg = json.loads(agent.read_text())
     assert json.loads(cfg["expert_config"]) == {**LOOSE_YAW, **FAST_DESCENT, **PRESS_CLOSE}
-    assert teacher_name(cfg["expert"], cfg["expert_config"]) == "servo-press"  # what its checkpoints record
+    assert (
+        teacher_name(cfg["expert"], cfg["expert_config"]) == "servo-press"
+    )  # what its checkpoints record
     assert teacher_name("servo", json.dumps({**LOOSE_YAW, **FAST_DESCENT})) == "servo-fast"
     assert teacher_name("servo", '{"close_push": 0.7}') == 'servo {"close_push": 0.7}'
 
@@ -212,8 +242,10 @@ def test_the_press_teacher_presses_down_longer_while_closing_and_otherwise_is_th
 def test_a_misplaced_close_is_labelled_open_again_and_a_placed_one_is_not():
     from dataclasses import replace
 
-    on = replace(load("servo-fast").config, abort_open=0.7)
-    off = load("servo-fast").config
+    from craneassist.policies.servo import make_servo
+
+    on = replace(make_servo("fast").config, abort_open=0.7)
+    off = make_servo("fast").config
     h = C.grasp_offset
     closing = dict(jaw=0.9, jaw_speed=-0.8)  # the jaws just began to close
     # begun 0.8 m beside the target, or 0.7 m above it: open again and re-approach
@@ -226,9 +258,11 @@ def test_a_misplaced_close_is_labelled_open_again_and_a_placed_one_is_not():
         assert servo_command(state(rel=rel, jaw=0.75), 0.0, off)[3] == "lift"
     # begun over the target at the bottom, or already past abort_open, or with logs hanging in
     # the jaws: the close goes on as before
-    for s in (state(rel=(0.1, 0.0, h + 0.1), **closing),
-              state(rel=(0.8, 0.0, h + 0.1), jaw=0.6, jaw_speed=-0.8),
-              state(rel=(0.05, 0.0, h + 0.7), load=1.0, **closing)):
+    for s in (
+        state(rel=(0.1, 0.0, h + 0.1), **closing),
+        state(rel=(0.8, 0.0, h + 0.1), jaw=0.6, jaw_speed=-0.8),
+        state(rel=(0.05, 0.0, h + 0.7), load=1.0, **closing),
+    ):
         (v1, *rest1), (v0, *rest0) = servo_command(s, 0.0, on), servo_command(s, 0.0, off)
         assert np.array_equal(v1, v0) and rest1 == rest0
         assert rest1[1] == 1.0  # gripping

@@ -91,9 +91,6 @@ def load(name_or_path: str | Path, **kwargs) -> Policy:
 
 register("zero", "craneassist.policies.base:ZeroPolicy")
 register("scripted", "craneassist.policies.scripted:ScriptedExpert")
-register("servo", "craneassist.policies.servo:ServoExpert")
-register("servo-loose", "craneassist.policies.servo:loose_servo")
-register("servo-fast", "craneassist.policies.servo:fast_servo")
-register("servo-press", "craneassist.policies.servo:press_servo")
+register("servo", "craneassist.policies.servo:teacher")
 register("ppo", "craneassist.policies.ppo:load_shipped")
 register("ppo-clone", "craneassist.policies.ppo:load_clone")

@@ -17,14 +17,18 @@ The phase is read from the state:
   damping), turn the rotator to the log's yaw once within 2 m of it (where the camera shows
   the target log; far away the yaw label would be a guess from a few pixels, and a teacher
   that aligns early makes "near the target" look like "aligned" to the learner: 97 % against
-  95 % success on 100 d=1 episodes, and a clone that cannot hover misaligned), and when the grapple is above the target,
-  aligned, open and calm, go down a funnel (the tolerances widen as it gets lower); close
+  95 % success on 100 d=1 episodes, and a clone that cannot hover misaligned), and when the
+  grapple is above the target, aligned, open and calm, go down a funnel (the tolerances widen
+  as it gets lower); close
   once at the target depth or resting on the logs (it stopped sinking, or the load cell
   reads the logs carrying it);
 - optionally (``abort_open`` > 0, off by default): a close begun far beside or above the target,
   the jaws still wide and nothing in the load cell, is labelled "open again and approach". The
   teacher itself never begins one; the label is for the learner's own states under DAgger
-  (session 11: it relabelled 0.02 % of them and changed nothing measurable, docs/training.md).
+  (it relabels about 0.02 % of them and changed nothing measurable, docs/training.md).
+
+:data:`PRESETS` are the settings training uses (:func:`make_servo`); ``load("servo")`` is the
+training recipe's privileged teacher, the ``"press"`` preset (:func:`teacher`).
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from craneassist.errors import InvalidInput
+from craneassist.errors import InvalidInput, UnknownName
 from craneassist.kinematics.types import TipCommand, wrap_half_pi
 from craneassist.policies.base import Policy
 from craneassist.policies.scripted import aligning_turn
@@ -110,8 +114,6 @@ def config_from_json(text: str = "") -> ServoConfig:
         raise InvalidInput(f"expert_config must be a JSON object, got {text!r} ({exc})") from exc
     names = {f.name for f in fields(ServoConfig)}
     if not isinstance(kw, dict) or set(kw) - names:
-        from craneassist.errors import UnknownName
-
         bad = sorted(set(kw) - names) if isinstance(kw, dict) else [str(kw)]
         raise UnknownName("ServoConfig field", bad[0], sorted(names))
     return ServoConfig(**{k: float(v) for k, v in kw.items()})
@@ -121,12 +123,16 @@ def config_from_json(text: str = "") -> ServoConfig:
 PHASES = ("approach", "descend", "close", "lift", "reopen")
 
 
-def rotator_turn(yaw_err: float, rotator: float, limit: float = math.pi, margin: float = 0.25) -> float:
+def rotator_turn(
+    yaw_err: float, rotator: float, limit: float = math.pi, margin: float = 0.25
+) -> float:
     """The smallest turn yaw_err + k pi [rad] that keeps the rotator within +-(limit - margin)."""
     return aligning_turn(yaw_err, (rotator,), limit - margin)
 
 
-def servo_command(state: np.ndarray, yaw_err: float, c: ServoConfig = ServoConfig()) -> tuple[np.ndarray, float, float, str]:
+def servo_command(
+    state: np.ndarray, yaw_err: float, c: ServoConfig = ServoConfig()
+) -> tuple[np.ndarray, float, float, str]:
     """The teacher's law: (tip velocity (3,) [m/s], rotate, grip, phase name) from the 16
     observed scalars and the yaw error [rad] (target yaw - grapple yaw)."""
     s = np.asarray(state, dtype=float)
@@ -152,8 +158,12 @@ def servo_command(state: np.ndarray, yaw_err: float, c: ServoConfig = ServoConfi
     rotate, grip = 0.0, -1.0
     closing = jaw_speed < -c.jaw_moving
     opening = jaw_speed > c.jaw_moving
-    misplaced = (c.abort_open > 0.0 and open_frac > c.abort_open and load < c.held_load
-                 and (h > c.abort_h or dz > c.abort_dz))
+    misplaced = (
+        c.abort_open > 0.0
+        and open_frac > c.abort_open
+        and load < c.held_load
+        and (h > c.abort_h or dz > c.abort_dz)
+    )
     if closing:
         phase = "approach" if misplaced else "close"
     elif open_frac < c.shut:
@@ -183,8 +193,13 @@ def servo_command(state: np.ndarray, yaw_err: float, c: ServoConfig = ServoConfi
         rotate = gate * float(np.clip(c.rotate_gain * turn, -1.0, 1.0))
     elif phase == "descend":
         v[:2] = servo()
-        v[2] = -float(np.clip(c.descend_gain * (dz - c.close_depth) + c.descend_min_speed,
-                              c.descend_min_speed, c.descend_speed))
+        v[2] = -float(
+            np.clip(
+                c.descend_gain * (dz - c.close_depth) + c.descend_min_speed,
+                c.descend_min_speed,
+                c.descend_speed,
+            )
+        )
         rotate = float(np.clip(c.rotate_gain * turn, -1.0, 1.0))
     elif phase == "close":
         if dz > c.lifting_height:
@@ -242,43 +257,49 @@ class ServoExpert(Policy):
         return TipCommand(v_tip=v, rotate=rotate, grip=grip)
 
 
-#: the teacher of session 3's clone (``ppo-clone``): the yaw funnel loosened so that descending does not hinge on
-#: a yaw error the clone reads badly (docs/training.md)
+#: the yaw funnel loosened (0.35 rad at hover height, 0.5 rad at the bottom, against 0.08 and
+#: 0.2): descending does not hinge on a yaw error that a network reads from its camera badly
 LOOSE_YAW = {"yaw_tolerance": 0.35, "yaw_tolerance_low": 0.5}
-
-
-def loose_servo(config: ServoConfig | None = None, tip_speed: float | None = None) -> ServoExpert:
-    """``load("servo-loose")``: the servo expert with :data:`LOOSE_YAW` (other fields of
-    ``config`` kept)."""
-    from dataclasses import replace
-
-    return ServoExpert(replace(config or ServoConfig(), **LOOSE_YAW), tip_speed)
-
-
-#: session 10: the loose teacher descending faster (2 m/s, never below 0.6 m/s, gain 4 /s, against
-#: 0.8, 0.25 and 2): 97.4 % of the 1000 piles of record against servo-loose's 95.1 % (won 36,
-#: lost 13), the first teacher above 95.3 %; the time saved goes to the retry (docs/training.md)
+#: a faster descent (2 m/s, never below 0.6 m/s, gain 4 /s, against 0.8, 0.25 and 2): the time
+#: saved goes to a second try
 FAST_DESCENT = {"descend_speed": 2.0, "descend_min_speed": 0.6, "descend_gain": 4.0}
-
-
-def fast_servo(config: ServoConfig | None = None, tip_speed: float | None = None) -> ServoExpert:
-    """``load("servo-fast")``: :func:`loose_servo` with :data:`FAST_DESCENT` (other fields of
-    ``config`` kept)."""
-    from dataclasses import replace
-
-    return loose_servo(replace(config or ServoConfig(), **FAST_DESCENT), tip_speed)
-
-
-#: session 15: while closing above the target depth, press down at 1 m/s until the jaws are 0.3
-#: open (against 0.3 m/s until 0.6): a jaw tip resting on a neighbouring log slides off it and
-#: the grapple sinks onto the target instead of shutting above it. On the 300 training piles at
-#: 900 placements 888 grasps against servo-fast's 877 (won 17, lost 6; docs/training.md)
+#: while closing above the target depth, press down at 1 m/s until the jaws are 0.3 open
+#: (against 0.3 m/s until 0.6): a jaw tip resting on a neighbouring log slides off it and the
+#: grapple sinks onto the target instead of shutting above it
 PRESS_CLOSE = {"close_push": 1.0, "push_open": 0.3}
 
+#: The servo expert's presets for training configuration: name -> the :class:`ServoConfig`
+#: fields it sets (each preset adds to the one before it).
+#:
+#: - ``"base"``: the defaults (:class:`ServoConfig`);
+#: - ``"loose"``: + :data:`LOOSE_YAW`, the loosened yaw funnel;
+#: - ``"fast"``: + :data:`FAST_DESCENT`, the faster descent;
+#: - ``"press"``: + :data:`PRESS_CLOSE`, pressing down while the jaws close; the privileged
+#:   teacher of the training recipe, registered as ``load("servo")``.
+PRESETS: dict[str, dict[str, float]] = {
+    "base": {},
+    "loose": {**LOOSE_YAW},
+    "fast": {**LOOSE_YAW, **FAST_DESCENT},
+    "press": {**LOOSE_YAW, **FAST_DESCENT, **PRESS_CLOSE},
+}
 
-def press_servo(config: ServoConfig | None = None, tip_speed: float | None = None) -> ServoExpert:
-    """``load("servo-press")``: :func:`fast_servo` with :data:`PRESS_CLOSE` (other fields of
-    ``config`` kept)."""
+
+def make_servo(
+    preset: str, config: ServoConfig | None = None, tip_speed: float | None = None
+) -> ServoExpert:
+    """The servo expert with preset ``preset`` of :data:`PRESETS` ("base", "loose", "fast",
+    "press") set over ``config`` (default :class:`ServoConfig`; its other fields are kept).
+
+    Raises:
+        UnknownName: no such preset.
+    """
     from dataclasses import replace
 
-    return fast_servo(replace(config or ServoConfig(), **PRESS_CLOSE), tip_speed)
+    if preset not in PRESETS:
+        raise UnknownName("servo preset", preset, list(PRESETS))
+    return ServoExpert(replace(config or ServoConfig(), **PRESETS[preset]), tip_speed)
+
+
+def teacher(config: ServoConfig | None = None, tip_speed: float | None = None) -> ServoExpert:
+    """``load("servo")``: the privileged teacher of the training recipe, the "press" preset."""
+    return make_servo("press", config, tip_speed)
