@@ -23,7 +23,8 @@ TINY = [
 
 
 def cli_args(*args, skip: tuple[str, ...] = ()) -> list[str]:
-    """``craneassist train`` arguments: ``args`` then every TINY setting not starting with ``skip``."""
+    """``craneassist train`` arguments: ``args``, then each TINY setting not starting with
+    ``skip``."""
     return [*args, *[x for kv in TINY if not kv.startswith(skip) for x in ("--set", kv)]]
 
 

@@ -1,4 +1,5 @@
-"""The shipped agent: it loads, acts deterministically on every CPU, and grasps; ensembles of learned agents."""
+"""The shipped agent: it loads, acts deterministically on every CPU and grasps; ensembles of
+learned agents."""
 
 from __future__ import annotations
 
@@ -132,7 +133,7 @@ def test_ensemble_drives_the_clipped_mean_of_its_members_unclipped_actions():
     env.close()
     # one member: that policy's command, exactly
     assert EnsemblePolicy([shipped]).act(obs) == shipped.act(obs)
-    # load("a.zip+b.zip") builds one (what craneassist eval --policy takes); a servo has no mean action
+    # load("a.zip+b.zip") builds one (what eval --policy takes); an expert has no mean action
     two = load(f"{shipped_checkpoint()}+{shipped_checkpoint('ppo_clone.zip')}")
     assert isinstance(two, EnsemblePolicy) and len(two.members) == 2
     assert np.allclose(
@@ -141,8 +142,8 @@ def test_ensemble_drives_the_clipped_mean_of_its_members_unclipped_actions():
             (shipped.mean_action(obs).astype(float) + load("ppo-clone").mean_action(obs)) / 2, -1, 1
         ),
     )
-    with pytest.raises(ValueError, match="servo-press has none"):
-        load(f"{shipped_checkpoint()}+servo-press")
+    with pytest.raises(ValueError, match="scripted has none"):
+        load(f"{shipped_checkpoint()}+scripted")
 
     class Fixed:  # a member whose mean action is given (the law, not the network, is tested)
         def __init__(self, a, tip_speed=shipped.tip_speed):

@@ -37,16 +37,11 @@ DATA_KEYS = ("state", "action", "return", "yaw_err")
 
 
 def servo_preset(preset: str):
-    """The servo expert with one of the presets of :data:`NAMED_TEACHERS`."""
-    from craneassist.policies import servo
+    """The servo expert with one of the presets of :data:`NAMED_TEACHERS` ("base", "loose",
+    "fast", "press"; :func:`craneassist.policies.servo.make_servo`)."""
+    from craneassist.policies.servo import make_servo
 
-    makers = {
-        "base": servo.ServoExpert,
-        "loose": servo.loose_servo,
-        "fast": servo.fast_servo,
-        "press": servo.press_servo,
-    }
-    return makers[preset]()
+    return make_servo(preset)
 
 
 def make_expert(name: str, expert_config: str = ""):

@@ -147,7 +147,8 @@ def fit_value(
     if log:
         log(
             f"value warm-up on {n} states, {len(held_r)} held out: their mean squared error "
-            f"{before[0]:.3f} -> {best[0]:.3f}, explained variance {before[1]:.3f} -> {best[1]:.3f} "
+            f"{before[0]:.3f} -> {best[0]:.3f}, "
+            f"explained variance {before[1]:.3f} -> {best[1]:.3f} "
             f"(epoch {best_epoch} of {epochs})"
         )
     return before[0], best[0]

@@ -115,7 +115,8 @@ def resume_model(
     model = PPO.load(path, env=env, device="cpu", custom_objects=custom)
     note(
         f"resumed from {path} at {model.num_timesteps} PPO steps (n_steps {model.n_steps}, "
-        f"batch {model.batch_size}, epochs {model.n_epochs}, learning rate {model.learning_rate:g}, "
+        f"batch {model.batch_size}, epochs {model.n_epochs}, "
+        f"learning rate {model.learning_rate:g}, "
         f"gamma {model.gamma:g}, lambda {model.gae_lambda:g})"
     )
     if cfg.resume_log_std is not None:
@@ -188,7 +189,8 @@ def learn(
             model, out / f"lesson_{cb.lesson}.zip", cfg, {"difficulty": cb.difficulty}
         )
         note(
-            f"lesson {cb.lesson} (d={cb.difficulty:.1f}) at {model.num_timesteps} PPO steps: {p.name}"
+            f"lesson {cb.lesson} (d={cb.difficulty:.1f}) at {model.num_timesteps} PPO steps: "
+            f"{p.name}"
         )
 
     def stage() -> None:
