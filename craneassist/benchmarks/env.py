@@ -1,4 +1,5 @@
-"""``craneassist bench env``: grasping-env steps per second and where a step's time goes.
+"""Measure the grasping env's steps per second on one core and in subprocess workers, and
+where one step's time goes.
 
 The env is ``make_env(EnvConfig(pile_library="eval"))`` (camera included), driven by
 uniform random actions (``--policy random``, seeded) or the scripted expert
@@ -22,6 +23,8 @@ import time
 import types
 
 import numpy as np
+
+from craneassist.argtypes import HelpFormatter, description, nonnegative_int, positive_int
 
 TARGET_STEPS_PER_S = 500.0
 
@@ -138,17 +141,28 @@ def _vec_rate(workers: int, steps: int, seed: int) -> float:
         vec.close()
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="craneassist bench env", description=__doc__.split("\n")[0])
-    ap.add_argument("--steps", type=int, default=2000, help="env steps per repeat")
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--policy", choices=("random", "scripted"), default="random")
-    ap.add_argument("--workers", type=int, default=2, help="subprocess envs (0: skip)")
-    ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args(argv)
-    if args.steps < 1 or args.repeats < 1 or args.workers < 0:
-        ap.error("--steps and --repeats must be >= 1, --workers >= 0")
+def configure(parser: argparse.ArgumentParser) -> None:
+    """The options of ``craneassist bench env``."""
+    parser.add_argument("--steps", type=positive_int, default=2000, help="env steps per repeat")
+    parser.add_argument(
+        "--repeats", type=positive_int, default=3, help="timed repeats (the median is shown)"
+    )
+    parser.add_argument(
+        "--policy",
+        choices=("random", "scripted"),
+        default="random",
+        help="what drives the env: seeded uniform random actions or the scripted expert",
+    )
+    parser.add_argument(
+        "--workers", type=nonnegative_int, default=2, help="subprocess envs timed (0: skip)"
+    )
+    parser.add_argument(
+        "--seed", type=nonnegative_int, default=0, help="seed of the actions and the resets"
+    )
 
+
+def run(args: argparse.Namespace) -> int:
+    """Time the env, print the figures; exit 1 if one core is below the target rate."""
     env = _make_env()
     driver = _Driver(env, args.policy, args.seed)
     _run(env, driver, 50, args.seed)  # warm-up: library load, caches
@@ -183,6 +197,16 @@ def main(argv: list[str] | None = None) -> int:
     for k in ("physics", "camera", "resolver", "rest"):
         print(f"  {k:9s} {1e6 * prof[k]:8.1f} us  {100 * prof[k] / tot:5.1f} %")
     return 0 if rate >= TARGET_STEPS_PER_S else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="craneassist bench env",
+        description=description(__doc__),
+        formatter_class=HelpFormatter,
+    )
+    configure(parser)
+    return run(parser.parse_args(argv))
 
 
 if __name__ == "__main__":  # pragma: no cover

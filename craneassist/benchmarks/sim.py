@@ -1,5 +1,5 @@
-"""``craneassist bench sim``: control steps per second of the World with a 5-log load,
-against the same number of bare ``stepSimulation`` calls on the same scene, same run.
+"""Measure the World's control steps per second with a 5-log load against the same number of
+bare ``stepSimulation`` calls on the same scene, in the same run.
 
 Two scenes, each timed in the same run:
 
@@ -25,6 +25,9 @@ import time
 import types
 
 import numpy as np
+
+from craneassist.argtypes import HelpFormatter, description, positive_int
+from craneassist.errors import InvalidInput
 
 #: Targets of the issue: overhead over bare physics and cost of one control step.
 TARGET_OVERHEAD = 0.25
@@ -101,14 +104,21 @@ def _time_scene(world, setup, cmds, repeats: int) -> tuple[float, float, float]:
     return float(np.median(world_t)), float(np.median(bare_t)), float(np.median(own_t))
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="craneassist bench sim", description=__doc__.split("\n")[0])
-    ap.add_argument("--steps", type=int, default=1000, help="control steps per repeat")
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--library", default="eval", help="pile library of the pile scene")
-    args = ap.parse_args(argv)
-    if args.steps < 1 or args.repeats < 1:
-        ap.error("--steps and --repeats must be >= 1")
+def configure(parser: argparse.ArgumentParser) -> None:
+    """The options of ``craneassist bench sim``."""
+    parser.add_argument("--steps", type=positive_int, default=1000, help="control steps per repeat")
+    parser.add_argument(
+        "--repeats", type=positive_int, default=5, help="timed repeats (the median is shown)"
+    )
+    parser.add_argument(
+        "--library",
+        default="eval",
+        help="pile library of the pile scene (train, eval or a path); its first 5-log pile is used",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Time both scenes, print the figures; exit 1 if a target is missed."""
     from craneassist.kinematics.types import TipCommand
     from craneassist.sim.library import load_library
     from craneassist.sim.placement import pile_pose
@@ -117,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     lib = load_library(args.library)
     five = [k for k, pl in enumerate(lib) if pl.n_logs == 5]
     if not five:
-        ap.error(f"library {args.library!r} has no 5-log pile")
+        raise InvalidInput(f"library {args.library!r} has no 5-log pile")
     pile = lib[five[0]]
     world = World()
     pose = pile_pose(
@@ -165,6 +175,16 @@ def main(argv: list[str] | None = None) -> int:
         )
     world.close()
     return 0 if ok else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="craneassist bench sim",
+        description=description(__doc__),
+        formatter_class=HelpFormatter,
+    )
+    configure(parser)
+    return run(parser.parse_args(argv))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,4 +1,4 @@
-"""``craneassist bench vcam``: one virtual-camera render vs PyBullet's ``getCameraImage``.
+"""Measure one virtual-camera render against PyBullet's ``getCameraImage`` of the same view.
 
 Three scenes, each timed in the same run: the simulated World with the crane and a library
 pile beside the forwarder (what a PyBullet camera in the env would have to render; the
@@ -19,8 +19,11 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from pathlib import Path
 
 import numpy as np
+
+from craneassist.argtypes import HelpFormatter, description, positive_float, positive_int
 
 _BLOCKS = 10  # the render and PyBullet loops alternate in this many blocks
 _CV_RENDERS = 1000  # most poses of the interleaved OpenCV comparison
@@ -117,26 +120,34 @@ def cv2_renderer(cam):
     return render
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="craneassist bench vcam", description=__doc__.split("\n")[0])
-    ap.add_argument("--renders", type=int, default=5000, help="virtual-camera renders timed")
-    ap.add_argument("--pybullet", type=int, default=300, help="getCameraImage calls timed")
-    ap.add_argument("--logs", type=int, default=5, help="logs in the pile")
-    ap.add_argument(
+def configure(parser: argparse.ArgumentParser) -> None:
+    """The options of ``craneassist bench vcam``."""
+    parser.add_argument(
+        "--renders", type=positive_int, default=5000, help="virtual-camera renders timed"
+    )
+    parser.add_argument(
+        "--pybullet", type=positive_int, default=300, help="getCameraImage calls timed"
+    )
+    parser.add_argument("--logs", type=positive_int, default=5, help="logs in the pile")
+    parser.add_argument(
         "--resolution",
-        type=int,
+        type=positive_int,
         default=None,
         help="capture pixels per side (default: PileConfig.capture_resolution)",
     )
-    ap.add_argument(
+    parser.add_argument(
         "--size",
-        type=float,
+        type=positive_float,
         default=None,
         help="capture side [m] (default: PileConfig.capture_size)",
     )
-    ap.add_argument("--strip", default=None, help="also save an approach strip PNG here")
-    args = ap.parse_args(argv)
+    parser.add_argument(
+        "--strip", type=Path, default=None, help="also save an approach strip PNG here"
+    )
 
+
+def run(args: argparse.Namespace) -> int:
+    """Time the renders, print the figures; exit 1 if a target is missed."""
     from craneassist.sim.bullet import import_pybullet
 
     p = import_pybullet()
@@ -269,6 +280,16 @@ def main(argv: list[str] | None = None) -> int:
         path = save_frames_png(approach_frames(cam, recon), args.strip)
         print(f"approach strip saved to {path}")
     return 0 if ok else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="craneassist bench vcam",
+        description=description(__doc__),
+        formatter_class=HelpFormatter,
+    )
+    configure(parser)
+    return run(parser.parse_args(argv))
 
 
 if __name__ == "__main__":  # pragma: no cover
