@@ -48,12 +48,12 @@ def side_eye(target) -> tuple[tuple[float, float, float], tuple[float, float, fl
     """A camera that sees the crane (at the origin) and a pile at ``target`` from the side:
     (eye, look target) [m]."""
     t = np.asarray(target, dtype=float)[:2]
-    mid = 0.5 * t
+    mid = 0.55 * t
     d = t / (np.linalg.norm(t) + 1e-9)
     side = np.array([-d[1], d[0]])
     span = max(8.0, float(np.linalg.norm(t)))
-    eye = mid + 1.6 * span * side - 0.2 * span * d
-    return (float(eye[0]), float(eye[1]), 0.9 * span), (float(mid[0]), float(mid[1]), 0.5)
+    eye = mid + 1.2 * span * side - 0.3 * span * d
+    return (float(eye[0]), float(eye[1]), 0.7 * span), (float(mid[0]), float(mid[1]), 0.3)
 
 
 class EpisodeRecorder:
@@ -195,7 +195,8 @@ class EpisodeRecorder:
             self._start_episode(env, info)  # no log_reset for this episode
         sc = self.scene
         sc.set_tick(self.tick)
-        sc.log_command(cmd, source, limited, estop)
+        sc.log_command(cmd)
+        sc.log_status(source, limited, estop)
         sc.log_rewards(info)
         if source != self._source:
             sc.event(f"{source} drives")

@@ -89,6 +89,7 @@ def blueprint(eye=None, look_target=None):
         rrb.Horizontal(scene, side, column_shares=[3.0, 2.0]),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline="tick"),
     )
 
 
@@ -329,19 +330,23 @@ class Scene:
         img = np.asarray(image, dtype=np.float32)
         self.rec.log(
             "camera/depth",
-            rr.DepthImage(img[0], meter=1.0, colormap="turbo", depth_range=(0.0, 1.0)),
+            rr.DepthImage(img[0], meter=1.0, colormap="viridis"),
         )
         grey = (np.clip(img[1], 0.0, 1.0) * 255).astype(np.uint8)
         self.rec.log("camera/grey", rr.Image(grey, color_model="L"))
 
-    def log_command(
-        self, cmd, source: str | None = None, limited: bool | None = None, estop: bool | None = None
-    ) -> None:
-        """The tip command applied this tick, who gave it, the fence's flag and the e-stop."""
+    def log_command(self, cmd) -> None:
+        """The tip command applied this tick (a ``TipCommand``)."""
         log = self.rec.log
         log("plots/cmd/v_tip", rr.Scalars(np.asarray(cmd.v_tip, dtype=float)))
         log("plots/cmd/rotate", rr.Scalars(float(cmd.rotate)))
         log("plots/grip/command", rr.Scalars(float(cmd.grip)))
+
+    def log_status(
+        self, source: str | None = None, limited: bool | None = None, estop: bool | None = None
+    ) -> None:
+        """Who gave this tick's command, whether the fence changed it, the e-stop (those given)."""
+        log = self.rec.log
         if source is not None:
             log("plots/status/source", rr.Scalars(float(SOURCE_CODES.get(source, 0))))
         if limited is not None:

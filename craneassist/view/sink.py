@@ -35,9 +35,22 @@ _analytics_done = False
 
 
 def rerun_cli() -> list[str]:
-    """The command that runs the Rerun CLI of the installed ``rerun-sdk``."""
+    """The command that runs the Rerun CLI binary of the installed ``rerun-sdk``.
+
+    The binary itself, not ``python -m rerun_cli`` (a wrapper process whose end would leave
+    the binary running); ``RERUN_CLI_PATH`` overrides it, as it does for that wrapper.
+    """
     require("rerun", "view")
-    return [sys.executable, "-m", "rerun_cli"]
+    path = os.environ.get("RERUN_CLI_PATH")
+    if not path:
+        import rerun_cli
+
+        path = os.path.join(os.path.dirname(rerun_cli.__file__), "rerun")
+        if sys.platform.startswith("win"):
+            path += ".exe"
+    if not os.path.isfile(path):
+        raise InvalidInput(f"the Rerun CLI is missing from the rerun-sdk install: {path}")
+    return [path]
 
 
 def disable_analytics() -> bool:
