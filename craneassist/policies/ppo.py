@@ -16,8 +16,8 @@ from craneassist.policies.base import Policy
 
 #: the checkpoint shipped in the package (made by the command in docs/training.md)
 SHIPPED = "ppo_grasp.zip"
-#: a behaviour-cloned network (cloning + 2 DAgger rounds from the servo expert with a loose
-#: yaw funnel; 87.4 % on the 1000 piles of record), which the paper's studies in
+#: a behaviour-cloned network (cloning + 2 DAgger rounds from the servo expert's "loose"
+#: preset; 87.4 % on the 1000 piles of record), which the paper's studies in
 #: docs/results.md were measured on: ``load("ppo-clone")``
 CLONE = "ppo_clone.zip"
 #: what every checkpoint written by ``craneassist train`` records beside the SB3 model
@@ -167,7 +167,7 @@ class PPOPolicy(Policy):
 
 def load_clone(**kwargs) -> PPOPolicy:
     """The behaviour-cloned network the paper's studies were measured on (``load("ppo-clone")``):
-    cloning and 2 DAgger rounds from the loose-funnel servo expert, no grip gain."""
+    cloning and 2 DAgger rounds from the servo expert's "loose" preset, no grip gain."""
     return load_shipped(name=CLONE, **kwargs)
 
 
