@@ -46,7 +46,9 @@ def test_check_env_passes_on_every_variant(variant):
     from gymnasium.utils.env_checker import check_env
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-    e = gym.make(ENV_ID, config=EnvConfig(obs=ObservationConfig.variant(variant), pile_library="eval"))
+    e = gym.make(
+        ENV_ID, config=EnvConfig(obs=ObservationConfig.variant(variant), pile_library="eval")
+    )
     try:
         check_env(e.unwrapped, skip_render_check=True)
         sb3_check_env(e.unwrapped, warn=False)
@@ -137,7 +139,9 @@ def test_scripted_episode_climbs_the_stages_and_succeeds(env):
     guide = [info["r_guide"] for _, _, info in traj]
     assert stages[0] == 1 and max(stages) == 3
     first3 = stages.index(3)
-    assert np.mean(guide[first3:]) > np.mean(guide[: max(1, stages.index(2) if 2 in stages else first3)])
+    assert np.mean(guide[first3:]) > np.mean(
+        guide[: max(1, stages.index(2) if 2 in stages else first3)]
+    )
     last = traj[-1][2]
     assert last["is_success"] and last["r_target"] > 20
 

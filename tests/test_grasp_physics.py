@@ -26,7 +26,9 @@ def ik(crane, target, q) -> np.ndarray:
         e = np.asarray(target) - p
         if np.linalg.norm(e) < 1e-6:
             break
-        q = np.clip(q + J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(3), e), crane.lower, crane.upper)
+        q = np.clip(
+            q + J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(3), e), crane.lower, crane.upper
+        )
     return q
 
 
@@ -46,7 +48,7 @@ def grasp_and_lift(world: World, ground_z: float, xy=None, lift: float = 1.1, ho
             v[:2] = np.clip(2.0 * (np.asarray(xy) - s.grapple_pos[:2]), -0.3, 0.3)
         world.apply(TipCommand(v_tip=v, grip=-1.0))
         s = world.step()
-        # not on jaw contact: the jaws land on neighbouring logs (../shared/notes)
+        # not on jaw contact: the jaws land on neighbouring logs
         if s.head_contact or s.grapple_pos[2] < ground_z + STOP_HEIGHT:
             break
     for _ in range(40):  # close: 0.683 rad at 0.6 rad/s takes 1.1 s; jaws stall on logs/ground

@@ -5,8 +5,7 @@ Two scenes, each timed in the same run:
 
 * ``pile``: a 5-log pile of the shipped evaluation library (``load_library("eval")``:
   Perlin heightfield patch at the library's terrain grid, apron, settled logs) spawned by
-  ``World.reset(pile=..., pile_pose=...)`` just under the grapple (difficulty 0), as the
-  issue asks; the heightfield and the log contacts make the physics dearer.
+  ``World.reset(pile=..., pile_pose=...)`` just under the grapple (difficulty 0); the heightfield and the log contacts make the physics dearer.
 * ``plane``: crane and 5 logs laid on the ground plane near the grapple (cheap physics,
   so the world's own Python shows the most).
 
@@ -29,7 +28,7 @@ import numpy as np
 from craneassist.argtypes import HelpFormatter, description, positive_int
 from craneassist.errors import InvalidInput
 
-#: Targets of the issue: overhead over bare physics and cost of one control step.
+#: Targets: overhead over bare physics and cost of one control step.
 TARGET_OVERHEAD = 0.25
 TARGET_STEP_S = 2e-3
 

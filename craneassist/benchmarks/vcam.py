@@ -73,7 +73,7 @@ def cv2_renderer(cam):
     """The same render through OpenCV's ``warpAffine`` (INTER_LINEAR, constant border at the
     ground height and background grey), or None when OpenCV is not installed.
 
-    Kept here as the measured alternative the issue allows: OpenCV interpolates with
+    Kept here as a measured alternative: OpenCV interpolates with
     fixed-point weights (1/32 of a pixel), so it is not the exact bilinear value the camera
     promises, and at 64 x 64 it is not faster either (see the printed figures).
     """

@@ -60,7 +60,9 @@ class CraneCNN(_sb3_layers.BaseFeaturesExtractor):
         if self.camera_norm not in ("none", "standardize"):
             from craneassist.errors import InvalidInput
 
-            raise InvalidInput(f"camera_norm must be 'none' or 'standardize', got {self.camera_norm!r}")
+            raise InvalidInput(
+                f"camera_norm must be 'none' or 'standardize', got {self.camera_norm!r}"
+            )
         scale = list(cfg.state_scale[:n_state]) + [1.0] * max(0, n_state - len(cfg.state_scale))
         self.register_buffer("state_scale", torch.tensor(scale, dtype=torch.float32))
         if has_camera:

@@ -76,7 +76,9 @@ class MachineConfig:
     jaw_friction: float = 0.8  # lateral friction of the jaws and head
     jaw_force: float = 20000.0  # torque limit of each jaw's cylinder [N m] (20 kNm holds 5 logs)
     swing_damping: float = 200.0  # viscous damping of each swing hinge [N m s/rad]
-    start_q: tuple[float, float, float, float] | None = None  # crane start (a-d); None: crane.neutral()
+    start_q: tuple[float, float, float, float] | None = (
+        None  # crane start (a-d); None: crane.neutral()
+    )
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,9 @@ def observation_layout(obs_cfg: ObservationConfig) -> dict:
 class MultiLogGraspEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
-    def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, **overrides):
+    def __init__(
+        self, config: EnvConfig | None = None, render_mode: str | None = None, **overrides
+    ):
         from craneassist.sim.world import World
         from craneassist.vcam import VirtualCamera
 
@@ -105,11 +107,17 @@ class MultiLogGraspEnv(gym.Env):
         if n_logs is None:
             n_logs = int(rng.integers(pc.min_logs, pc.max_logs + 1))
         if not (isinstance(n_logs, (int, np.integer)) and pc.min_logs <= n_logs <= pc.max_logs):
-            raise InvalidInput(f"n_logs must be an integer in {pc.min_logs}..{pc.max_logs}, got {n_logs!r}")
+            raise InvalidInput(
+                f"n_logs must be an integer in {pc.min_logs}..{pc.max_logs}, got {n_logs!r}"
+            )
         if self.config.pile_library is not None:
             if self._library is None:
                 self._library_pile(0)
-            idx = [i for i, p in enumerate(self._library) if p.n_logs == n_logs] if "n_logs" in options else list(range(len(self._library)))
+            idx = (
+                [i for i, p in enumerate(self._library) if p.n_logs == n_logs]
+                if "n_logs" in options
+                else list(range(len(self._library)))
+            )
             if not idx:
                 raise InvalidInput(f"library {self.config.pile_library!r} has no {n_logs}-log pile")
             return self._library[int(rng.choice(idx))]
@@ -133,8 +141,10 @@ class MultiLogGraspEnv(gym.Env):
         options = dict(options or {})
         unknown = set(options) - {"difficulty", "pile", "n_logs", "target_offset"}
         if unknown:
-            raise InvalidInput(f"unknown reset options {sorted(unknown)}; "
-                               "known: difficulty, pile, n_logs, target_offset")
+            raise InvalidInput(
+                f"unknown reset options {sorted(unknown)}; "
+                "known: difficulty, pile, n_logs, target_offset"
+            )
         offset = np.zeros(2)
         if options.get("target_offset") is not None:
             # shift the given target grasp position (world frame, metres): the observation's
@@ -144,14 +154,17 @@ class MultiLogGraspEnv(gym.Env):
             except (TypeError, ValueError):
                 offset = np.full(1, np.nan)
             if offset.shape != (2,) or not np.all(np.isfinite(offset)):
-                raise InvalidInput(f"target_offset must be 2 finite numbers (dx, dy) [m], "
-                                   f"got {options['target_offset']!r}")
+                raise InvalidInput(
+                    f"target_offset must be 2 finite numbers (dx, dy) [m], "
+                    f"got {options['target_offset']!r}"
+                )
         d = float(options.get("difficulty", self.config.difficulty))
         if not (0.0 <= d <= 1.0):
             raise InvalidInput(f"difficulty must lie in [0, 1], got {d}")
         pile = self._draw_pile(options)
-        pose = pile_pose(d, self.np_random, self.world.start_tip_xy, self.config.sim,
-                         target_xy=pile.target[:2])
+        pose = pile_pose(
+            d, self.np_random, self.world.start_tip_xy, self.config.sim, target_xy=pile.target[:2]
+        )
         self.world.reset(pile=pile, pile_pose=pose)
         self._pile = pile
         self._pile_pose = np.asarray(pose, dtype=float)
@@ -159,8 +172,14 @@ class MultiLogGraspEnv(gym.Env):
         self.lift_required = lift_height(d, self.config.sim)
         c, s = math.cos(pose[3]), math.sin(pose[3])
         tx, ty, tz, tyaw = (float(v) for v in pile.target)
-        self.target = np.array([pose[0] + c * tx - s * ty + offset[0],
-                                pose[1] + s * tx + c * ty + offset[1], pose[2] + tz, tyaw + pose[3]])
+        self.target = np.array(
+            [
+                pose[0] + c * tx - s * ty + offset[0],
+                pose[1] + s * tx + c * ty + offset[1],
+                pose[2] + tz,
+                tyaw + pose[3],
+            ]
+        )
         self._rot = np.array([[c, s], [-s, c]])  # world -> pile frame
         self.steps = 0
         self.grasp_pose = None
@@ -190,14 +209,16 @@ class MultiLogGraspEnv(gym.Env):
     # -- observation, reward, info ------------------------------------------------------
     def _observation(self, st) -> dict:
         crane = self.world.crane
-        state = state_vector(st, self.target, self._limits, self.config.obs,
-                             (crane.lower, crane.upper))
+        state = state_vector(
+            st, self.target, self._limits, self.config.obs, (crane.lower, crane.upper)
+        )
         obs = {"state": state}
         if self._channels:
             r = st.grapple_pos - self._pile_pose[:3]
             xy = self._rot @ r[:2]
-            img = self.camera.render(self._pile.reconstruction, (xy[0], xy[1], r[2]),
-                                     st.grapple_yaw - self._pile_pose[3])
+            img = self.camera.render(
+                self._pile.reconstruction, (xy[0], xy[1], r[2]), st.grapple_yaw - self._pile_pose[3]
+            )
             obs["camera"] = img[self._channels] if len(self._channels) < 2 else img
         return obs
 
