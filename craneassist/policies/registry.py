@@ -51,8 +51,9 @@ def _read_entry_points() -> None:
 
 
 def load(name_or_path: str | Path, **kwargs) -> Policy:
-    """A policy by registry name (``"zero"``, ``"scripted"``, ``"ppo"``, a plugin's name) or by
-    checkpoint path (``*.zip``); ``"a.zip+b.zip+..."`` drives learned policies as one
+    """A policy by registry name (``"zero"``, ``"scripted"``, ``"servo"``, ``"ppo"``,
+    ``"ppo-clone"``, a plugin's name) or by checkpoint path (``*.zip``); ``"a.zip+b.zip+..."``
+    drives learned policies as one
     (:class:`~craneassist.policies.ensemble.EnsemblePolicy`).
 
     Raises:
