@@ -72,13 +72,13 @@ class Listener:
             "cmd/out": [],
             "cmd/operator": [],
             "cmd/agent": [],
-            "mixer/stats": [],
+            "diag/mixer": [],
         }
         decoders = {
             "cmd/out": schema.decode_command,
             "cmd/operator": schema.decode_command,
             "cmd/agent": schema.decode_command,
-            "mixer/stats": json.loads,
+            "diag/mixer": json.loads,
         }
         self.subs = [
             session.declare_subscriber(prefix + k, self._cb(k, decoders[k])) for k in self.log

@@ -91,14 +91,18 @@ def test_malformed_messages_are_dropped_and_counted_and_the_mixer_keeps_running(
     _, m = lis.wait_for("cmd/out", lambda m: m.source == "operator", timeout=5)
     np.testing.assert_allclose(m.cmd.v_tip, [0.1, 0, 0])
     want = {k: len(v) for k, v in bad.items()}
-    _, st = lis.wait_for("mixer/stats", lambda s: s["dropped"] == want, timeout=5)
+    _, st = lis.wait_for("diag/mixer", lambda s: s["dropped"] == want, timeout=5)
     assert st["accepted"].get("cmd/operator") == 1
+    assert st["reasons"] == {k: {"malformed": n} for k, n in want.items()}  # and why
+    assert st["node"] == "mixer" and "non-finite" not in st["last_reason"]["cmd/agent"]
     assert mixer.poll() is None
     # Ctrl-C: the mixer closes its session and exits promptly with its final counts.
     mixer.send_signal(signal.SIGINT)
-    out, _ = mixer.communicate(timeout=5)
+    out, err = mixer.communicate(timeout=5)
     assert mixer.returncode == 0
     assert json.loads(out.strip().splitlines()[-1])["dropped"] == want
+    for k in want:  # each key's first drop is logged with its reason
+        assert f"dropping {k} messages (malformed)" in err, err
 
 
 def test_killing_the_agent_mid_grasp_leaves_the_crane_stopped(hub):

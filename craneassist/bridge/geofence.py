@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from craneassist.bridge.config import FenceConfig
-from craneassist.errors import InvalidInput
+from craneassist.errors import InvalidInput, UnknownName
 from craneassist.kinematics.types import TipCommand, as_vector
 
 Terrain = Callable[[float, float], float]
@@ -226,6 +226,14 @@ class GeoFence:
         if self.ground_clearance is not None and not math.isfinite(self.ground_clearance):
             raise InvalidInput(f"ground clearance must be finite, got {self.ground_clearance!r}")
         self.axis = tuple(as_vector(self.axis, 2, "axis").tolist())
+        self._solve_qp = _qp_solver(self.config.solver)
+
+    def warm_up(self) -> None:
+        """Solve one projection QP, so that the first command a running node must limit does
+        not pay the solver's first-call costs (the QP library is imported when the fence is
+        built)."""
+        at = FenceAt(self, ("warm-up",), np.array([[1.0, 0.0, 0.0]]), np.array([0.0]))
+        at.filter_velocity(np.array([1.0, 0.0, 0.0]))
 
     # -- loading --------------------------------------------------------------------------
     @classmethod
@@ -400,6 +408,22 @@ class GeoFence:
         return self.at(tip).filter(cmd)
 
 
+def _qp_solver(name: str) -> Callable[..., np.ndarray | None]:
+    """``qpsolvers.solve_qp`` bound to backend ``name``, imported now (at start-up, not on the
+    first command that needs it: the import takes about a second).
+
+    Raises:
+        UnknownName: the backend is not installed.
+    """
+    import functools
+
+    import qpsolvers
+
+    if name not in qpsolvers.available_solvers:
+        raise UnknownName("QP solver", name, qpsolvers.available_solvers)
+    return functools.partial(qpsolvers.solve_qp, solver=name)
+
+
 class FenceAt:
     """A :class:`GeoFence`'s constraints ``A v <= b`` at one tip position (see
     :meth:`GeoFence.at`); the filter itself, identical to the fence's at that position."""
@@ -422,10 +446,8 @@ class FenceAt:
         """Like :meth:`GeoFence.filter_velocity` at this position; ``u`` a finite (3,) array."""
         if self.admits(u):
             return u, (), True
-        import qpsolvers
-
         A, b = self.A, self.b
-        sol = qpsolvers.solve_qp(2.0 * np.eye(3), -2.0 * u, A, b, solver=self.fence.config.solver)
+        sol = self.fence._solve_qp(2.0 * np.eye(3), -2.0 * u, A, b)
         if sol is None or not np.all(np.isfinite(sol)) or np.any(A @ sol > b + 1e-6):
             return np.zeros(3), self.names, False
         names = tuple(n for n, row, bi in zip(self.names, A, b) if row @ sol >= bi - 1e-6)

@@ -55,18 +55,25 @@ def _dumps(obj: Any) -> bytes:
     return _ENCODER.encode(obj).encode()
 
 
+def _show(v: Any) -> str:
+    """A short text of a value for an error message (a huge integer by its size alone)."""
+    if isinstance(v, int) and not isinstance(v, bool) and v.bit_length() > 256:
+        return f"an integer of {v.bit_length()} bits"
+    return f"{v!r:.80}"
+
+
 def _number(d: dict, key: str, lo: float = -math.inf, hi: float = math.inf) -> float:
     if key not in d:
         raise InvalidInput(f"missing field {key!r}")
     v = d[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise InvalidInput(f"field {key!r} must be a number, got {v!r}")
-    v = float(v)
-    if not math.isfinite(v):
+        raise InvalidInput(f"field {key!r} must be a number, got {_show(v)}")
+    # an int is compared before it becomes a float: float() of one beyond 1.8e308 overflows
+    if type(v) is float and not math.isfinite(v):
         raise InvalidInput(f"field {key!r} must be finite, got {v!r}")
     if v < lo or v > hi:
-        raise InvalidInput(f"field {key!r} = {v!r} outside [{lo}, {hi}]")
-    return v
+        raise InvalidInput(f"field {key!r} = {_show(v)} outside [{lo}, {hi}]")
+    return float(v)
 
 
 def _vector(d: dict, key: str, n: int | None, bound: float) -> np.ndarray:
@@ -74,7 +81,7 @@ def _vector(d: dict, key: str, n: int | None, bound: float) -> np.ndarray:
         raise InvalidInput(f"missing field {key!r}")
     v = d[key]
     if not isinstance(v, list) or (n is not None and len(v) != n):
-        raise InvalidInput(f"field {key!r} must be a list of {n} numbers, got {v!r:.80}")
+        raise InvalidInput(f"field {key!r} must be a list of {n} numbers, got {_show(v)}")
     if n is None and len(v) > 64:
         raise InvalidInput(f"field {key!r} has {len(v)} entries, at most 64 accepted")
     # plain-Python checks: a command's 3 numbers are checked in ~1 us, numpy's ufuncs on so
@@ -83,11 +90,11 @@ def _vector(d: dict, key: str, n: int | None, bound: float) -> np.ndarray:
     for c in v:
         if type(c) is float:
             if not math.isfinite(c):
-                raise InvalidInput(f"field {key!r} must be finite, got {v!r:.80}")
+                raise InvalidInput(f"field {key!r} must be finite, got {_show(c)}")
         elif isinstance(c, bool) or not isinstance(c, int):
-            raise InvalidInput(f"field {key!r} must hold numbers only, got {v!r:.80}")
+            raise InvalidInput(f"field {key!r} must hold numbers only, got {_show(c)}")
         if abs(c) > bound:
-            raise InvalidInput(f"field {key!r} has entries beyond +-{bound}: {v!r:.80}")
+            raise InvalidInput(f"field {key!r} has entries beyond +-{bound}: {_show(c)}")
     return np.array(v, dtype=float)
 
 
@@ -96,7 +103,7 @@ def _bool(d: dict, key: str, default: bool | None = None) -> bool | None:
         return default
     v = d[key]
     if not isinstance(v, bool):
-        raise InvalidInput(f"field {key!r} must be true or false, got {v!r}")
+        raise InvalidInput(f"field {key!r} must be true or false, got {_show(v)}")
     return v
 
 
@@ -167,12 +174,12 @@ def decode_command(payload: bytes, limits: WireLimits = DEFAULT_LIMITS) -> Comma
     stamp = _number(d, "stamp", -limits.max_stamp, limits.max_stamp)
     source = d.get("source")
     if source is not None and source not in SOURCE_NAMES:
-        raise InvalidInput(f"field 'source' must be one of {SOURCE_NAMES}, got {source!r}")
+        raise InvalidInput(f"field 'source' must be one of {SOURCE_NAMES}, got {_show(source)}")
     ref = None
     if d.get("ref") is not None:
         ref = _number(d, "ref", -limits.max_stamp, limits.max_stamp)
     return CommandMsg(
-        cmd=TipCommand._checked(v, rotate, grip),  # each value validated above
+        cmd=TipCommand(v_tip=v, rotate=rotate, grip=grip),
         stamp=stamp,
         deadman=_bool(d, "deadman"),
         source=source,
@@ -236,7 +243,7 @@ def decode_state(payload: bytes, limits: WireLimits = DEFAULT_LIMITS) -> StateMs
     big = limits.max_joint_value
     mode = d.get("mode", "auto")
     if mode not in MODES:
-        raise InvalidInput(f"field 'mode' must be one of {MODES}, got {mode!r}")
+        raise InvalidInput(f"field 'mode' must be one of {MODES}, got {_show(mode)}")
     obs = _vector(d, "obs", None, 1e6) if "obs" in d else None
     return StateMsg(
         stamp=_number(d, "stamp", -limits.max_stamp, limits.max_stamp),
@@ -344,7 +351,7 @@ def decode_mode(payload: bytes, limits: WireLimits = DEFAULT_LIMITS) -> str:
     """A JSON string among ``manual``, ``auto``, ``shared``."""
     m = _loads(payload, limits)
     if m not in MODES:
-        raise InvalidInput(f"mode must be one of {MODES} as a JSON string, got {m!r:.80}")
+        raise InvalidInput(f"mode must be one of {MODES} as a JSON string, got {_show(m)}")
     return m
 
 
@@ -360,37 +367,75 @@ def decode_estop(payload: bytes, limits: WireLimits = DEFAULT_LIMITS) -> bool:
         return True
     if isinstance(m, dict) and m.get("reset") is True:
         return False
-    raise InvalidInput(f'estop must be true or {{"reset": true}}, got {m!r:.80}')
+    raise InvalidInput(f'estop must be true or {{"reset": true}}, got {_show(m)}')
 
 
 # -- drop counting --------------------------------------------------------------------------
-class DropCounter:
-    """Decode with a decoder, drop what fails, count drops by key; thread-safe.
+#: the reason a decoder's refusal is counted under
+MALFORMED = "malformed"
 
-    ``counts`` maps a key expression to the number of dropped messages; ``last_reason``
-    keeps the newest reason per key for logs.
+
+class DropCounter:
+    """A node's counters: messages accepted and dropped per key, drops per key and reason,
+    and other events by name; thread-safe.
+
+    ``counts`` maps a key expression to the number of dropped messages, ``reasons`` maps
+    (key, reason) to its share of them (:data:`MALFORMED` for a decoder's refusal, a node's
+    own reasons such as ``"stale"`` for a well-formed message it refused), ``last_reason``
+    keeps the newest reason text per key for logs, ``events`` counts what else a node
+    reports (commands published, fence interventions).
     """
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self.counts: Counter[str] = Counter()
+        self.reasons: Counter[tuple[str, str]] = Counter()
         self.last_reason: dict[str, str] = {}
         self.accepted: Counter[str] = Counter()
+        self.events: Counter[str] = Counter()
 
     def decode(self, key: str, decoder: Callable[[bytes], Any], payload: bytes) -> Any | None:
         """``decoder(payload)``, or None (counted) when the message is malformed."""
         try:
             msg = decoder(payload)
         except InvalidInput as exc:
-            with self._lock:
-                self.counts[key] += 1
-                self.last_reason[key] = str(exc)
+            self.drop(key, MALFORMED, str(exc))
             return None
         with self._lock:
             self.accepted[key] += 1
         return msg
 
+    def drop(self, key: str, reason: str, detail: str = "") -> None:
+        """Count a message on ``key`` dropped for ``reason`` (a short label; ``detail`` the
+        text kept as the key's last reason)."""
+        with self._lock:
+            self.counts[key] += 1
+            self.reasons[(key, reason)] += 1
+            self.last_reason[key] = (
+                f"{reason}: {detail}" if detail and reason != MALFORMED else (detail or reason)
+            )
+
+    def count(self, event: str, n: int = 1) -> None:
+        """Count ``n`` occurrences of ``event``."""
+        with self._lock:
+            self.events[event] += n
+
     @property
     def total(self) -> int:
         with self._lock:
             return sum(self.counts.values())
+
+    def snapshot(self) -> dict[str, Any]:
+        """The counters as JSON-ready dicts: ``dropped`` {key: n}, ``reasons`` {key: {reason:
+        n}}, ``accepted`` {key: n}, ``events`` {name: n}, ``last_reason`` {key: text}."""
+        with self._lock:
+            reasons: dict[str, dict[str, int]] = {}
+            for (key, why), n in self.reasons.items():
+                reasons.setdefault(key, {})[why] = n
+            return {
+                "dropped": dict(self.counts),
+                "reasons": reasons,
+                "accepted": dict(self.accepted),
+                "events": dict(self.events),
+                "last_reason": dict(self.last_reason),
+            }

@@ -83,6 +83,7 @@ def run_agent(
     import numpy as np
 
     from craneassist.bridge import schema
+    from craneassist.bridge.nodes.diag import DiagReporter
     from craneassist.bridge.nodes.transport import StopSignal, open_session, session_config
 
     stop = stop or StopSignal().event
@@ -105,22 +106,33 @@ def run_agent(
     with open_session(session_config(tc)) as session:
         subs = [session.declare_subscriber(tc.key(k), keep(k)) for k in ("state", "camera")]
         pub = session.declare_publisher(tc.key("cmd/agent"), express=True)
+        diag = DiagReporter(
+            session, tc.key("diag/agent"), "agent", drops, lambda: {"policy": policy_name}
+        )
         log.info("agent %s on %s", policy_name, ", ".join(tc.connect) or "(no hub)")
         cam = None
-        t_cam = -math.inf
+        t_cam = t_seen = -math.inf
         episode = None
         while not stop.is_set():
+            diag.tick()
             if not news.wait(0.1):
                 continue
             news.clear()
             got_state, got_cam = latest["state"], latest["camera"]
-            if got_cam is not None and got_cam[1] > t_cam:
+            if got_cam is not None and got_cam[1] > t_seen:
+                t_seen = got_cam[1]  # each image is decoded (and counted) once
                 img = drops.decode("camera", schema.decode_camera, got_cam[0])
                 if img is not None:
                     cam, t_cam = img, got_cam[1]
             state = drops.decode("state", schema.decode_state, got_state[0]) if got_state else None
             now = time.monotonic()
-            if state is None or state.obs is None or now - t_cam > obs_timeout:
+            if state is None:
+                continue
+            if state.obs is None:
+                drops.drop("state", "no obs", "the state carries no policy observation")
+                continue
+            if now - t_cam > obs_timeout:
+                drops.drop("state", "no fresh camera", f"no camera image within {obs_timeout:g} s")
                 continue
             info = state.info
             if info is not None and info.get("episode") != episode:
@@ -129,7 +141,9 @@ def run_agent(
                 episode = info.get("episode")
             cmd = policy.act({"state": state.obs.astype(np.float32), "camera": cam}, info)
             pub.put(schema.encode_command(cmd, time.time()))
+            drops.count("published")
             n += 1
         for sub in subs:
             sub.undeclare()
+        diag.close()
     return n

@@ -52,6 +52,7 @@ def run_operator_keyboard(tc: TransportConfig, speed: float = 0.5, hold: float =
     import tty
 
     from craneassist.bridge import schema
+    from craneassist.bridge.nodes.diag import DiagReporter
     from craneassist.bridge.nodes.transport import StopSignal, open_session, session_config
     from craneassist.kinematics.types import TipCommand
 
@@ -74,8 +75,11 @@ def run_operator_keyboard(tc: TransportConfig, speed: float = 0.5, hold: float =
             pub = session.declare_publisher(tc.key("cmd/operator"), express=True)
             mode_pub = session.declare_publisher(tc.key("mode"))
             estop_pub = session.declare_publisher(tc.key("estop"))
+            counters = schema.DropCounter()
+            diag = DiagReporter(session, tc.key("diag/operator"), "operator", counters)
             axes, held_until, mode_i = np.zeros(5), 0.0, 1
             while not stop.is_set():
+                diag.tick()
                 r, _, _ = select.select([fd], [], [], POLL)
                 now = time.monotonic()
                 # os.read, not sys.stdin.read(1): the text layer buffers what else was pending
@@ -109,6 +113,8 @@ def run_operator_keyboard(tc: TransportConfig, speed: float = 0.5, hold: float =
                     else TipCommand()
                 )
                 pub.put(schema.encode_command(cmd, time.time(), deadman=deadman))
+                counters.count("published")
+            diag.close()
     finally:
         termios.tcsetattr(fd, termios.TCSADRAIN, old)
     return 0

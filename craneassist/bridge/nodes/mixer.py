@@ -25,9 +25,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-#: how often the node publishes and logs its counters [s]
-STATS_PERIOD = 0.5
-
 
 def configure(parser: argparse.ArgumentParser) -> None:
     add_transport_options(parser, listen=(DEFAULT_HUB,), rate=True)
@@ -55,6 +52,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="stop after this many seconds (default: until Ctrl-C)",
     )
+    parser.add_argument(
+        "--clock-tolerance",
+        type=positive_float,
+        default=0.05,
+        help="how far in the future a command's stamp may lie [s] (clock offset between hosts)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -66,7 +69,11 @@ def run(args: argparse.Namespace) -> int:
     tc = transport_from_args(args)
     fence = GeoFence.from_file(args.zones) if args.zones else None
     res = run_mixer(
-        tc, ArbiterConfig(mode=args.mode, alpha=args.alpha), fence, duration=args.duration
+        tc,
+        ArbiterConfig(mode=args.mode, alpha=args.alpha),
+        fence,
+        duration=args.duration,
+        clock_tolerance=args.clock_tolerance,
     )
     print(json.dumps(res), flush=True)
     return 0
@@ -78,12 +85,17 @@ def run_mixer(
     fence: GeoFence | None = None,
     stop: threading.Event | None = None,
     duration: float | None = None,
+    clock_tolerance: float = 0.05,
 ) -> dict:
     """Arbiter + GeoFence between ``cmd/operator``, ``cmd/agent`` and ``cmd/out``.
 
     Publishes ``cmd/out`` on every accepted command and at every tick (stale -> explicit
-    zero, source "none"), and its counters on ``mixer/stats`` every :data:`STATS_PERIOD`.
-    Returns the final drop/accept counts.
+    zero, source "none"), and its counters on ``diag/mixer``. Returns the final counters
+    (``dropped``, ``reasons``, ``accepted``, ``events``, ``published``).
+
+    A source command older than its source's timeout by its own stamp (the sender's wall
+    clock against this one), or stamped more than ``clock_tolerance`` [s] in the future, is
+    dropped: commands queued while this node was stalled are never passed on.
 
     A command is answered in the subscriber's callback itself: decode, Arbiter + GeoFence
     (~0.1 ms), and one ``put``; handing it to the main loop through a queue would cost a
@@ -96,12 +108,16 @@ def run_mixer(
     from craneassist.bridge import schema
     from craneassist.bridge.arbiter import Arbiter
     from craneassist.bridge.mixer import Mixer
+    from craneassist.bridge.nodes.diag import DiagReporter
     from craneassist.bridge.nodes.transport import StopSignal, open_session, session_config
     from craneassist.errors import require
 
     zenoh = require("zenoh", "bridge")
     stop = stop or StopSignal().event
+    if fence is not None:
+        fence.warm_up()  # the first command the fence limits is answered within a tick
     mixer = Mixer(Arbiter(arbiter_config), fence)
+    timeouts = {c.name: c.timeout for c in mixer.arbiter.config.sources}
     drops = schema.DropCounter()
     lock = threading.Lock()
     period = 1.0 / tc.tick_hz
@@ -114,12 +130,24 @@ def run_mixer(
             congestion_control=zenoh.CongestionControl.DROP,
             allowed_destination=zenoh.Locality.REMOTE,
         )
-        stats = session.declare_publisher(tc.key("mixer/stats"))
+        diag = DiagReporter(
+            session,
+            tc.key("diag/mixer"),
+            "mixer",
+            drops,
+            lambda: {
+                "published": published,
+                "mode": mixer.arbiter.mode,
+                "estop": mixer.arbiter.estopped,
+            },
+        )
 
         def publish(now: float) -> None:  # caller holds the lock
             nonlocal published
             o = mixer.output(now)
             source = o.source if o.source in ("operator", "agent", "blend") else "none"
+            if o.limited:
+                drops.count("limited")
             out.put(
                 schema.encode_command(
                     o.cmd, time.time(), source=source, limited=o.limited, ref=o.arbitration.stamp
@@ -130,12 +158,23 @@ def run_mixer(
         def on_command(key: str):
             src = key.split("/")[1]
 
+            timeout = timeouts[src]
+
             def cb(sample) -> None:
                 msg = drops.decode(key, schema.decode_command, sample.payload.to_bytes())
                 if msg is None:
                     return
+                age = time.time() - msg.stamp  # the sender's wall clock against this one
+                if age > timeout:  # queued during a stall, or a sender whose clock lags
+                    drops.drop(key, "stale", f"stamp {age:.3f} s old, more than {timeout:g} s")
+                    return
+                if age < -clock_tolerance:
+                    drops.drop(key, "from the future", f"stamp {-age:.3f} s ahead of this clock")
+                    return
                 with lock:
                     now = time.monotonic()
+                    if mixer.arbiter.estopped:
+                        drops.drop(key, "estop latched", "commands are discarded until the reset")
                     mixer.arbiter.submit(
                         src, msg.cmd, now, deadman=bool(msg.deadman), stamp=msg.stamp
                     )
@@ -178,7 +217,6 @@ def run_mixer(
             "on" if fence is not None else "off",
         )
         next_tick = time.monotonic()
-        next_stats = next_tick
         while not stop.is_set() and (end is None or time.monotonic() < end):
             stop.wait(max(0.0, next_tick - time.monotonic()))
             now = time.monotonic()
@@ -189,24 +227,9 @@ def run_mixer(
                 next_tick += period
                 if next_tick < now:  # fell behind (a stall): do not burst to catch up
                     next_tick = now + period
-            if now >= next_stats:
-                with lock:
-                    report = {
-                        "dropped": dict(drops.counts),
-                        "accepted": dict(drops.accepted),
-                        "published": published,
-                        "mode": mixer.arbiter.mode,
-                        "estop": mixer.arbiter.estopped,
-                        "last_reason": dict(drops.last_reason),
-                    }
-                stats.put(json.dumps(report).encode())
-                next_stats = now + STATS_PERIOD
+            diag.tick(now)
         for sub in subs:
             sub.undeclare()
         with lock:
-            result = {
-                "dropped": dict(drops.counts),
-                "accepted": dict(drops.accepted),
-                "published": published,
-            }
-    return result
+            result = {**diag.close(), "published": published}
+    return {k: result[k] for k in ("dropped", "reasons", "accepted", "events", "published")}

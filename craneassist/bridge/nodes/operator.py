@@ -22,8 +22,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-#: how long a profile waits for its link to the mixer before the first segment [s]
-LINK_WAIT = 0.3
+#: how long, at most, a profile waits for the mixer's subscribers before the first segment [s]
+LINK_WAIT = 5.0
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -69,19 +69,34 @@ def run_operator_profile(
     """Replay a scripted operator profile on ``cmd/operator`` (and ``mode``/``estop``);
     returns the number of commands published."""
     from craneassist.bridge import schema
-    from craneassist.bridge.nodes.transport import StopSignal, open_session, session_config
+    from craneassist.bridge.nodes.diag import DiagReporter
+    from craneassist.bridge.nodes.transport import (
+        StopSignal,
+        open_session,
+        session_config,
+        wait_matched,
+    )
 
     stop = stop or StopSignal().event
+    counters = schema.DropCounter()
     with open_session(session_config(tc)) as session:
         pub = session.declare_publisher(tc.key("cmd/operator"), express=True)
         mode_pub = session.declare_publisher(tc.key("mode"))
         estop_pub = session.declare_publisher(tc.key("estop"))
-        time.sleep(LINK_WAIT)  # let the link to the mixer come up before the first segment
+        diag = DiagReporter(session, tc.key("diag/operator"), "operator", counters)
+        needed = [pub]
+        needed += [mode_pub] if any(g.mode is not None for g in profile.segments) else []
+        needed += [estop_pub] if any(g.estop is not None for g in profile.segments) else []
+        if not wait_matched(needed, LINK_WAIT, stop):  # the first segment's messages would be lost
+            log.warning(
+                "no subscriber for the operator's messages after %g s; starting anyway", LINK_WAIT
+            )
         log.info("operator profile: %d segments, %.1f s", len(profile.segments), profile.duration)
         t0 = time.monotonic()
         last = None
         n = 0
         while not stop.is_set():
+            diag.tick()
             t = time.monotonic() - t0
             if t >= profile.duration:
                 if not loop:
@@ -91,11 +106,14 @@ def run_operator_profile(
             if seg is not last and seg is not None:
                 if seg.mode is not None:
                     mode_pub.put(schema.encode_mode(seg.mode))
+                    counters.count("mode")
                 if seg.estop is not None:
                     estop_pub.put(schema.encode_estop(seg.estop))
+                    counters.count("estop latch" if seg.estop else "estop reset")
                 last = seg
             if seg is not None:
                 pub.put(schema.encode_command(seg.cmd, time.time(), deadman=seg.deadman))
+                counters.count("published")
                 n += 1
             pause = (
                 max(0.0, t0 + (n + 1) / profile.rate - time.monotonic())
@@ -103,4 +121,5 @@ def run_operator_profile(
                 else 1.0 / profile.rate
             )
             stop.wait(pause)
+        diag.close()
     return n

@@ -1,7 +1,10 @@
 """Run the simulated crane node: the PyBullet grasping world applies the newest cmd/out at
 every tick and publishes state and camera.
 
-A missing or stale cmd/out means a zero command: the crane holds still.
+The node owns the crane's safety: it keeps the e-stop latch itself, applies only commands
+fresh by their sender's stamp and issued after the last e-stop reset, and filters them with
+its own geo-fence (``--zones``) at the freshest state; anything else means a zero command and
+the crane holds still.
 """
 
 from __future__ import annotations
@@ -12,12 +15,14 @@ import threading
 import time
 from typing import TYPE_CHECKING
 
-from craneassist.argtypes import nonnegative_int, positive_float, unit_interval
+from craneassist.argtypes import existing_file, nonnegative_int, positive_float, unit_interval
 from craneassist.bridge.nodes.transport import DEFAULT_HUB, add_transport_options
 from craneassist.errors import InvalidInput
 
 if TYPE_CHECKING:
+    from craneassist.bridge.actuator import GuardConfig
     from craneassist.bridge.config import TransportConfig
+    from craneassist.bridge.geofence import GeoFence
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +58,30 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="episode length [s] of sim time",
     )
     parser.add_argument(
+        "--zones",
+        type=existing_file,
+        default=None,
+        help="geo-fence zone file applied again at the crane's current tip (as the mixer's)",
+    )
+    parser.add_argument(
+        "--cmd-timeout",
+        type=positive_float,
+        default=0.2,
+        help="oldest cmd/out applied, by its stamp [s]",
+    )
+    parser.add_argument(
+        "--source-timeout",
+        type=positive_float,
+        default=0.35,
+        help="oldest source command (cmd/out's ref) applied [s]",
+    )
+    parser.add_argument(
+        "--clock-tolerance",
+        type=positive_float,
+        default=0.05,
+        help="how far in the future a stamp may lie [s] (clock offset between hosts)",
+    )
+    parser.add_argument(
         "--on-done",
         choices=["reset", "hold"],
         default="reset",
@@ -61,12 +90,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from craneassist.bridge.actuator import GuardConfig
     from craneassist.bridge.nodes.transport import setup_logging, transport_from_args
 
     setup_logging()
     tc = transport_from_args(args)
     if args.pile is not None:
         check_pile(args.pile, "--pile")
+    guard = GuardConfig(args.cmd_timeout, args.source_timeout, args.clock_tolerance)
+    fence = None
+    if args.zones:
+        from craneassist.bridge.geofence import GeoFence
+
+        fence = GeoFence.from_file(args.zones)
     run_sim(
         tc,
         seed=args.seed,
@@ -75,6 +111,8 @@ def run(args: argparse.Namespace) -> int:
         pile=args.pile,
         on_done=args.on_done,
         episode_seconds=args.episode_seconds,
+        guard=guard,
+        fence=fence,
     )
     return 0
 
@@ -98,20 +136,27 @@ def run_sim(
     tc: TransportConfig,
     seed: int = 0,
     stop: threading.Event | None = None,
-    cmd_timeout: float = 0.2,
     duration: float | None = None,
     difficulty: float | None = None,
     pile: int | None = None,
     on_done: str = "reset",
     episode_seconds: float = 60.0,
+    guard: GuardConfig | None = None,
+    fence: GeoFence | None = None,
 ) -> int:
     """The simulated crane: the PyBullet grasping env stepped at the tick.
 
-    Each tick it applies the newest ``cmd/out`` through ``env.step`` (the Cartesian resolver
-    and the world's joint drives); a missing ``cmd/out``, or none fresher than
-    ``cmd_timeout`` [s] (receiver clock), means a zero command: the crane holds still. Then
-    it publishes ``camera`` and ``state`` (with the policy's ``obs``, the privileged
-    ``info`` and, under ``"applied"``, the command it applied and its source).
+    Each tick it applies what an :class:`~craneassist.bridge.actuator.ActuatorGuard` allows
+    of the newest ``cmd/out`` (``guard``: its timeouts; ``fence``: the geo-fence applied at
+    the current tip) through ``env.step`` (the Cartesian resolver and the world's joint
+    drives): zero while the e-stop is latched, when no command is fresh by its stamp, or
+    when it was issued before the last e-stop reset. Then it publishes ``camera`` and
+    ``state`` (with the policy's ``obs``, the privileged ``info`` and, under ``"applied"``,
+    the command it applied, its source or why zero was applied, its stamps and whether its
+    fence cut in), and its counters on ``diag/sim``.
+
+    ``estop`` messages are handled as they arrive: ``true`` latches at once, a reset is
+    accepted only while no motion is commanded.
 
     Episodes use the evaluation pile library (fast resets), pile ``pile`` or, without one,
     pile ``episode`` in turn, and last ``episode_seconds`` [s] of sim time unless the grasp
@@ -125,9 +170,10 @@ def run_sim(
     import numpy as np
 
     from craneassist.bridge import schema
+    from craneassist.bridge.actuator import ActuatorGuard
+    from craneassist.bridge.nodes.diag import DiagReporter
     from craneassist.bridge.nodes.transport import StopSignal, open_session, session_config
     from craneassist.errors import require
-    from craneassist.kinematics.types import TipCommand
     from craneassist.sim.config import EnvConfig, SimConfig
     from craneassist.sim.env import make_env
 
@@ -140,6 +186,10 @@ def run_sim(
     if pile is not None:
         check_pile(pile)
     stop = stop or StopSignal().event
+    if fence is not None:
+        fence.warm_up()
+    drops = schema.DropCounter()
+    actuator = ActuatorGuard(guard, fence, drops)
     sim = SimConfig()
     steps_per_episode = max(1, round(episode_seconds * sim.machine.control_hz))
     cfg = EnvConfig(
@@ -155,41 +205,64 @@ def run_sim(
 
     episode = 0
     obs, info = reset(episode)
-    drops = schema.DropCounter()
+    status = {"mode": "auto"}
+
+    # zenoh's threads: decode and count every message, keep the newest; nothing blocks
+    def on_cmd(sample) -> None:
+        m = drops.decode("cmd/out", schema.decode_command, sample.payload.to_bytes())
+        if m is not None:
+            actuator.offer(m)
+
+    def on_mode(sample) -> None:
+        m = drops.decode("mode", schema.decode_mode, sample.payload.to_bytes())
+        if m is not None:
+            status["mode"] = m
+
+    def on_estop(sample) -> None:
+        latch = drops.decode("estop", schema.decode_estop, sample.payload.to_bytes())
+        if latch is True:
+            actuator.latch()
+            log.warning("e-stop latched")
+        elif latch is False and actuator.latched:
+            if actuator.request_reset(time.time()):
+                log.warning("e-stop reset")
+            else:
+                log.warning("e-stop reset refused: motion is commanded")
+
     period = 1.0 / tc.tick_hz
     steps = 0
     end = None if duration is None else time.monotonic() + duration
     try:
         with open_session(session_config(tc)) as session:
-            sub = session.declare_subscriber(tc.key("cmd/out"), zenoh.handlers.RingChannel(1))
-            mode_sub = session.declare_subscriber(tc.key("mode"), zenoh.handlers.RingChannel(1))
-            estop_sub = session.declare_subscriber(tc.key("estop"), zenoh.handlers.RingChannel(1))
+            subs = [
+                session.declare_subscriber(
+                    tc.key("cmd/out"), zenoh.handlers.Callback(on_cmd, indirect=False)
+                ),
+                session.declare_subscriber(tc.key("mode"), on_mode),
+                session.declare_subscriber(tc.key("estop"), on_estop),
+            ]
             st_pub = session.declare_publisher(tc.key("state"), express=True)
             cam_pub = session.declare_publisher(tc.key("camera"), express=True)
+            diag = DiagReporter(
+                session,
+                tc.key("diag/sim"),
+                "sim",
+                drops,
+                lambda: {"estop": actuator.latched, "mode": status["mode"], "episode": episode},
+            )
             log.info(
-                "sim on %s: pile %s, %g Hz",
+                "sim on %s: pile %s, %g Hz, fence %s",
                 ", ".join(tc.connect) or "(no hub)",
                 pile if pile is not None else "per episode",
                 tc.tick_hz,
+                "on" if fence is not None else "off",
             )
-            cmd, source, t_cmd, mode, estop = TipCommand(), "none", -math.inf, "auto", False
+            w = env.world.state()
             next_tick = time.monotonic()
             while not stop.is_set() and (end is None or time.monotonic() < end):
-                now = time.monotonic()
-                s = sub.try_recv()
-                if s is not None:
-                    m = drops.decode("cmd/out", schema.decode_command, s.payload.to_bytes())
-                    if m is not None:
-                        cmd, source, t_cmd = m.cmd, m.source or "none", now
-                s = mode_sub.try_recv()
-                if s is not None:
-                    mode = drops.decode("mode", schema.decode_mode, s.payload.to_bytes()) or mode
-                s = estop_sub.try_recv()
-                if s is not None:
-                    latch = drops.decode("estop", schema.decode_estop, s.payload.to_bytes())
-                    estop = estop if latch is None else latch
-                fresh = now - t_cmd <= cmd_timeout
-                use = cmd if fresh else TipCommand()
+                diag.tick()
+                applied = actuator.command(time.time(), w.tip)
+                use = applied.cmd
                 obs, _, done, trunc, info = env.step(env.action_from_command(use))
                 steps += 1
                 w = env.world.state()
@@ -203,8 +276,8 @@ def run_sim(
                     grapple_yaw=w.grapple_yaw,
                     grip_opening=info["jaw_open_fraction"],
                     load=w.load,
-                    mode=mode,
-                    estop=estop,
+                    mode=status["mode"],
+                    estop=actuator.latched,
                     obs=obs["state"],
                     info={**info, "tip_vel": w.tip_vel, "episode": episode},
                     extra={
@@ -212,7 +285,10 @@ def run_sim(
                             "v_tip": [float(v) for v in use.v_tip],
                             "rotate": use.rotate,
                             "grip": use.grip,
-                            "source": source if fresh else "stale",
+                            "source": applied.source,
+                            "stamp": applied.stamp,
+                            "ref": applied.ref,
+                            "limited": applied.limited,
                         }
                     },
                 )
@@ -220,8 +296,12 @@ def run_sim(
                 if (done or trunc) and on_done == "reset":
                     episode += 1
                     obs, info = reset(episode)
+                    w = env.world.state()
                 next_tick = max(next_tick + period, time.monotonic())
                 stop.wait(max(0.0, next_tick - time.monotonic()))
+            for sub in subs:
+                sub.undeclare()
+            diag.close()
     finally:
         env.close()
     return steps

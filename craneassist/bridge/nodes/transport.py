@@ -50,6 +50,7 @@ __all__ = [
     "session_config",
     "setup_logging",
     "transport_from_args",
+    "wait_matched",
 ]
 
 
@@ -196,6 +197,23 @@ def _short(exc: BaseException) -> str:
         if marker in text:
             text = text.split(marker)[0]
     return text.strip()
+
+
+def wait_matched(publishers, timeout: float, stop: threading.Event | None = None) -> bool:
+    """Wait until every publisher has a matching subscriber (the link is up and the
+    subscriber's declaration has arrived), at most ``timeout`` [s]; returns whether they all do."""
+    import time
+
+    end = time.monotonic() + timeout
+    pending = list(publishers)
+    while pending:
+        pending = [p for p in pending if not p.matching_status.matching]
+        if not pending:
+            return True
+        if time.monotonic() >= end or (stop is not None and stop.is_set()):
+            return False
+        time.sleep(0.01)
+    return True
 
 
 class StopSignal:
