@@ -31,28 +31,32 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--seed",
         type=nonnegative_int,
         default=None,
-        help="seed of everything random in the run (default: the config's, 0)",
+        help="seed of everything random in the run (default: the config's seed)",
     )
     parser.add_argument(
         "--bc-demos",
         type=nonnegative_int,
         default=None,
-        help="teacher episodes to clone (0: no cloning)",
+        help="teacher episodes to clone, 0 for none (default: the config's bc_demos)",
     )
     parser.add_argument(
-        "--dagger", type=nonnegative_int, default=None, help="DAgger rounds after cloning"
+        "--dagger",
+        type=nonnegative_int,
+        default=None,
+        help="DAgger rounds after cloning (default: the config's dagger)",
     )
     parser.add_argument(
         "--ppo-steps",
         type=nonnegative_int,
         default=None,
-        help="PPO environment steps after cloning",
+        help="PPO environment steps after cloning (default: the config's ppo_steps)",
     )
     parser.add_argument(
         "--workers",
         type=nonnegative_int,
         default=None,
-        help="processes for demonstrations and evaluations (0: every core)",
+        help="processes for demonstrations and evaluations, 0 for one per core "
+        "(default: the config's workers)",
     )
     parser.add_argument(
         "--config",
