@@ -56,6 +56,7 @@ def test_settings_are_checked_when_made_and_the_error_names_the_setting():
         ({"bc_lr": 0.0}, "bc_lr must be a number"),
         ({"dagger_beta": -0.1}, "dagger_beta must be a number"),
         ({"bc_hard_weight": float("nan")}, "bc_hard_weight must be a finite number >= 0"),
+        ({"post_bc_log_std": float("inf")}, "post_bc_log_std must be a finite number"),
         ({"bc_action_weights": (1, 1)}, "bc_action_weights must be 5 finite numbers"),
         ({"resume_log_std": 7.0}, "resume_log_std must be a number in"),
         ({"resume_learning_rate": 0.0}, "resume_learning_rate must be a number in"),

@@ -39,6 +39,11 @@ def _number(name: str, value: Any, ok, span: str) -> None:
         raise InvalidInput(f"{name} must be a number in {span}, got {value!r}")
 
 
+def _finite(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise InvalidInput(f"{name} must be a finite number, got {value!r}")
+
+
 def _optional_text(name: str, value: Any) -> None:
     if value is not None and not isinstance(value, str):
         raise InvalidInput(f"{name} must be a text or null, got {value!r}")
@@ -83,7 +88,7 @@ class CurriculumConfig:
             raise InvalidInput(
                 f"curriculum counts (eval_every, eval_episodes, window) must be >= 1: {self}"
             )
-        _number("curriculum.threshold", self.threshold, lambda v: True, "(-inf, inf)")
+        _finite("curriculum.threshold", self.threshold)
 
 
 @dataclass(frozen=True)
@@ -116,7 +121,7 @@ class PPOConfig:
             _number(f"ppo.{name}", getattr(self, name), lambda v: v >= 0, "[0, inf)")
         for name in ("max_grad_norm", "clip_range"):
             _number(f"ppo.{name}", getattr(self, name), lambda v: v > 0, "(0, inf)")
-        _number("ppo.log_std_init", self.log_std_init, lambda v: True, "(-inf, inf)")
+        _finite("ppo.log_std_init", self.log_std_init)
         tk = self.target_kl
         if tk is not None and (
             isinstance(tk, bool) or not isinstance(tk, (int, float)) or not tk > 0
@@ -228,7 +233,7 @@ class TrainConfig:
         if not isinstance(self.bc_saturation, bool):
             raise InvalidInput(f"bc_saturation must be true or false, got {self.bc_saturation!r}")
         _number("dagger_beta", self.dagger_beta, lambda v: 0 <= v <= 1, "[0, 1]")
-        _number("post_bc_log_std", self.post_bc_log_std, lambda v: True, "(-inf, inf)")
+        _finite("post_bc_log_std", self.post_bc_log_std)
         _number("post_bc_learning_rate", self.post_bc_learning_rate, lambda v: v > 0, "(0, inf)")
         for name, ok, span in (
             ("resume_log_std", lambda v: -10.0 <= v <= 2.0, "[-10, 2] (a log std)"),

@@ -154,7 +154,7 @@ class LabelWorker:
             self.driver = load(driver)
 
     def close(self) -> None:
-        self.env.env.close()
+        self.env.close()
 
 
 def labelled_episode(worker: LabelWorker, job: tuple) -> dict:
