@@ -107,6 +107,47 @@ class Listener:
         raise AssertionError(f"no {key} message matching within {timeout} s")
 
 
+class States:
+    """Every ``state`` of a sim node with its receive time [s, monotonic] and its
+    ``applied`` field (what the crane applied that tick)."""
+
+    def __init__(self, session, prefix: str = "craneassist/crane1/"):
+        self.lock = threading.Lock()
+        self.rows: list[tuple[float, schema.StateMsg, dict]] = []
+        self.sub = session.declare_subscriber(prefix + "state", self._cb)
+
+    def _cb(self, sample) -> None:
+        raw = sample.payload.to_bytes()
+        msg = schema.decode_state(raw)
+        with self.lock:
+            self.rows.append((time.monotonic(), msg, json.loads(raw)["applied"]))
+
+    def get(self, since: float = -1.0) -> list:
+        with self.lock:
+            return [r for r in self.rows if r[0] > since]
+
+    def wait_for(self, pred, timeout: float):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            rows = self.get()
+            if rows and pred(rows[-1]):
+                return rows[-1]
+            time.sleep(0.02)
+        raise AssertionError(f"no state matching within {timeout} s; last: {self.get()[-1:]}")
+
+
+def listen_conf(port: int):
+    """A peer session that listens on ``port`` (the hub of a test), multicast scouting off."""
+    import zenoh
+
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    c.insert_json5("connect/endpoints", "[]")
+    return c
+
+
 def stop(proc: subprocess.Popen) -> None:
     if proc.poll() is None:
         proc.kill()

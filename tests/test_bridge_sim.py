@@ -8,14 +8,12 @@ import re
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
 import pytest
-from bridge_helpers import free_port, session_conf, spawn, stop
+from bridge_helpers import States, free_port, session_conf, spawn, stop
 
-from craneassist.bridge import schema
 from craneassist.bridge.config import ArbiterConfig
 
 zenoh = pytest.importorskip("zenoh")
@@ -23,36 +21,6 @@ pytest.importorskip("pybullet")
 
 TICK = ArbiterConfig().tick
 AGENT_TIMEOUT = {s.name: s.timeout for s in ArbiterConfig().sources}["agent"]
-
-
-class States:
-    """Every ``state`` of the sim node with its receive time [s, monotonic]."""
-
-    def __init__(self, session):
-        self.lock = threading.Lock()
-        self.rows: list[tuple[float, schema.StateMsg, dict]] = []
-        self.sub = session.declare_subscriber("craneassist/crane1/state", self._cb)
-
-    def _cb(self, sample) -> None:
-        import json
-
-        raw = sample.payload.to_bytes()
-        msg = schema.decode_state(raw)
-        with self.lock:
-            self.rows.append((time.monotonic(), msg, json.loads(raw)["applied"]))
-
-    def get(self) -> list:
-        with self.lock:
-            return list(self.rows)
-
-    def wait_for(self, pred, timeout: float):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            rows = self.get()
-            if rows and pred(rows[-1]):
-                return rows[-1]
-            time.sleep(0.02)
-        raise AssertionError(f"no state matching within {timeout} s; last: {self.get()[-1:]}")
 
 
 def test_scripted_agent_drives_the_pybullet_crane_and_killing_it_mid_grasp_stops_it():
