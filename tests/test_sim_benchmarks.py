@@ -56,11 +56,32 @@ def test_bad_input_exits_2_naming_the_option(name, argv, capsys):
 def test_tiny_runs_print_their_figures(capsys):
     from craneassist.benchmarks import env, sim, vcam
 
-    assert env.main(["--steps", "30", "--repeats", "1", "--workers", "0"]) in (0, 1)
+    argv = ["--steps", "30", "--repeats", "1", "--workers", "0", "--blocks", "2"]
+    assert env.main([*argv, "--block-steps", "10"]) in (0, 1)
     out = capsys.readouterr().out
     assert "env steps/s" in out and "physics" in out and "camera" in out
+    assert "env step / reference workload:" in out
     assert sim.main(["--steps", "5", "--repeats", "1"]) in (0, 1)
     out = capsys.readouterr().out
     assert "pile: library 'eval'" in out and "overhead of the world" in out
     assert vcam.main(["--renders", "10", "--pybullet", "3"]) in (0, 1)
     assert "virtual camera render 64x64" in capsys.readouterr().out
+
+
+def test_reference_workload_is_the_same_heap_every_time():
+    from craneassist.benchmarks.env import reference_workload
+    from craneassist.sim.bullet import import_pybullet
+
+    p = import_pybullet()
+    client, run = reference_workload(60.0, 50)
+    try:
+        poses = []
+        for _ in range(2):
+            run(30)
+            poses.append(
+                [p.getBasePositionAndOrientation(b, physicsClientId=client)[0] for b in range(1, 6)]
+            )
+        assert poses[0] == poses[1]  # restored to the same settled heap before each block
+        assert len(p.getContactPoints(physicsClientId=client)) >= 5  # resting on each other
+    finally:
+        p.disconnect(physicsClientId=client)

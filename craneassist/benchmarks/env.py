@@ -14,6 +14,12 @@ as they do in training; their mean cost is printed too.
    module the world calls), the camera's ``render`` and the resolver's ``solve``; the rest
    is the env's and the world's own Python per step (state reads, contacts, observation,
    reward, info). Reset time is kept apart.
+4. The ratio of an env step to a fixed reference workload timed in the same run: one
+   control period (``physics_hz / control_hz`` physics steps, 3) of a plane and five 112 kg,
+   3.5 m x 0.2 m x 0.2 m boxes resting in a heap, at the env's physics rate and solver
+   iterations, sleeping off. The two are timed in alternating blocks (``--blocks`` of
+   ``--block-steps`` env steps, resets excluded) and the ratio is of their medians per step,
+   so it says how dear the simulator is whatever else loads the machine.
 """
 
 from __future__ import annotations
@@ -121,6 +127,89 @@ def _profile(env, driver: _Driver, steps: int, seed: int) -> dict[str, float]:
     return shares
 
 
+def reference_workload(physics_hz: float, iterations: int):
+    """A DIRECT client holding the reference heap (see the module docstring), settled; returns
+    ``(client, run)`` where ``run(n)`` steps it ``n`` times from the same settled state."""
+    from craneassist.sim.bullet import import_pybullet
+
+    p = import_pybullet()
+    c = p.connect(p.DIRECT)
+    p.setGravity(0, 0, -9.81, physicsClientId=c)
+    p.setPhysicsEngineParameter(
+        fixedTimeStep=1.0 / physics_hz,
+        numSolverIterations=iterations,
+        deterministicOverlappingPairs=1,
+        physicsClientId=c,
+    )
+    p.createMultiBody(0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c), physicsClientId=c)
+    box = p.createCollisionShape(p.GEOM_BOX, halfExtents=[1.75, 0.1, 0.1], physicsClientId=c)
+    heap = (
+        (0.0, 0.0, 0.0),
+        (0.3, 0.1, 0.5),
+        (-0.2, 0.2, -0.4),
+        (0.1, -0.3, 0.2),
+        (-0.1, 0.0, -0.6),
+    )
+    for k, (x, y, yaw) in enumerate(heap):
+        q = p.getQuaternionFromEuler([0.0, 0.0, yaw])
+        b = p.createMultiBody(112.0, box, -1, [x, y, 0.11 + 0.2 * k], q, physicsClientId=c)
+        p.changeDynamics(
+            b, -1, activationState=p.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c
+        )
+    for _ in range(int(2 * physics_hz)):  # 2 s: the heap comes to rest
+        p.stepSimulation(physicsClientId=c)
+    settled = p.saveState(physicsClientId=c)
+
+    def run(n: int) -> None:
+        p.restoreState(settled, physicsClientId=c)
+        for _ in range(n):
+            p.stepSimulation(physicsClientId=c)
+
+    return c, run
+
+
+def _env_block(env, driver: _Driver, steps: int, state: dict) -> float:
+    """Seconds in ``env.step`` over ``steps`` steps (resets as needed, not timed)."""
+    obs, info = state.get("obs"), state.get("info")
+    if obs is None:
+        obs, info = env.reset(seed=state["seed"])
+        driver.reset()
+    spent = 0.0
+    for _ in range(steps):
+        action = driver.action(obs, info)
+        t = time.perf_counter()
+        obs, _, term, trunc, info = env.step(action)
+        spent += time.perf_counter() - t
+        if term or trunc:
+            obs, info = env.reset()
+            driver.reset()
+    state["obs"], state["info"] = obs, info
+    return spent
+
+
+def reference_ratio(env, driver: _Driver, blocks: int, block_steps: int, seed: int) -> dict:
+    """Median seconds per env step and per reference control period, alternating in blocks."""
+    from craneassist.sim.bullet import import_pybullet
+
+    m = env.world.config.machine
+    client, ref = reference_workload(m.physics_hz, m.solver_iterations)
+    n_ref = block_steps * env.world.substeps
+    state = {"seed": seed}
+    env_t, ref_t = [], []
+    try:
+        _env_block(env, driver, 20, state)  # warm-up
+        ref(n_ref)
+        for _ in range(blocks):
+            env_t.append(_env_block(env, driver, block_steps, state) / block_steps)
+            t = time.perf_counter()
+            ref(n_ref)
+            ref_t.append((time.perf_counter() - t) / block_steps)
+    finally:
+        import_pybullet().disconnect(physicsClientId=client)
+    e, r = float(np.median(env_t)), float(np.median(ref_t))
+    return {"env": e, "reference": r, "ratio": e / r}
+
+
 def _vec_rate(workers: int, steps: int, seed: int) -> float:
     """Env steps per second of ``workers`` SubprocVecEnv workers (random actions)."""
     from stable_baselines3.common.vec_env import SubprocVecEnv
@@ -159,6 +248,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--seed", type=nonnegative_int, default=0, help="seed of the actions and the resets"
     )
+    parser.add_argument(
+        "--blocks",
+        type=positive_int,
+        default=10,
+        help="alternating blocks of env steps and reference workload for the ratio",
+    )
+    parser.add_argument(
+        "--block-steps", type=positive_int, default=100, help="env steps per block of the ratio"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -172,6 +270,7 @@ def run(args: argparse.Namespace) -> int:
         rates.append(args.steps / total)
         reset_costs.append(t_reset / (resets + 1))
     prof = _profile(env, driver, args.steps, args.seed + 100)
+    ref = reference_ratio(env, driver, args.blocks, args.block_steps, args.seed + 200)
     env.close()
     rate = float(np.median(rates))
     print(
@@ -196,6 +295,12 @@ def run(args: argparse.Namespace) -> int:
     print(f"time per step (profiling run, resets excluded): {1e3 * tot:.3f} ms")
     for k in ("physics", "camera", "resolver", "rest"):
         print(f"  {k:9s} {1e6 * prof[k]:8.1f} us  {100 * prof[k] / tot:5.1f} %")
+    print(
+        f"env step / reference workload: {ref['ratio']:.2f}  (medians of {args.blocks} "
+        f"alternating blocks: env step {1e3 * ref['env']:.3f} ms, reference "
+        f"{1e3 * ref['reference']:.3f} ms = {env.world.substeps} physics steps of a plane + "
+        "5 boxes in a heap)"
+    )
     return 0 if rate >= TARGET_STEPS_PER_S else 1
 
 
