@@ -16,8 +16,9 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from craneassist.argtypes import existing_file, nonnegative_int, positive_float
 from craneassist.bridge.nodes.transport import DEFAULT_HUB, add_transport_options
-from craneassist.view.sink import GRPC_PORT, WEB_PORT
+from craneassist.view.sink import GRPC_PORT, WEB_PORT, view_target
 
 if TYPE_CHECKING:
     from craneassist.bridge.config import TransportConfig
@@ -32,14 +33,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_transport_options(parser, connect=(DEFAULT_HUB,), rate=True)
     parser.add_argument(
         "--view",
+        type=view_target,
         default="web",
         metavar="TARGET",
         help="'web' (serve the web viewer on loopback), a rerun+http:// URL, or a .rrd file",
     )
-    parser.add_argument("--zones", type=Path, default=None, help="geo-fence zone file to draw")
-    parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    parser.add_argument("--web-port", type=int, default=WEB_PORT, help="web viewer page port")
-    parser.add_argument("--grpc-port", type=int, default=GRPC_PORT, help="web viewer data port")
+    parser.add_argument(
+        "--zones", type=existing_file, default=None, help="geo-fence zone file to draw"
+    )
+    parser.add_argument(
+        "--duration", type=positive_float, default=None, help="stop after this many seconds"
+    )
+    parser.add_argument(
+        "--web-port", type=nonnegative_int, default=WEB_PORT, help="web viewer page port"
+    )
+    parser.add_argument(
+        "--grpc-port", type=nonnegative_int, default=GRPC_PORT, help="web viewer data port"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -248,3 +258,20 @@ def run_bridge_view(
         return view.run(stop, duration)
     finally:
         view.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m craneassist.view.bridge [options]``."""
+    from craneassist.argtypes import HelpFormatter, description
+
+    parser = argparse.ArgumentParser(
+        prog="python -m craneassist.view.bridge",
+        description=description(__doc__),
+        formatter_class=HelpFormatter,
+    )
+    configure(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

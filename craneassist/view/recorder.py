@@ -79,7 +79,8 @@ class EpisodeRecorder:
         eye=None,
     ):
         self.fence = load_fence(zones)
-        self._eye = eye
+        #: (eye, look target) of the 3D view [m], once known
+        self.eye = eye
         self.tick = 0  # the next frame's tick
         self.episodes = 0
         self._kin = geo.CraneKinematics()
@@ -125,9 +126,9 @@ class EpisodeRecorder:
     # -- episodes -------------------------------------------------------------------------
     def _start_episode(self, env, info: dict) -> None:
         sc = self.scene
-        if self._eye is None:
-            self._eye = side_eye(info["target"]) if "target" in info else blueprint_eye()
-            self.rec.send_blueprint(blueprint(*self._eye))
+        if self.eye is None:
+            self.eye = side_eye(info["target"]) if "target" in info else blueprint_eye()
+            self.rec.send_blueprint(blueprint(*self.eye))
         world = env.world
         sc.set_tick(self.tick)
         sc.clear_paths()

@@ -55,12 +55,13 @@ def blueprint_eye() -> tuple[tuple[float, float, float], tuple[float, float, flo
     return (-2.0, -16.0, 11.0), (2.0, 0.0, 1.0)
 
 
-def blueprint(eye=None, look_target=None):
+def blueprint(eye=None, look_target=None, time_selection: tuple[int, int] | None = None):
     """The layout: the 3D scene left; camera images, commands, status, rewards right.
 
     Args:
         eye, look_target: where the 3D view's camera starts and what it looks at [m]
             (default: :func:`blueprint_eye`).
+        time_selection: (first, last) ticks that playback loops over; None: no loop.
     """
     d_eye, d_look = blueprint_eye()
     eye = d_eye if eye is None else eye
@@ -85,11 +86,18 @@ def blueprint(eye=None, look_target=None):
         rrb.TimeSeriesView(origin="plots/reward", name="reward terms"),
         row_shares=[2.0, 1.0, 1.0, 1.0, 1.0],
     )
+    loop = {}
+    if time_selection is not None:
+        first, last = (int(t) for t in time_selection)
+        loop = {
+            "loop_mode": "selection",
+            "time_selection": rrb.components.AbsoluteTimeRange(first, last),
+        }
     return rrb.Blueprint(
         rrb.Horizontal(scene, side, column_shares=[3.0, 2.0]),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed", timeline="tick"),
+        rrb.TimePanel(state="collapsed", timeline="tick", **loop),
     )
 
 

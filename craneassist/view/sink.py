@@ -12,6 +12,7 @@ turns that off with Rerun's supported switch, ``rerun analytics disable`` (it wr
 
 from __future__ import annotations
 
+import argparse
 import logging
 import os
 import socket
@@ -30,6 +31,9 @@ WEB_PORT = 9090
 GRPC_PORT = 9876
 #: Log data the proxy keeps for a viewer that connects late (the oldest is dropped past it).
 SERVER_MEMORY_LIMIT = "512MiB"
+
+#: URL schemes of a running viewer or gRPC proxy
+URL_SCHEMES = ("rerun+http://", "rerun+https://", "rerun://")
 
 _analytics_done = False
 
@@ -186,6 +190,25 @@ class WebViewer:
         self.close()
 
 
+def check_target(target: str | Path) -> str:
+    """``target`` if it names a place a view can go: ``"web"``, a ``rerun+http(s)://`` URL or
+    an ``.rrd`` path; else :class:`InvalidInput`."""
+    text = str(target)
+    if text == "web" or text.startswith(URL_SCHEMES) or Path(text).suffix == ".rrd":
+        return text
+    raise InvalidInput(
+        f"view target must be 'web', a rerun+http:// URL or a .rrd path, got {text!r}"
+    )
+
+
+def view_target(text: str) -> str:
+    """argparse type of a ``--view`` option (see :func:`check_target`)."""
+    try:
+        return check_target(text)
+    except InvalidInput as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def open_stream(
     target: str | Path,
     blueprint=None,
@@ -209,19 +232,15 @@ def open_stream(
     rec = rr.RecordingStream(application_id)
     if recording_name:
         rec.send_recording_name(recording_name)
-    target = str(target)
+    target = check_target(target)
     viewer = None
     if target == "web":
         viewer = WebViewer(web_port, grpc_port)
         rec.connect_grpc(viewer.grpc_url, default_blueprint=blueprint)
-    elif target.startswith(("rerun+http://", "rerun+https://", "rerun://")):
+    elif target.startswith(URL_SCHEMES):
         rec.connect_grpc(target, default_blueprint=blueprint)
     else:
         path = Path(target)
-        if path.suffix != ".rrd":
-            raise InvalidInput(
-                f"view target must be 'web', a rerun+http:// URL or a .rrd path, got {target!r}"
-            )
         path.parent.mkdir(parents=True, exist_ok=True)
         rec.save(path, default_blueprint=blueprint)
     return rec, viewer
