@@ -155,6 +155,23 @@ def test_recording_does_not_change_the_episode(recorded, env):
     assert np.array_equal(with_view.grapple_pos, without.grapple_pos)
 
 
+def test_a_wrapped_env_records_run_episode_and_gives_the_same_record(rerun, env, tmp_path):
+    from craneassist.policies import load
+    from craneassist.rollout import EpisodeSpec, run_episode
+    from craneassist.view.readback import read_recording
+    from craneassist.view.recorder import EpisodeRecorder
+
+    spec = EpisodeSpec(episode=0, pile_seed=0, n_logs=None, difficulty=1.0, pile=0)
+    plain = run_episode(env, load("scripted"), spec)
+    path = tmp_path / "rollout.rrd"
+    with EpisodeRecorder(path) as view:
+        viewed = run_episode(view.wrap(env), load("scripted"), spec)
+    assert viewed == plain
+    rec = read_recording(path)
+    assert rec.ticks["/scene/crane/grapple_head"] == list(range(plain["steps"] + 1))
+    assert rec.ticks["/plots/status/source"] == list(range(1, plain["steps"] + 1))
+
+
 def test_link_poses_match_the_pybullet_world(env):
     from craneassist.view.geometry import CraneKinematics, world_joint_positions
 
@@ -229,3 +246,25 @@ def test_bridge_view_draws_one_frame_per_state_from_the_wire(rerun, tmp_path):
     assert set(rec.image_sizes["/camera/depth"]) == {(64, 64)}
     assert rec.ticks["/plots/status/source"] == list(range(view.frames))
     assert {"/scene/zones/tree", "/scene/target", "/plots/status/limited"} <= rec.entities
+
+
+def test_web_target_serves_the_viewer_on_loopback_only_and_stops_at_close(rerun, env):
+    import urllib.request
+
+    psutil = pytest.importorskip("psutil")  # comes with rerun-sdk
+    from craneassist.view.recorder import EpisodeRecorder
+
+    view = EpisodeRecorder("web", web_port=0, grpc_port=0)
+    try:
+        proc = psutil.Process(view.viewer.proc.pid)
+        listening = {c.laddr for c in proc.net_connections("tcp") if c.status == psutil.CONN_LISTEN}
+        assert {a.port for a in listening} >= {view.viewer.web_port, view.viewer.grpc_port}
+        assert {a.ip for a in listening} == {"127.0.0.1"}
+        assert view.url.startswith(f"http://127.0.0.1:{view.viewer.web_port}/?url=rerun%2Bhttp")
+        with urllib.request.urlopen(view.url, timeout=10) as page:
+            assert page.status == 200
+        _episode(env, 3, view)
+        assert view.tick == 4
+    finally:
+        view.close()
+    assert view.viewer.proc.poll() is not None

@@ -56,8 +56,10 @@ def run(args: argparse.Namespace) -> int:
     from craneassist.bridge.nodes.transport import setup_logging, transport_from_args
 
     setup_logging()
+    # under --tls the view presents the operator's certificate (it only subscribes), as
+    # the launcher's own watcher does
     view = BridgeView(
-        transport_from_args(args),
+        transport_from_args(args, "operator"),
         args.view,
         zones=args.zones,
         web_port=args.web_port,
@@ -94,8 +96,7 @@ class BridgeView:
         grpc_port: int | None = GRPC_PORT,
     ):
         from craneassist.view import geometry as geo
-        from craneassist.view.recorder import load_fence
-        from craneassist.view.scene import Scene, blueprint
+        from craneassist.view.scene import Scene, blueprint, load_fence
         from craneassist.view.sink import open_stream
 
         self.tc = tc

@@ -23,25 +23,16 @@ import math
 import time
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 
 from craneassist.errors import InvalidInput
+from craneassist.kinematics.types import command_from_action
 from craneassist.view import geometry as geo
-from craneassist.view.scene import Scene, blueprint, blueprint_eye
+from craneassist.view.scene import Scene, blueprint, blueprint_eye, load_fence
 from craneassist.view.sink import GRPC_PORT, WEB_PORT, open_stream
 
 log = logging.getLogger(__name__)
-
-
-def load_fence(zones):
-    """``zones`` as a ``GeoFence``: a zone file path, a fence, or None."""
-    if zones is None:
-        return None
-    from craneassist.bridge.geofence import GeoFence
-
-    if isinstance(zones, GeoFence):
-        return zones
-    return GeoFence.from_file(Path(zones))
 
 
 def side_eye(target) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -211,6 +202,12 @@ class EpisodeRecorder:
             )
         self._frame(env, obs, info)
 
+    def wrap(self, env, source: str = "agent"):
+        """``env`` wrapped so that every ``reset`` and ``step`` is recorded here: what a loop
+        that drives the env itself (``craneassist.rollout.run_episode``) needs. The wrapper
+        passes everything through unchanged."""
+        return ViewedEnv(env, self, source)
+
     # -- lifetime -------------------------------------------------------------------------
     def hold(self, seconds: float | None = None) -> None:
         """Keep a served web viewer up for ``seconds`` (None: until Ctrl-C)."""
@@ -237,6 +234,29 @@ class EpisodeRecorder:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class ViewedEnv(gym.Wrapper):
+    """``env`` with each ``reset`` and ``step`` recorded to ``recorder``; everything passes
+    through unchanged. The step's command is recovered from its action as the env does
+    (clipped to [-1, 1], ``command_from_action`` at the env's tip speed)."""
+
+    def __init__(self, env, recorder: EpisodeRecorder, source: str = "agent"):
+        super().__init__(env)
+        self.recorder = recorder
+        self.source = source
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.recorder.log_reset(self.env, obs, info)
+        return obs, info
+
+    def step(self, action):
+        out = self.env.step(action)
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        cmd = command_from_action(a, self.env.unwrapped.config.tip_speed)
+        self.recorder.log_step(self.env, out[0], out[4], cmd, source=self.source)
+        return out
 
 
 def _log_greys(world) -> list[float]:

@@ -26,6 +26,8 @@ The timeline ``tick`` counts control ticks; every tick has one scene frame.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from craneassist.errors import require
@@ -99,6 +101,17 @@ def blueprint(eye=None, look_target=None, time_selection: tuple[int, int] | None
         rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(state="collapsed", timeline="tick", **loop),
     )
+
+
+def load_fence(zones):
+    """``zones`` as a ``GeoFence``: a zone file path, a fence, or None."""
+    if zones is None:
+        return None
+    from craneassist.bridge.geofence import GeoFence
+
+    if isinstance(zones, GeoFence):
+        return zones
+    return GeoFence.from_file(Path(zones))
 
 
 def _rgb(grey: float) -> tuple[int, int, int]:
