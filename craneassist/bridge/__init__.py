@@ -1,11 +1,13 @@
-"""craneassist.bridge: shared control. Pure in-process filters (Arbiter, GeoFence), the wire
-schema, and Zenoh nodes (``craneassist bridge sim|agent|operator|mixer|all``).
+"""craneassist.bridge: shared control. Pure in-process filters (Arbiter, GeoFence), the
+actuator side's guard (ActuatorGuard), the wire schema, and Zenoh nodes
+(``craneassist bridge sim|agent|operator|mixer|all|keys``); see docs/bridge.md.
 
-Importing this package does not import Zenoh; only :mod:`craneassist.bridge.nodes` does.
+Importing this package does not import Zenoh; the nodes import it when they run.
 """
 
 from __future__ import annotations
 
+from craneassist.bridge.actuator import ActuatorGuard, Applied, GuardConfig
 from craneassist.bridge.arbiter import Arbiter, Arbitration
 from craneassist.bridge.config import (
     ArbiterConfig,
@@ -18,6 +20,8 @@ from craneassist.bridge.geofence import Box, Cylinder, FenceAt, FenceResult, Geo
 from craneassist.bridge.mixer import Mixer, MixerOutput
 
 __all__ = [
+    "ActuatorGuard",
+    "Applied",
     "Arbiter",
     "ArbiterConfig",
     "Arbitration",
@@ -27,6 +31,7 @@ __all__ = [
     "FenceConfig",
     "FenceResult",
     "GeoFence",
+    "GuardConfig",
     "Mixer",
     "MixerOutput",
     "SourceConfig",

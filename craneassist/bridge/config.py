@@ -106,6 +106,10 @@ class FenceConfig:
 
 #: zenoh link protocols an endpoint may name
 PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
+#: those that authenticate both ends with certificates
+SECURE_PROTOCOLS = ("tls", "quic")
+#: the roles of bridge nodes; each has its own certificate under TLS
+ROLES = ("sim", "mixer", "agent", "operator")
 _IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
 _CRANE_ID = re.compile(r"[A-Za-z0-9_.-]+")
 _HOST = re.compile(r"\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+")
@@ -152,7 +156,13 @@ def check_crane_id(text: str) -> str:
 
 @dataclass(frozen=True)
 class TransportConfig:
-    """Zenoh session settings: peer mode on loopback, multicast scouting off."""
+    """Zenoh session settings: peer mode on loopback, multicast scouting off.
+
+    With ``tls`` (a directory made by ``craneassist bridge keys``) the node is ``role``
+    (``sim``, ``mixer``, ``agent`` or ``operator``): every link is mutual TLS with that role's
+    certificate, every endpoint must be ``tls/`` (or ``quic/``), and zenoh's access control
+    (``acl``: a file, None for the shipped ``acl.json5``) decides what each peer may publish.
+    """
 
     crane_id: str = "crane1"
     mode: str = "peer"  # zenoh mode: peer | client
@@ -163,6 +173,9 @@ class TransportConfig:
     # zenoh's low-latency unicast transport (QoS priorities off); a peer with the standard
     # transport still connects to one with it
     lowlatency: bool = False
+    tls: str | None = None  # certificate directory
+    role: str | None = None  # the role whose certificate the node presents
+    acl: str | None = None  # access-control file (JSON5); None: the shipped one
 
     def __post_init__(self) -> None:
         check_crane_id(self.crane_id)
@@ -179,6 +192,24 @@ class TransportConfig:
             or not (math.isfinite(hz) and 0 < hz <= 1000)
         ):
             raise InvalidInput(f"tick rate must lie in (0, 1000] Hz, got {hz!r}")
+        if self.tls is not None:
+            if self.role not in ROLES:
+                raise InvalidInput(f"with tls, role must be one of {ROLES}, got {self.role!r}")
+            for field_name in ("listen", "connect"):
+                for e in getattr(self, field_name):
+                    if e.split("/", 1)[0] not in SECURE_PROTOCOLS:
+                        raise InvalidInput(
+                            f"{field_name} {e!r}: with --tls every endpoint must be tls/ (or quic/)"
+                        )
+        elif self.acl is not None:
+            raise InvalidInput(
+                "an access-control file needs tls (certificates to tell peers apart)"
+            )
+
+    @property
+    def secure(self) -> bool:
+        """Whether the node authenticates its peers (mutual TLS and access control)."""
+        return self.tls is not None
 
     def key(self, suffix: str) -> str:
         """The full key expression ``craneassist/<crane-id>/<suffix>``."""

@@ -30,6 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "craneassist.bridge.nodes.sim",
         "simulated crane: apply cmd/out, publish state + camera",
     ),
+    "keys": ("craneassist.bridge.keys", "make a CA and one certificate per role for --tls"),
     "all": (
         "craneassist.bridge.nodes.launcher",
         "mixer, sim, agent and a scripted operator as processes",

@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     from craneassist.bridge.nodes.transport import setup_logging, transport_from_args
 
     setup_logging()
-    run_agent(transport_from_args(args), args.policy, obs_timeout=args.obs_timeout)
+    run_agent(transport_from_args(args, "agent"), args.policy, obs_timeout=args.obs_timeout)
     return 0
 
 
@@ -84,7 +84,12 @@ def run_agent(
 
     from craneassist.bridge import schema
     from craneassist.bridge.nodes.diag import DiagReporter
-    from craneassist.bridge.nodes.transport import StopSignal, open_session, session_config
+    from craneassist.bridge.nodes.transport import (
+        StopSignal,
+        announce,
+        open_session,
+        session_config,
+    )
 
     stop = stop or StopSignal().event
     policy = load_policy(policy_name)
@@ -109,7 +114,8 @@ def run_agent(
         diag = DiagReporter(
             session, tc.key("diag/agent"), "agent", drops, lambda: {"policy": policy_name}
         )
-        log.info("agent %s on %s", policy_name, ", ".join(tc.connect) or "(no hub)")
+        announce(tc, "agent")
+        log.info("agent: policy %s", policy_name)
         cam = None
         t_cam = t_seen = -math.inf
         episode = None

@@ -53,7 +53,13 @@ def run_operator_keyboard(tc: TransportConfig, speed: float = 0.5, hold: float =
 
     from craneassist.bridge import schema
     from craneassist.bridge.nodes.diag import DiagReporter
-    from craneassist.bridge.nodes.transport import StopSignal, open_session, session_config
+    from craneassist.bridge.nodes.transport import (
+        StopSignal,
+        announce,
+        open_session,
+        reset_key,
+        session_config,
+    )
     from craneassist.kinematics.types import TipCommand
 
     fd = sys.stdin.fileno()
@@ -75,6 +81,8 @@ def run_operator_keyboard(tc: TransportConfig, speed: float = 0.5, hold: float =
             pub = session.declare_publisher(tc.key("cmd/operator"), express=True)
             mode_pub = session.declare_publisher(tc.key("mode"))
             estop_pub = session.declare_publisher(tc.key("estop"))
+            reset_pub = session.declare_publisher(tc.key(reset_key(tc)))
+            announce(tc, "operator")
             counters = schema.DropCounter()
             diag = DiagReporter(session, tc.key("diag/operator"), "operator", counters)
             axes, held_until, mode_i = np.zeros(5), 0.0, 1
@@ -104,7 +112,7 @@ def run_operator_keyboard(tc: TransportConfig, speed: float = 0.5, hold: float =
                         estop_pub.put(schema.encode_estop(True))
                         say("E-STOP latched   ")
                     elif ch == "b":
-                        estop_pub.put(schema.encode_estop(False))
+                        reset_pub.put(schema.encode_estop(False))
                         say("e-stop reset     ")
                 deadman = now < held_until
                 cmd = (

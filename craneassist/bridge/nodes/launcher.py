@@ -17,7 +17,13 @@ import time
 from pathlib import Path
 
 from craneassist.argtypes import existing_file, nonnegative_float
-from craneassist.bridge.nodes.transport import DEFAULT_HUB, endpoint
+from craneassist.bridge.nodes.transport import (
+    DEFAULT_HUB,
+    add_tls_options,
+    endpoint,
+    secure_endpoint,
+)
+from craneassist.errors import InvalidInput
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +59,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--zones", type=existing_file, default=None, help="geo-fence zone file for the mixer"
     )
     parser.add_argument(
-        "--hub", type=endpoint, default=DEFAULT_HUB, help="the mixer's listen endpoint"
+        "--hub",
+        type=endpoint,
+        default=None,
+        help=f"the mixer's listen endpoint (default: {DEFAULT_HUB}, tls/ with --tls)",
     )
     parser.add_argument(
         "--duration",
@@ -61,16 +70,32 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=20.0,
         help="seconds to run once the agent drives; 0: until Ctrl-C",
     )
+    add_tls_options(parser)
 
 
 def run(args: argparse.Namespace) -> int:
+    from craneassist.bridge.config import ROLES
+    from craneassist.bridge.tls import check_tls_dir
+
+    hub = args.hub or (secure_endpoint(DEFAULT_HUB) if args.tls else DEFAULT_HUB)
+    extra: list[str] = []
+    if args.tls:
+        for role in ROLES:  # every node's certificate is there, before any node starts
+            check_tls_dir(args.tls, role)
+        extra = ["--tls", args.tls] + (["--acl", args.acl] if args.acl else [])
+    elif args.acl:
+        raise InvalidInput(
+            "--acl: access control needs --tls DIR (certificates tell the peers apart)"
+        )
     return launch_all(
-        [],
+        extra,
         args.policy,
         str(args.profile) if args.profile else None,
         str(args.zones) if args.zones else None,
-        args.hub,
+        hub,
         duration=args.duration if args.duration > 0 else None,
+        tls=args.tls,
+        acl=args.acl,
     )
 
 
@@ -91,7 +116,6 @@ class Observer:
 
     def _out(self, sample) -> None:
         from craneassist.bridge import schema
-        from craneassist.errors import InvalidInput
 
         try:
             m = schema.decode_command(sample.payload.to_bytes())
@@ -102,7 +126,6 @@ class Observer:
 
     def _state(self, sample) -> None:
         from craneassist.bridge import schema
-        from craneassist.errors import InvalidInput
 
         try:
             st = schema.decode_state(sample.payload.to_bytes())
@@ -161,10 +184,13 @@ def launch_all(
     duration: float | None = 20.0,
     startup_timeout: float = 60.0,
     out=None,
+    tls: str | None = None,
+    acl: str | None = None,
 ) -> int:
     """Mixer (the hub), sim, agent and a scripted operator as separate processes on loopback.
 
-    ``args`` are passed to every node. The operator (``profile``, default
+    ``args`` are passed to every node (``--tls DIR`` among them where ``tls`` is given: this
+    process then watches with the operator's certificate). The operator (``profile``, default
     :data:`TAKEOVER_PROFILE`) starts once the agent drives, so it takes over mid-grasp.
     Runs ``duration`` [s] from then (None: until Ctrl-C), stops every node with SIGINT and
     prints a timeline of who was in control, the tip and the logs held to ``out`` (default
@@ -189,7 +215,7 @@ def launch_all(
         profile = str(Path(tmp.name) / "takeover.json")
         Path(profile).write_text(json.dumps(TAKEOVER_PROFILE))
     OperatorProfile.from_file(profile)  # a malformed profile fails here, before anything starts
-    tc = TransportConfig(connect=(hub,))
+    tc = TransportConfig(connect=(hub,), tls=tls, role="operator" if tls else None, acl=acl)
     procs = [subprocess.Popen(c) for c in cmds[:1]]
     rc = 0
 

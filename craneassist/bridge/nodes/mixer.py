@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     from craneassist.bridge.nodes.transport import setup_logging, transport_from_args
 
     setup_logging()
-    tc = transport_from_args(args)
+    tc = transport_from_args(args, "mixer")
     fence = GeoFence.from_file(args.zones) if args.zones else None
     res = run_mixer(
         tc,
@@ -109,7 +109,14 @@ def run_mixer(
     from craneassist.bridge.arbiter import Arbiter
     from craneassist.bridge.mixer import Mixer
     from craneassist.bridge.nodes.diag import DiagReporter
-    from craneassist.bridge.nodes.transport import StopSignal, open_session, session_config
+    from craneassist.bridge.nodes.transport import (
+        RESET_KEY,
+        StopSignal,
+        announce,
+        estop_request,
+        open_session,
+        session_config,
+    )
     from craneassist.errors import require
 
     zenoh = require("zenoh", "bridge")
@@ -194,12 +201,16 @@ def run_mixer(
                 with lock:
                     mixer.arbiter.set_mode(m)
 
-        def on_estop(sample) -> None:
-            latch = drops.decode("estop", schema.decode_estop, sample.payload.to_bytes())
-            if latch is not None:
+        def on_estop(key: str):
+            def cb(sample) -> None:
+                latch = drops.decode(key, schema.decode_estop, sample.payload.to_bytes())
+                if latch is None or estop_request(tc, key, latch, drops) is None:
+                    return
                 with lock:
                     mixer.arbiter.estop() if latch else mixer.arbiter.reset_estop()
                     publish(time.monotonic())
+
+            return cb
 
         direct = functools.partial(zenoh.handlers.Callback, indirect=False)
         subs = [
@@ -208,13 +219,16 @@ def run_mixer(
         ]
         subs += [
             session.declare_subscriber(tc.key(k), cb)
-            for k, cb in (("state", on_state), ("mode", on_mode), ("estop", on_estop))
+            for k, cb in (
+                ("state", on_state),
+                ("mode", on_mode),
+                ("estop", on_estop("estop")),
+                (RESET_KEY, on_estop(RESET_KEY)),
+            )
         ]
+        announce(tc, "mixer")
         log.info(
-            "mixer on %s: mode %s, fence %s",
-            ", ".join(tc.listen) or "(no listener)",
-            mixer.arbiter.mode,
-            "on" if fence is not None else "off",
+            "mixer: mode %s, fence %s", mixer.arbiter.mode, "on" if fence is not None else "off"
         )
         next_tick = time.monotonic()
         while not stop.is_set() and (end is None or time.monotonic() < end):

@@ -51,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     from craneassist.bridge.profile import OperatorProfile
 
     setup_logging()
-    tc = transport_from_args(args)
+    tc = transport_from_args(args, "operator")
     if args.profile:
         run_operator_profile(tc, OperatorProfile.from_file(args.profile), loop=args.loop)
         return 0
@@ -72,7 +72,9 @@ def run_operator_profile(
     from craneassist.bridge.nodes.diag import DiagReporter
     from craneassist.bridge.nodes.transport import (
         StopSignal,
+        announce,
         open_session,
+        reset_key,
         session_config,
         wait_matched,
     )
@@ -83,14 +85,17 @@ def run_operator_profile(
         pub = session.declare_publisher(tc.key("cmd/operator"), express=True)
         mode_pub = session.declare_publisher(tc.key("mode"))
         estop_pub = session.declare_publisher(tc.key("estop"))
+        reset_pub = session.declare_publisher(tc.key(reset_key(tc)))
         diag = DiagReporter(session, tc.key("diag/operator"), "operator", counters)
         needed = [pub]
         needed += [mode_pub] if any(g.mode is not None for g in profile.segments) else []
-        needed += [estop_pub] if any(g.estop is not None for g in profile.segments) else []
+        needed += [estop_pub] if any(g.estop is True for g in profile.segments) else []
+        needed += [reset_pub] if any(g.estop is False for g in profile.segments) else []
         if not wait_matched(needed, LINK_WAIT, stop):  # the first segment's messages would be lost
             log.warning(
                 "no subscriber for the operator's messages after %g s; starting anyway", LINK_WAIT
             )
+        announce(tc, "operator")
         log.info("operator profile: %d segments, %.1f s", len(profile.segments), profile.duration)
         t0 = time.monotonic()
         last = None
@@ -108,7 +113,7 @@ def run_operator_profile(
                     mode_pub.put(schema.encode_mode(seg.mode))
                     counters.count("mode")
                 if seg.estop is not None:
-                    estop_pub.put(schema.encode_estop(seg.estop))
+                    (estop_pub if seg.estop else reset_pub).put(schema.encode_estop(seg.estop))
                     counters.count("estop latch" if seg.estop else "estop reset")
                 last = seg
             if seg is not None:

@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     from craneassist.bridge.nodes.transport import setup_logging, transport_from_args
 
     setup_logging()
-    tc = transport_from_args(args)
+    tc = transport_from_args(args, "sim")
     if args.pile is not None:
         check_pile(args.pile, "--pile")
     guard = GuardConfig(args.cmd_timeout, args.source_timeout, args.clock_tolerance)
@@ -172,7 +172,14 @@ def run_sim(
     from craneassist.bridge import schema
     from craneassist.bridge.actuator import ActuatorGuard
     from craneassist.bridge.nodes.diag import DiagReporter
-    from craneassist.bridge.nodes.transport import StopSignal, open_session, session_config
+    from craneassist.bridge.nodes.transport import (
+        RESET_KEY,
+        StopSignal,
+        announce,
+        estop_request,
+        open_session,
+        session_config,
+    )
     from craneassist.errors import require
     from craneassist.sim.config import EnvConfig, SimConfig
     from craneassist.sim.env import make_env
@@ -218,16 +225,21 @@ def run_sim(
         if m is not None:
             status["mode"] = m
 
-    def on_estop(sample) -> None:
-        latch = drops.decode("estop", schema.decode_estop, sample.payload.to_bytes())
-        if latch is True:
-            actuator.latch()
-            log.warning("e-stop latched")
-        elif latch is False and actuator.latched:
-            if actuator.request_reset(time.time()):
-                log.warning("e-stop reset")
-            else:
-                log.warning("e-stop reset refused: motion is commanded")
+    def on_estop(key: str):
+        def cb(sample) -> None:
+            latch = drops.decode(key, schema.decode_estop, sample.payload.to_bytes())
+            if latch is None or estop_request(tc, key, latch, drops) is None:
+                return
+            if latch:
+                actuator.latch()
+                log.warning("e-stop latched")
+            elif actuator.latched:
+                if actuator.request_reset(time.time()):
+                    log.warning("e-stop reset")
+                else:
+                    log.warning("e-stop reset refused: motion is commanded")
+
+        return cb
 
     period = 1.0 / tc.tick_hz
     steps = 0
@@ -239,7 +251,8 @@ def run_sim(
                     tc.key("cmd/out"), zenoh.handlers.Callback(on_cmd, indirect=False)
                 ),
                 session.declare_subscriber(tc.key("mode"), on_mode),
-                session.declare_subscriber(tc.key("estop"), on_estop),
+                session.declare_subscriber(tc.key("estop"), on_estop("estop")),
+                session.declare_subscriber(tc.key(RESET_KEY), on_estop(RESET_KEY)),
             ]
             st_pub = session.declare_publisher(tc.key("state"), express=True)
             cam_pub = session.declare_publisher(tc.key("camera"), express=True)
@@ -250,9 +263,9 @@ def run_sim(
                 drops,
                 lambda: {"estop": actuator.latched, "mode": status["mode"], "episode": episode},
             )
+            announce(tc, "sim")
             log.info(
-                "sim on %s: pile %s, %g Hz, fence %s",
-                ", ".join(tc.connect) or "(no hub)",
+                "sim: pile %s, %g Hz, fence %s",
                 pile if pile is not None else "per episode",
                 tc.tick_hz,
                 "on" if fence is not None else "off",

@@ -29,6 +29,9 @@ from craneassist.errors import InvalidInput, require
 log = logging.getLogger(__name__)
 
 DEFAULT_HUB = "tcp/127.0.0.1:7447"
+#: the key of the e-stop reset under --tls (only the operator may put it); without --tls a
+#: reset is ``{"reset": true}`` on ``estop`` itself
+RESET_KEY = "estop/reset"
 #: zenoh's runtimes on one pool of two threads (read once, when the process opens its first session)
 ZENOH_RUNTIME = (
     "(app: (worker_threads: 2), acc: (handover: app), tx: (handover: app), "
@@ -39,10 +42,15 @@ MAX_RATE_HZ = 1000.0
 
 __all__ = [
     "DEFAULT_HUB",
+    "RESET_KEY",
     "MAX_RATE_HZ",
     "ZENOH_RUNTIME",
     "StopSignal",
+    "add_tls_options",
     "add_transport_options",
+    "announce",
+    "estop_request",
+    "reset_key",
     "crane_id",
     "endpoint",
     "open_session",
@@ -126,19 +134,90 @@ def add_transport_options(
     )
     if rate:
         g.add_argument("--rate", type=rate_hz, default=20.0, help="tick rate [Hz]")
+    add_tls_options(parser)
     parser.set_defaults(listen_default=list(listen), connect_default=list(connect))
 
 
-def transport_from_args(args: argparse.Namespace) -> TransportConfig:
-    """The :class:`TransportConfig` of parsed :func:`add_transport_options` options."""
-    return TransportConfig(
-        crane_id=args.crane_id,
-        mode=args.zenoh_mode,
-        listen=tuple(args.listen if args.listen is not None else args.listen_default),
-        connect=tuple(args.connect if args.connect is not None else args.connect_default),
-        tick_hz=getattr(args, "rate", 20.0),
-        lowlatency=args.lowlatency,
+def existing_dir(text: str) -> str:
+    """A path to a directory that exists."""
+    if not os.path.isdir(text):
+        raise argparse.ArgumentTypeError(f"no such directory: {text!r}")
+    return text
+
+
+def add_tls_options(parser: argparse.ArgumentParser) -> None:
+    """``--tls DIR`` and ``--acl FILE``."""
+    g = parser.add_argument_group("authentication")
+    g.add_argument(
+        "--tls",
+        type=existing_dir,
+        default=None,
+        metavar="DIR",
+        help="certificates made by 'craneassist bridge keys': mutual TLS on every link "
+        "and access control by role (default: unauthenticated)",
     )
+    g.add_argument(
+        "--acl",
+        type=argparse_file,
+        default=None,
+        metavar="FILE",
+        help="access-control rules (zenoh JSON5) instead of the shipped acl.json5; needs --tls",
+    )
+
+
+def argparse_file(text: str) -> str:
+    """A path to a file that exists."""
+    if not os.path.isfile(text):
+        raise argparse.ArgumentTypeError(f"no such file: {text!r}")
+    return text
+
+
+def secure_endpoint(text: str) -> str:
+    """``text`` with a ``tcp/`` protocol replaced by ``tls/`` (a default endpoint under --tls)."""
+    return "tls/" + text[4:] if text.startswith("tcp/") else text
+
+
+def transport_from_args(args: argparse.Namespace, role: str | None = None) -> TransportConfig:
+    """The :class:`TransportConfig` of parsed :func:`add_transport_options` options for a
+    node of ``role``; under ``--tls`` the default endpoints are ``tls/``.
+
+    Raises:
+        InvalidInput: naming the option (an endpoint that is not tls/ under --tls, a
+            certificate missing from the --tls directory, --acl without --tls).
+    """
+    tls = getattr(args, "tls", None)
+    listen = args.listen if args.listen is not None else args.listen_default
+    connect = args.connect if args.connect is not None else args.connect_default
+    if tls is not None:
+        from craneassist.bridge.tls import check_tls_dir
+
+        check_tls_dir(tls, role or "")
+        if args.listen is None:
+            listen = [secure_endpoint(e) for e in listen]
+        if args.connect is None:
+            connect = [secure_endpoint(e) for e in connect]
+    elif getattr(args, "acl", None) is not None:
+        raise InvalidInput(
+            "--acl: access control needs --tls DIR (certificates tell the peers apart)"
+        )
+    try:
+        return TransportConfig(
+            crane_id=args.crane_id,
+            mode=args.zenoh_mode,
+            listen=tuple(listen),
+            connect=tuple(connect),
+            tick_hz=getattr(args, "rate", 20.0),
+            lowlatency=args.lowlatency,
+            tls=tls,
+            role=role,
+            acl=getattr(args, "acl", None),
+        )
+    except InvalidInput as exc:
+        text = str(exc)
+        for name in ("listen", "connect"):
+            if text.startswith(name + " "):
+                raise InvalidInput("--" + text) from None
+        raise
 
 
 # -- sessions ---------------------------------------------------------------------------------
@@ -157,7 +236,8 @@ def session_config(tc: TransportConfig, extra: dict[str, Any] | None = None):
     conf = zenoh.Config()
     listen = list(tc.listen)
     if not listen and tc.mode == "peer":
-        listen = ["tcp/127.0.0.1:0"]  # loopback only, any free port; gossip advertises it
+        # loopback only, any free port; gossip advertises it
+        listen = ["tls/127.0.0.1:0" if tc.secure else "tcp/127.0.0.1:0"]
     items: dict[str, Any] = {
         "mode": tc.mode,
         "scouting/multicast/enabled": bool(tc.multicast_scouting),
@@ -167,14 +247,53 @@ def session_config(tc: TransportConfig, extra: dict[str, Any] | None = None):
     if tc.lowlatency:
         items["transport/unicast/lowlatency"] = True
         items["transport/unicast/qos/enabled"] = False  # required by lowlatency
+    if tc.secure:
+        from craneassist.bridge.tls import acl_settings, tls_settings
+
+        items["transport/link/tls"] = RawJson5(tls_settings(tc.tls, tc.role))
+        items["access_control"] = RawJson5(acl_settings(tc.acl))
     items.update(extra or {})
     for key, value in items.items():
         text = value if isinstance(value, RawJson5) else json.dumps(value)
         try:
             conf.insert_json5(key, text)
         except Exception as exc:  # zenoh.ZError: the message says what is wrong
-            raise InvalidInput(f"zenoh rejects {key} = {str(text)[:200]}: {_short(exc)}") from None
+            shown = (
+                (tc.acl or "the shipped acl.json5") if key == "access_control" else str(text)[:200]
+            )
+            raise InvalidInput(f"zenoh rejects {key} ({shown}): {_short(exc)}") from None
     return conf
+
+
+def reset_key(tc: TransportConfig) -> str:
+    """Where this node publishes an e-stop reset: :data:`RESET_KEY` under --tls, else ``estop``."""
+    return RESET_KEY if tc.secure else "estop"
+
+
+def estop_request(tc: TransportConfig, key: str, latch: bool, counters) -> bool | None:
+    """A decoded e-stop message on ``key`` (``estop`` or :data:`RESET_KEY`): True latches,
+    False resets, None when refused (a reset on ``estop`` under --tls, where only
+    :data:`RESET_KEY`, the operator's, may release it; counted in ``counters``)."""
+    if latch is False and key != RESET_KEY and tc.secure:
+        counters.drop(
+            key, "reset not allowed", f"under --tls only {RESET_KEY} (the operator's) resets"
+        )
+        return None
+    return latch
+
+
+def announce(tc: TransportConfig, node: str) -> None:
+    """Log how the node is reachable, and warn where it authenticates nobody."""
+    where = ", ".join([*tc.listen, *tc.connect]) or "(no endpoint)"
+    if tc.secure:
+        log.info("%s on %s: mutual TLS as %r, access control by role", node, where, tc.role)
+    else:
+        log.warning(
+            "%s on %s is UNAUTHENTICATED: any program that reaches these endpoints can command "
+            "the crane; start every node with --tls DIR (craneassist bridge keys --out DIR)",
+            node,
+            where,
+        )
 
 
 class RawJson5(str):
