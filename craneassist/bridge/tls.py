@@ -38,7 +38,7 @@ DAYS = 3650
 
 def data_file(name: str) -> Path:
     """A data file shipped with the bridge (``tls.json5``, ``acl.json5``)."""
-    return Path(str(files("craneassist.bridge").joinpath("data", name)))
+    return Path(str(files("craneassist.bridge").joinpath("data").joinpath(name)))
 
 
 DEFAULT_ACL = "acl.json5"

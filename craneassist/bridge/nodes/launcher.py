@@ -104,7 +104,7 @@ class Observer:
 
     def __init__(self, session, tc) -> None:
         self.lock = threading.Lock()
-        self.rows: list[tuple[float, str, bool, tuple[float, float, float], int, int]] = []
+        self.rows: list[tuple[float, str, bool, tuple[float, ...], int, int]] = []
         self.source, self.limited = "none", False
         self.agent_seen = threading.Event()
         self.t0 = time.monotonic()

@@ -247,10 +247,10 @@ def session_config(tc: TransportConfig, extra: dict[str, Any] | None = None):
     if tc.lowlatency:
         items["transport/unicast/lowlatency"] = True
         items["transport/unicast/qos/enabled"] = False  # required by lowlatency
-    if tc.secure:
+    if tc.tls is not None:
         from craneassist.bridge.tls import acl_settings, tls_settings
 
-        items["transport/link/tls"] = RawJson5(tls_settings(tc.tls, tc.role))
+        items["transport/link/tls"] = RawJson5(tls_settings(tc.tls, tc.role or ""))
         items["access_control"] = RawJson5(acl_settings(tc.acl))
     items.update(extra or {})
     for key, value in items.items():
