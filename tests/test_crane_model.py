@@ -190,16 +190,22 @@ def test_closed_form_chain_on_another_knuckle_boom_crane(tmp_path):
         np.testing.assert_allclose(
             other.chain.jacobian(*q.tolist()), other.tip_jacobian(q), atol=1e-12
         )
-    # The resolver's fast path on it gives the general path's answer.
+    # The resolver on it gives the same answer in closed form as through Pinocchio, and
+    # the same through its first case as through the whole closed form.
     r = ca.CartesianResolver(other)
-    assert r._fast is not None
+    assert r.closed_form
+    slow = ca.CraneModel.from_urdf(other.urdf_path)
+    slow.chain = None
+    ref = ca.CartesianResolver(slow)
     rng = np.random.default_rng(6)
     for q in random_q(300, 6):
         v = rng.normal(size=3) * rng.uniform(0.0, 2.0)
         a = r.solve(q, v)
-        b = r.solve(q, v, A=np.zeros((0, 3)), b=np.zeros(0))  # the general path
+        b = r.solve(q, v, A=np.zeros((0, 3)), b=np.zeros(0))  # the whole closed form
+        c = ref.solve(q, v)
         np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-10)
-        assert (a.status, a.damped) == (b.status, b.damped)
+        np.testing.assert_allclose(a.qdot, c.qdot, rtol=0, atol=1e-10)
+        assert (a.status, a.damped) == (b.status, b.damped) == (c.status, c.damped)
 
 
 @pytest.mark.parametrize(
@@ -215,7 +221,7 @@ def test_other_layouts_fall_back_to_pinocchio(tmp_path, what, edit):
     other = _variant(tmp_path, "odd", dict([edit]))
     assert other.chain is None, what
     r = ca.CartesianResolver(other)
-    assert r._fast is None
+    assert not r.closed_form
     q = other.neutral()
     v = np.array([0.05, 0.1, -0.05])
     res = r.solve(q, v)

@@ -204,19 +204,18 @@ def edge_cases(n: int, seed: int):
         yield q, v
 
 
-def test_fast_path_gives_the_general_answer():
-    # solve(q, v) takes the closed-form fast path; with an empty set of tip constraints
-    # it takes the general one (_tick / _analytic / _finish), the same problem. They differ
-    # by rounding only (the bench and the closed loop depend on that).
+def test_the_first_case_gives_the_full_solve_answer():
+    # solve(q, v) returns q̇ = p at once where that lies inside the box; with an empty set
+    # of tip constraints it goes through the whole closed form. Same problem, same answer.
     r = RESOLVERS["analytic"]
-    assert r._fast is not None  # the bundled crane has the usual layout
+    assert r.closed_form  # the bundled crane has the usual layout
     seen = set()
     for q, v in edge_cases(4000, seed=12):
         a = r.solve(q, v)
         b = r.solve(q, v, **NO_TIP_CONSTRAINTS)
         np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-10)
         np.testing.assert_allclose(a.v_tip, b.v_tip, rtol=0, atol=1e-10)
-        if b.status != "tracked":  # cut off: the fast path hands these to the general one
+        if b.status != "tracked":  # cut off: both take the 2-variable problem
             np.testing.assert_array_equal(a.qdot, b.qdot)
         np.testing.assert_array_equal(a.weights, b.weights)
         np.testing.assert_array_equal(a.saturated, b.saturated)
@@ -224,12 +223,42 @@ def test_fast_path_gives_the_general_answer():
         assert a.scale == b.scale
         assert a.qdot.dtype == np.float64 and a.saturated.dtype == bool
         seen.add((a.status, a.damped, bool(a.saturated.any())))
-    # The sample reaches every branch of the fast path.
+    # The sample reaches every branch.
     assert {("tracked", False, False), ("tracked", False, True), ("tracked", True, False)} <= seen
     assert {("scaled", False, True), ("blocked", False, True), ("scaled", True, True)} <= seen
 
 
-def test_fast_path_hands_odd_input_to_the_general_path():
+def pinocchio_crane() -> ca.CraneModel:
+    """The bundled crane with its closed form switched off: the resolver asks Pinocchio."""
+    crane = ca.CraneModel.default()
+    crane.chain = None
+    return crane
+
+
+def test_closed_form_tip_gives_pinocchios_answer():
+    # The closed-form tip task (crane frame) and the Pinocchio one (world frame) are the
+    # same algebra: the resolver answers agree to rounding, on every branch (saturated
+    # and damped at the singularity, where the problem is ill-conditioned: to 1e-8).
+    r, ref = RESOLVERS["analytic"], ca.CartesianResolver(pinocchio_crane())
+    assert r.closed_form and not ref.closed_form
+    statuses = set()
+    for q, v in edge_cases(3000, seed=13):
+        a, b = r.solve(q, v), ref.solve(q, v)
+        tol = 1e-8 if a.damped and a.status != "tracked" else 1e-10
+        np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=tol)
+        np.testing.assert_allclose(a.v_tip, b.v_tip, rtol=0, atol=tol)
+        np.testing.assert_array_equal(a.weights, b.weights)
+        assert (a.status, a.damped) == (b.status, b.damped), (q, v)
+        statuses.add((a.status, a.damped))
+    assert {
+        ("tracked", False),
+        ("tracked", True),
+        ("scaled", False),
+        ("blocked", False),
+    } <= statuses
+
+
+def test_odd_input_gives_the_same_answer_or_the_precise_error():
     r = RESOLVERS["analytic"]
     q, v = CRANE.neutral(), np.array([0.1, -0.2, 0.05])
     ref = r.solve(q, v, **NO_TIP_CONSTRAINTS)

@@ -16,12 +16,19 @@ _LAZY = {
     "CartesianResolver": "craneassist.kinematics.resolver",
     "Resolution": "craneassist.kinematics.resolver",
     "ResolverConfig": "craneassist.kinematics.resolver",
+    "ResolverQP": "craneassist.kinematics.qp",
+    "build_qp": "craneassist.kinematics.resolver",
+    "Limit": "craneassist.kinematics.limits",
+    "BoxLimit": "craneassist.kinematics.limits",
+    "Constraint": "craneassist.kinematics.limits",
+    "ConfigurationLimit": "craneassist.kinematics.limits",
+    "VelocityLimit": "craneassist.kinematics.limits",
 }
 
 __all__ = sorted([*_LAZY, "TipCommand"])
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> object:
     if name in _LAZY:
         return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'craneassist.kinematics' has no attribute {name!r}")

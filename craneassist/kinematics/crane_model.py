@@ -65,6 +65,14 @@ class SlewBoomChain:
     """
 
     __slots__ = ("U2", "U3", "Z3", "Ub", "Zb", "Ud", "Zd", "eu")
+    U2: float
+    U3: float
+    Z3: float
+    Ub: float
+    Zb: float
+    Ud: float
+    Zd: float
+    eu: tuple[float, float]
 
     @classmethod
     def from_model(cls, model, joint_names, tip_frame: str) -> SlewBoomChain | None:
@@ -80,8 +88,8 @@ class SlewBoomChain:
         eye = np.eye(3)
         if not all(np.array_equal(model.jointPlacements[i].rotation, eye) for i in range(1, 5)):
             return None
-        axes = [_joint_axis(model.joints[i]) for i in range(1, 5)]
-        if None in axes:
+        axes = [ax for i in range(1, 5) if (ax := _joint_axis(model.joints[i])) is not None]
+        if len(axes) != 4:
             return None
         (k1, z), (k2, a), (k3, a3), (k4, d) = axes
         if (k1, k2, k3, k4) != ("R", "R", "R", "P") or z != (0.0, 0.0, 1.0) or a3 != a:
@@ -108,7 +116,8 @@ class SlewBoomChain:
     def local(self, q1: float, q2: float, q3: float) -> tuple[float, ...]:
         """(p_U, w_U, w_Z, e_U, e_Z, d_U, d_Z) of ``J_L`` (see the class docstring) [m, -].
 
-        ``CartesianResolver``'s fast path inlines these lines: keep the two identical.
+        :class:`~craneassist.kinematics.tip.ChainTip` inlines these lines (the resolver's hot
+        path): keep the two identical.
         """
         cb, sb = math.cos(q1), math.sin(q1)
         q12 = q1 + q2
@@ -154,7 +163,8 @@ def _joint_axis(joint) -> tuple[str, tuple[float, float, float]] | None:
             return kind, _AXES[name[-1]]
     for kind, full in (("R", "JointModelRevoluteUnaligned"), ("P", "JointModelPrismaticUnaligned")):
         if name == full:
-            return kind, tuple(float(c) for c in joint.extract().axis)
+            x, y, z = (float(c) for c in joint.extract().axis)
+            return kind, (x, y, z)
     return None
 
 
@@ -209,8 +219,12 @@ class CraneModel:
         self.effort = np.asarray(model.effortLimit)[self._perm].copy()
         for a in (self.lower, self.upper, self.max_velocity, self.effort):
             a.setflags(write=False)
-        if not np.all(np.isfinite(self.lower) & np.isfinite(self.upper) & (self.upper > self.lower)):
-            raise InvalidInput(f"crane joints need finite limits with lower < upper: {self.lower}, {self.upper}")
+        if not np.all(
+            np.isfinite(self.lower) & np.isfinite(self.upper) & (self.upper > self.lower)
+        ):
+            raise InvalidInput(
+                f"crane joints need finite limits with lower < upper: {self.lower}, {self.upper}"
+            )
         self._identity = bool(np.array_equal(self._perm, np.arange(4)))
         #: Closed-form Jacobian when the crane has the usual layout (else ``None``).
         self.chain: SlewBoomChain | None = SlewBoomChain.from_model(
@@ -244,7 +258,11 @@ class CraneModel:
         if bad.size:
             i = int(bad[0])
             raise NotWithinConfigurationLimits(
-                self.joint_names[i], float(q[i]), float(self.lower[i]), float(self.upper[i]), tolerance
+                self.joint_names[i],
+                float(q[i]),
+                float(self.lower[i]),
+                float(self.upper[i]),
+                tolerance,
             )
         return q
 

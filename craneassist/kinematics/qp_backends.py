@@ -1,12 +1,12 @@
 """QP backends of the resolver: OSQP (persistent workspace), DAQP (direct), any qpsolvers name.
 
 Every backend solves the problem that :func:`craneassist.kinematics.resolver.build_qp`
-returns, over z = (q̇_a, q̇_b, q̇_c, q̇_d, s)::
+returns (a :class:`~craneassist.kinematics.qp.ResolverQP`), over z = (q̇_a, q̇_b, q̇_c, q̇_d, s)::
 
-    minimise    ½ zᵀ P z + cᵀ z
-    subject to  A_eq z = 0            (J q̇ = s v: the tip moves along v)
-                G z ≤ h               (optional tip-velocity constraints, s A_tip v ≤ b)
-                lb ≤ z ≤ ub           (joint speed and position-step bounds, 0 ≤ s ≤ 1)
+    minimise    ½ zᵀ P z + qᵀ z           (P diagonal)
+    subject to  A z = 0                    (J q̇ = s v: the tip moves along v)
+                G z ≤ h                    (the limits' rows, then the tip constraints s A_tip v ≤ b)
+                lb ≤ z ≤ ub                (the box limits, 0 ≤ s ≤ 1)
 
 and returns z, or ``None`` when the solver did not report an optimum.
 """
@@ -14,10 +14,12 @@ and returns z, or ``None`` when the solver did not report an optimum.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from craneassist.errors import UnknownName
+from craneassist.kinematics.qp import ResolverQP
 
 #: Name of the closed-form backend, always available.
 ANALYTIC = "analytic"
@@ -38,13 +40,13 @@ class Backend:
 
     name: str = ""
 
-    def solve(self, P_diag, c, A_eq, G, h, lb, ub) -> np.ndarray | None:  # pragma: no cover
+    def solve(self, qp: ResolverQP) -> np.ndarray | None:  # pragma: no cover
         raise NotImplementedError
 
 
 class OSQPBackend(Backend):
-    """OSQP through its own API: one workspace per number of tip constraints, set up once
-    and updated in place each tick (``update(Px=, Ax=, q=, l=, u=)``), warm-started from the
+    """OSQP through its own API: one workspace per number of rows (limits', tip constraints'),
+    set up once and updated in place each tick (``update(Px=, Ax=, q=, l=, u=)``), warm-started from the
     previous tick. Polishing makes the answer exact once the active set is found."""
 
     name = "osqp"
@@ -53,39 +55,46 @@ class OSQPBackend(Backend):
         import osqp  # noqa: F401  (fail early, at construction, if missing)
 
         self._settings = settings
-        self._work: dict[int, tuple] = {}
+        self._work: dict[tuple[int, int], tuple] = {}
 
-    def _pattern(self, m: int):
+    @staticmethod
+    def _pattern(k: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         n = 5
         rows = 3 + n + m
-        # Pattern: A_eq dense (3 x 5), identity bounds, G in the s column.
+        # Pattern: A dense (3 x 5), identity bounds, the k limit rows in the q̇ columns,
+        # the tip constraints in the s column.
         pattern = np.zeros((rows, n), dtype=bool)
         pattern[:3, :] = True
         pattern[3 : 3 + n, :] = np.eye(n, dtype=bool)
-        pattern[3 + n :, 4] = True
+        pattern[3 + n : 3 + n + k, :4] = True
+        pattern[3 + n + k :, 4] = True
         cols, rws = np.nonzero(pattern.T)  # column-major order = CSC data order
         dense = np.zeros((rows, n))
         dense[3 : 3 + n, :] = np.eye(n)
         return dense, rws, cols, rws * n + cols
 
-    def solve(self, P_diag, c, A_eq, G, h, lb, ub):
+    def solve(self, qp: ResolverQP) -> np.ndarray | None:
+        G, h = qp.G, qp.h
         m = 0 if G is None else G.shape[0]
-        ws = self._work.get(m)
+        k = qp.limit_rows
+        ws = self._work.get((k, m))
         if ws is None:
-            dense, rws, cols, flat = self._pattern(m)
+            dense, rws, cols, flat = self._pattern(k, m)
             lo, up = np.empty(dense.shape[0]), np.empty(dense.shape[0])
         else:
             prob, dense, flat, lo, up = ws
-        dense[:3] = A_eq
+        dense[:3] = qp.A
         lo[:3] = 0.0
         up[:3] = 0.0
-        lo[3:8] = lb
-        up[3:8] = ub
-        if m:
-            dense[8:, 4] = G[:, 4]
+        lo[3:8] = qp.lb
+        up[3:8] = qp.ub
+        if G is not None:
+            dense[8:] = G
             lo[8:] = -np.inf
             up[8:] = h
         Ax = dense.ravel()[flat]
+        P_diag = np.diagonal(qp.P).copy()  # contiguous: OSQP reads the buffer
+        c = qp.q
         if ws is None:
             # Set up on the first real problem: OSQP derives its scaling and which rows are
             # equalities (stiffer rho) from the data it is set up with.
@@ -107,7 +116,7 @@ class OSQPBackend(Backend):
                 warm_starting=True,
                 verbose=False,
             )
-            self._work[m] = (prob, dense, flat, lo, up)
+            self._work[(k, m)] = (prob, dense, flat, lo, up)
         else:
             prob.update(Px=P_diag, q=c, Ax=Ax, l=lo, u=up)
         res = prob.solve(raise_error=False)
@@ -130,22 +139,23 @@ class DAQPBackend(Backend):
         self._tol = settings.daqp_primal_tol
         self._sense: dict[int, np.ndarray] = {}
 
-    def solve(self, P_diag, c, A_eq, G, h, lb, ub):
+    def solve(self, qp: ResolverQP) -> np.ndarray | None:
+        G, h = qp.G, qp.h
         m = 0 if G is None else G.shape[0]
         sense = self._sense.get(m)
         if sense is None:
             sense = np.zeros(5 + m + 3, dtype=np.intc)
             sense[5 + m :] = 5  # equality rows
             self._sense[m] = sense
-        if m:
-            A = np.concatenate([G, A_eq])
-            bu = np.concatenate([ub, h, np.zeros(3)])
-            bl = np.concatenate([lb, np.full(m, -1e30), np.zeros(3)])
+        if G is not None and h is not None:
+            A = np.concatenate([G, qp.A])
+            bu = np.concatenate([qp.ub, h, np.zeros(3)])
+            bl = np.concatenate([qp.lb, np.full(m, -1e30), np.zeros(3)])
         else:
-            A = A_eq
-            bu = np.concatenate([ub, np.zeros(3)])
-            bl = np.concatenate([lb, np.zeros(3)])
-        x, _, flag, _ = self._daqp.solve(np.diag(P_diag), c, A, bu, bl, sense, primal_tol=self._tol)
+            A = qp.A
+            bu = np.concatenate([qp.ub, np.zeros(3)])
+            bl = np.concatenate([qp.lb, np.zeros(3)])
+        x, _, flag, _ = self._daqp.solve(qp.P, qp.q, A, bu, bl, sense, primal_tol=self._tol)
         if flag < 1:
             return None
         return np.asarray(x)
@@ -162,9 +172,9 @@ class ProxQPBackend(Backend):
 
         self._dense = proxsuite.proxqp.dense
         self._eps = settings.proxqp_eps
-        self._work: dict[int, object] = {}
+        self._work: dict[int, Any] = {}
 
-    def _workspace(self, m: int):
+    def _workspace(self, m: int) -> Any:
         qp = self._work.get(m)
         if qp is None:
             qp = self._dense.QP(5, 3, m, True)
@@ -178,19 +188,20 @@ class ProxQPBackend(Backend):
             self._work[m] = qp
         return qp
 
-    def solve(self, P_diag, c, A_eq, G, h, lb, ub):
+    def solve(self, qp: ResolverQP) -> np.ndarray | None:
+        G = qp.G
         m = 0 if G is None else G.shape[0]
-        qp = self._workspace(m)
+        ws = self._workspace(m)
         if m:
-            qp.init(np.diag(P_diag), c, A_eq, np.zeros(3), G, np.full(m, -1e30), h, lb, ub)
+            ws.init(qp.P, qp.q, qp.A, qp.b, G, np.full(m, -1e30), qp.h, qp.lb, qp.ub)
         else:
-            qp.init(np.diag(P_diag), c, A_eq, np.zeros(3), None, None, None, lb, ub)
-        qp.solve()
-        if qp.results.info.status != self._dense_status_solved():
+            ws.init(qp.P, qp.q, qp.A, qp.b, None, None, None, qp.lb, qp.ub)
+        ws.solve()
+        if ws.results.info.status != self._dense_status_solved():
             return None
-        return np.array(qp.results.x)
+        return np.array(ws.results.x)
 
-    def _dense_status_solved(self):
+    def _dense_status_solved(self) -> Any:
         import proxsuite
 
         return proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
@@ -204,11 +215,11 @@ class QPSolversBackend(Backend):
 
         self._qpsolvers = qpsolvers
         self.name = name
-        self._kwargs: dict = {}
+        self._kwargs: dict[str, Any] = {}
 
-    def solve(self, P_diag, c, A_eq, G, h, lb, ub):
+    def solve(self, qp: ResolverQP) -> np.ndarray | None:
         x = self._qpsolvers.solve_qp(
-            np.diag(P_diag), c, G, h, A_eq, np.zeros(3), lb, ub, solver=self.name, **self._kwargs
+            qp.P, qp.q, qp.G, qp.h, qp.A, qp.b, qp.lb, qp.ub, solver=self.name, **self._kwargs
         )
         return None if x is None else np.asarray(x)
 

@@ -42,4 +42,3 @@ def articulation_weights(q, lower, upper, floor: float = 0.1, margin: float = 0.
     upper = np.asarray(upper, dtype=float)
     d = np.clip(np.minimum(q - lower, upper - q) / (margin * (upper - lower)), 0.0, 1.0)
     return floor + (1.0 - floor) * d * d * (3.0 - 2.0 * d)
-

@@ -1,0 +1,265 @@
+"""Limits on the joint velocities, one small object each (in the style of pink and mink).
+
+A limit says, at joint positions q, which joint velocities q̇ (a)-(d) are allowed during
+the next control period dt, as linear inequalities ``G q̇ <= h``
+(:meth:`Limit.compute_qp_inequalities`). Standing still is always allowed (``h >= 0``), so
+scaling a motion down never breaks a limit. The resolver stacks whatever limits it is
+given into its QP (:func:`craneassist.kinematics.resolver.build_qp`).
+
+A limit that bounds each joint on its own is a :class:`BoxLimit`: ``lo <= q̇ <= hi``
+(:meth:`BoxLimit.box`), which the resolver intersects joint by joint instead of adding
+rows. Here:
+
+- :class:`VelocityLimit`: ``|q̇_k| <= v_max,k`` [rad/s or m/s].
+- :class:`ConfigurationLimit`: no joint passes a position limit within dt; it also gives
+  the joint-limit-aware articulation weights (:mod:`.weights`), which fall as a joint nears
+  a limit so that the other joints take over the motion.
+
+Lists of Python floats in, lists out: they run at every control tick, where numpy's
+per-call cost exceeds the arithmetic on four joints.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from craneassist.errors import InvalidInput
+
+_NO_BOX = ([-math.inf] * 4, [math.inf] * 4)
+
+
+class Constraint(NamedTuple):
+    """Linear inequalities ``G q̇ <= h`` on the joint velocities.
+
+    Attributes:
+        G: Shape (m, 4) [units of h per rad/s or m/s].
+        h: Shape (m,), ``>= 0``.
+    """
+
+    G: np.ndarray
+    h: np.ndarray
+
+
+class Limit:
+    """A limit on the joint velocities at a configuration (see the module docstring).
+
+    Attributes:
+        name: What the limit is, as :attr:`Resolution.binding
+            <craneassist.kinematics.resolver.Resolution.binding>` names it.
+    """
+
+    name: str = "limit"
+
+    def compute_qp_inequalities(self, q: Sequence[float], dt: float) -> Constraint:
+        """The rows ``G q̇ <= h`` at joint positions ``q`` [rad, m] for the period ``dt`` [s]."""
+        raise NotImplementedError
+
+
+class BoxLimit(Limit):
+    """A limit ``lo <= q̇ <= hi`` on each joint separately (``lo <= 0 <= hi``).
+
+    Attributes:
+        constant: True where the box does not depend on q (the resolver then
+            intersects it once, not at every tick).
+    """
+
+    constant: bool = False
+
+    def box(self, q: list[float], dt: float) -> tuple[list[float], list[float]]:
+        """(lo, hi) [rad/s or m/s], four each, at joint positions ``q`` for the period ``dt``."""
+        raise NotImplementedError
+
+    def compute_qp_inequalities(self, q: Sequence[float], dt: float) -> Constraint:
+        lo, hi = self.box([float(x) for x in q], dt)
+        eye = np.eye(len(lo))
+        return Constraint(np.vstack([eye, -eye]), np.array([*hi, *(-x for x in lo)]))
+
+
+class VelocityLimit(BoxLimit):
+    """Joint speeds ``|q̇_k| <= v_max,k``.
+
+    Args:
+        max_speed: v_max of each joint [rad/s or m/s], > 0.
+    """
+
+    name = "joint_speed"
+    constant = True
+
+    def __init__(self, max_speed: Sequence[float]):
+        vmax = [float(v) for v in max_speed]
+        if not all(math.isfinite(v) and v > 0.0 for v in vmax):
+            raise InvalidInput(f"VelocityLimit needs finite speeds > 0, got {vmax}")
+        self.max_speed = tuple(vmax)
+        self._lo = [-v for v in vmax]
+        self._hi = vmax
+
+    def box(self, q: list[float], dt: float) -> tuple[list[float], list[float]]:
+        return self._lo, self._hi
+
+    def __repr__(self) -> str:
+        return f"VelocityLimit({list(self.max_speed)})"
+
+
+class ConfigurationLimit(BoxLimit):
+    """Joint positions stay within ``[lower, upper]``: ``lower <= q + q̇ dt <= upper``.
+
+    A joint already past a limit (by up to the resolver's tolerance) may only move back.
+    The bound keeps ``margin`` from the limit, which covers the rounding of ``q + q̇ dt``.
+
+    Args:
+        lower, upper: Position limits [rad or m], ``lower < upper``.
+        margin: Distance kept from a limit [rad or m], >= 0.
+        weight_floor: Articulation weight at a limit, in (0, 1].
+        weight_margin: Fraction of the range, from each limit, over which the weight falls
+            from 1 to ``weight_floor`` (:func:`~craneassist.kinematics.weights.articulation_weight`).
+    """
+
+    name = "joint_position"
+
+    def __init__(
+        self,
+        lower: Sequence[float],
+        upper: Sequence[float],
+        margin: float = 1e-10,
+        weight_floor: float = 0.1,
+        weight_margin: float = 0.15,
+    ):
+        lo = [float(x) for x in lower]
+        up = [float(x) for x in upper]
+        if not (len(lo) == len(up) == 4 and all(a < b for a, b in zip(lo, up))):
+            raise InvalidInput(
+                f"ConfigurationLimit needs 4 joints with lower < upper, got {lo}, {up}"
+            )
+        self.lower, self.upper = tuple(lo), tuple(up)
+        self.margin = margin
+        self.weight_floor = weight_floor
+        self.weight_margin = weight_margin
+        # (lower, upper, 1 / weight ramp) per joint
+        self._joints = tuple((a, b, 1.0 / (weight_margin * (b - a))) for a, b in zip(lo, up))
+        self._evaluators: dict[tuple, Callable] = {}
+
+    def weights(self, q: list[float]) -> list[float]:
+        """Articulation weights in [weight_floor, 1] at joint positions ``q`` [rad, m]."""
+        return self.bounds(q, 1.0, _NO_BOX)[0]
+
+    def box(self, q: list[float], dt: float) -> tuple[list[float], list[float]]:
+        _, lo, hi = self.bounds(q, dt, _NO_BOX)
+        return lo, hi
+
+    def bounds(
+        self, q: list[float], dt: float, within: tuple[list[float], list[float]]
+    ) -> tuple[list[float], list[float], list[float]]:
+        """Weights, and the box intersected with the box ``within`` (lo, hi), at ``q``."""
+        key = (dt, tuple(within[0]), tuple(within[1]))
+        fn = self._evaluators.get(key)
+        if fn is None:
+            fn = self._evaluators[key] = self.evaluator(dt, within)
+        return fn(q)
+
+    def evaluator(
+        self, dt: float, within: tuple[list[float], list[float]]
+    ) -> Callable[[list[float]], tuple[list[float], list[float], list[float]]]:
+        """The function q -> :meth:`bounds` ``(q, dt, within)``, with its constants bound.
+
+        A joint well inside its range, where its weight is 1 and its position bound lies
+        beyond ``within`` with room to spare, skips its arithmetic (the resolver calls this
+        at every tick; most joints are there most of the time).
+        """
+        inv_dt = 1.0 / dt
+        eps = self.margin
+        floor = self.weight_floor
+        rise = 1.0 - floor
+        joints = []
+        for (a, b, inv_m), cl, ch in zip(self._joints, *within):
+            # free where d >= 1 (weight 1) and the position bounds lie beyond (cl, ch)
+            pad = 1e-9 * (1.0 + abs(a) + abs(b))
+            fa = max(a + 1.0 / inv_m, a + eps - cl * dt) + pad
+            fb = min(b - 1.0 / inv_m, b - eps - ch * dt) - pad
+            if not (math.isfinite(fa) and math.isfinite(fb) and fa < fb):
+                fa, fb = math.inf, -math.inf
+            joints.append((fa, fb, a, b, inv_m, cl, ch))
+
+        def joint(x: float, j: tuple[float, ...]) -> tuple[float, float, float]:
+            """(weight, lo, hi) of one joint at position x."""
+            fa, fb, a, b, inv_m, cl, ch = j
+            if fa < x < fb:
+                return 1.0, cl, ch
+            d = (x - a if x - a < b - x else b - x) * inv_m
+            h = (b - x - eps) * inv_dt
+            g = (a - x + eps) * inv_dt
+            return (
+                1.0
+                if d >= 1.0
+                else (floor if d <= 0.0 else floor + rise * d * d * (3.0 - 2.0 * d)),
+                cl if g < cl else (g if g < 0.0 else 0.0),
+                ch if h > ch else (h if h > 0.0 else 0.0),
+            )
+
+        j0, j1, j2, j3 = joints
+        (a0, b0), (a1, b1), (a2, b2), (a3, b3) = ((j[0], j[1]) for j in joints)
+        free0, free1, free2, free3 = ((1.0, j[5], j[6]) for j in joints)
+
+        def bounds(q: list[float]) -> tuple[list[float], list[float], list[float]]:
+            x0, x1, x2, x3 = q
+            w0, l0, h0 = free0 if a0 < x0 < b0 else joint(x0, j0)
+            w1, l1, h1 = free1 if a1 < x1 < b1 else joint(x1, j1)
+            w2, l2, h2 = free2 if a2 < x2 < b2 else joint(x2, j2)
+            w3, l3, h3 = free3 if a3 < x3 < b3 else joint(x3, j3)
+            return [w0, w1, w2, w3], [l0, l1, l2, l3], [h0, h1, h2, h3]
+
+        return bounds
+
+    def __repr__(self) -> str:
+        return f"ConfigurationLimit({list(self.lower)}, {list(self.upper)})"
+
+
+def intersect(
+    boxes: Sequence[tuple[list[float], list[float]]],
+) -> tuple[list[float], list[float]]:
+    """The joint-by-joint intersection of boxes (lo, hi) [rad/s or m/s]."""
+    lo, hi = boxes[0]
+    for lo2, hi2 in boxes[1:]:
+        lo = [x if x > y else y for x, y in zip(lo, lo2)]
+        hi = [x if x < y else y for x, y in zip(hi, hi2)]
+    return lo, hi
+
+
+class JointBounds:
+    """Weights and the intersected box of a set of box limits, at a configuration.
+
+    The resolver's per-tick call. Constant limits are intersected once, here; the first
+    :class:`ConfigurationLimit` gives the weights (all 1 without one) and its box within
+    the constant box in one pass (:meth:`ConfigurationLimit.evaluator`); any other
+    q-dependent box is intersected at each call.
+
+    Args:
+        limits: The box limits.
+        dt: Control period [s].
+    """
+
+    def __init__(self, limits: Sequence[BoxLimit], dt: float):
+        self.dt = dt
+        rest = [0.0, 0.0, 0.0, 0.0]
+        within = intersect([_NO_BOX] + [lim.box(rest, dt) for lim in limits if lim.constant])
+        config = next((lim for lim in limits if isinstance(lim, ConfigurationLimit)), None)
+        self._varying = [lim for lim in limits if not lim.constant and lim is not config]
+        if config is not None:
+            self._bounds = config.evaluator(dt, within)
+        else:
+            lo, hi = within
+            self._bounds = lambda q: ([1.0, 1.0, 1.0, 1.0], lo, hi)
+        #: The function q -> (weights, lo, hi): :meth:`__call__`, or the configuration
+        #: limit's evaluator itself where nothing else varies with q.
+        self.evaluate = self if self._varying else self._bounds
+
+    def __call__(self, q: list[float]) -> tuple[list[float], list[float], list[float]]:
+        """(weights, lo, hi) at joint positions ``q`` [rad, m]; weights in (0, 1], bounds
+        [rad/s or m/s]."""
+        w, lo, hi = self._bounds(q)
+        if self._varying:
+            lo, hi = intersect([(lo, hi)] + [lim.box(q, self.dt) for lim in self._varying])
+        return w, lo, hi

@@ -1,0 +1,253 @@
+"""The resolver's QP at one control tick, and its closed-form solution.
+
+Over z = (q̇, s), with s in [0, 1] the fraction of the (damped) command v achieved::
+
+    minimise    ½ q̇ᵀ W⁻¹ q̇ + ½ ε s² − γ s
+    subject to  J q̇ = s v                  the tip moves along v, never elsewhere
+                lo ≤ q̇ ≤ hi                the box limits, intersected joint by joint
+                G q̇ ≤ h                    the other limits' rows
+                0 ≤ s ≤ 1, s (A v) ≤ b     optional tip-velocity constraints A v_tip ≤ b
+
+γ = κ (pᵀ W⁻¹ p + ε), with p the weighted pseudo-inverse of v and κ > 1, rewards speed
+relative to what the full command costs, so the unconstrained optimum is s = κ > 1 and
+the problem stays well scaled whatever |v|. Where v can be met, s = 1 and q̇ = p exactly
+(W⁻¹ is the minimum-norm metric); where it cannot, s drops and the tip slows down along v
+instead of turning; where no motion along v is possible, s = 0 and the tip stops.
+
+The closed form (:func:`solve_analytic`): q̇ = u n + s p, with n the null vector of J,
+leaves a 2-variable problem with a diagonal Hessian (n and p are W⁻¹-orthogonal) over a
+convex polygon. Its optimum is the unconstrained point when that is feasible, else the
+H-metric projection of (0, κ) onto the polygon's boundary.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from craneassist.errors import InvalidInput
+
+#: A row ``g · q̇ + c s <= d`` of the QP: (g (4 floats), c, d).
+Row = tuple[list[float], float, float]
+
+
+@dataclass(frozen=True)
+class ResolverQP:
+    """The QP the resolver solves at one tick, over z = (q̇_a, q̇_b, q̇_c, q̇_d, s).
+
+    ``minimise ½ zᵀ P z + qᵀ z  s.t.  G z ≤ h,  A z = b,  lb ≤ z ≤ ub`` (qpsolvers' names),
+    so ``qpsolvers.solve_qp(qp.P, qp.q, qp.G, qp.h, qp.A, qp.b, qp.lb, qp.ub, solver=...)``
+    solves it. The first ``limit_rows`` rows of G are the limits' (zero in the s column),
+    the rest the tip constraints (zero but in the s column). ``J``, ``weights`` and
+    ``v_target`` (the damped command) are what it was built from.
+    """
+
+    P: np.ndarray
+    q: np.ndarray
+    G: np.ndarray | None
+    h: np.ndarray | None
+    A: np.ndarray
+    b: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
+    J: np.ndarray
+    weights: np.ndarray
+    v_target: np.ndarray
+    damped: bool
+    limit_rows: int = 0
+
+    def to_problem(self) -> Any:
+        """The same problem as a ``qpsolvers.Problem``."""
+        import qpsolvers
+
+        return qpsolvers.Problem(self.P, self.q, self.G, self.h, self.A, self.b, self.lb, self.ub)
+
+
+class TipConstraints:
+    """Tip-velocity constraints ``A v_tip <= b`` on the target v: with J q̇ = s v they are
+    ``s (A v) <= b``, an interval [s_lo, s_hi] of s.
+
+    Attributes:
+        av: A v per row [m/s]; b: the bounds [m/s].
+        s_lo, s_hi: The interval of s they leave within [0, 1].
+        infeasible: True where they exclude every s (even stopping).
+    """
+
+    __slots__ = ("av", "b", "s_lo", "s_hi", "infeasible")
+
+    def __init__(self, A: Any, b: Any, v: list[float]):
+        if A is None or b is None:
+            raise InvalidInput("give both A and b for tip constraints A v_tip <= b, or neither")
+        try:
+            A = np.asarray(A, dtype=float)
+            b = np.asarray(b, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise InvalidInput(f"A and b must be numeric arrays: {exc}") from exc
+        if A.ndim == 1 and A.shape == (3,):
+            A = A[None, :]
+        if A.ndim != 2 or A.shape[1] != 3:
+            raise InvalidInput(f"A must have shape (m, 3), got {A.shape}")
+        if b.ndim == 0:
+            b = b[None]
+        if b.shape != (A.shape[0],):
+            raise InvalidInput(f"b must have shape ({A.shape[0]},) to match A, got {b.shape}")
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
+            raise InvalidInput("A and b must be finite")
+        self.av = A @ np.array(v)
+        self.b = b
+        s_lo, s_hi, infeasible = 0.0, 1.0, False
+        for aj, bj in zip(self.av.tolist(), b.tolist()):
+            if aj > 1e-15:
+                s_hi = min(s_hi, bj / aj)
+            elif aj < -1e-15:
+                s_lo = max(s_lo, bj / aj)
+            elif bj < 0.0:
+                infeasible = True
+        self.s_lo, self.s_hi = s_lo, s_hi
+        self.infeasible = infeasible or s_lo > s_hi
+
+
+def speed_cost(p: list[float], w: list[float], scale_cost: float) -> float:
+    """β = pᵀ W⁻¹ p + ε: the curvature of the objective along s (q̇ = s p)."""
+    return sum(x * x / wk for x, wk in zip(p, w)) + scale_cost
+
+
+def build(
+    J: list[list[float]],
+    w: list[float],
+    v: list[float],
+    damped: bool,
+    gamma: float,
+    scale_cost: float,
+    lo: list[float],
+    hi: list[float],
+    rows: list[Row],
+    tips: TipConstraints | None,
+) -> ResolverQP:
+    """The :class:`ResolverQP` of one tick from its parts (see the module docstring)."""
+    Jm = np.array(J)
+    wv = np.array(w)
+    G = h = None
+    g_rows = [[*g, c] for g, c, _ in rows]
+    h_rows = [d for _, _, d in rows]
+    if tips is not None and tips.av.size:
+        g_rows += [[0.0, 0.0, 0.0, 0.0, a] for a in tips.av.tolist()]
+        h_rows += tips.b.tolist()
+    if g_rows:
+        G, h = np.array(g_rows), np.array(h_rows)
+    return ResolverQP(
+        P=np.diag(np.concatenate([1.0 / wv, [scale_cost]])),
+        q=np.array([0.0, 0.0, 0.0, 0.0, -gamma]),
+        G=G,
+        h=h,
+        A=np.hstack([Jm, -np.array(v)[:, None]]),
+        b=np.zeros(3),
+        lb=np.array([*lo, 0.0]),
+        ub=np.array([*hi, 1.0]),
+        J=Jm,
+        weights=wv,
+        v_target=np.array(v),
+        damped=damped,
+        limit_rows=len(rows),
+    )
+
+
+def null_vector(J: list[list[float]]) -> list[float]:
+    """Unit null vector of a 3x4 J by cofactors (n_k = (-1)^k det(J without column k)), or
+    zeros where rank(J) < 3."""
+    (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3) = J
+
+    def det3(x0, x1, x2, y0, y1, y2, z0, z1, z2):
+        return x0 * (y1 * z2 - y2 * z1) - x1 * (y0 * z2 - y2 * z0) + x2 * (y0 * z1 - y1 * z0)
+
+    n = [
+        det3(a1, a2, a3, b1, b2, b3, c1, c2, c3),
+        -det3(a0, a2, a3, b0, b2, b3, c0, c2, c3),
+        det3(a0, a1, a3, b0, b1, b3, c0, c1, c3),
+        -det3(a0, a1, a2, b0, b1, b2, c0, c1, c2),
+    ]
+    nn = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2] + n[3] * n[3])
+    if nn > 1e-12:
+        return [x / nn for x in n]
+    return [0.0, 0.0, 0.0, 0.0]
+
+
+def _clip(poly: list[tuple[float, float]], a: float, c: float, d: float) -> list:
+    """The convex polygon ``poly`` (vertices in order) cut by the half-plane a u + c s <= d."""
+    tol = 1e-12 * (1.0 + abs(d))
+    f = [a * u + c * s - d for u, s in poly]
+    if max(f) <= tol:
+        return poly
+    out = []
+    m = len(poly)
+    for i in range(m):
+        j = i + 1 if i + 1 < m else 0
+        fi, fj = f[i], f[j]
+        if fi <= tol:
+            out.append(poly[i])
+        if (fi < -tol and fj > tol) or (fi > tol and fj < -tol):
+            t = fi / (fi - fj)
+            (ui, si), (uj, sj) = poly[i], poly[j]
+            out.append((ui + t * (uj - ui), si + t * (sj - si)))
+    return out
+
+
+def solve_plane(
+    n: list[float],
+    p: list[float],
+    w: list[float],
+    lo: list[float],
+    hi: list[float],
+    rows: list[Row],
+    s_lo: float,
+    s_hi: float,
+    kappa: float,
+    beta: float,
+) -> tuple[float, float] | None:
+    """(u, s) minimising ½ α u² + ½ β (s − κ)² over the polygon of q̇ = u n + s p within
+    the box, the rows and s_lo <= s <= s_hi (α = nᵀ W⁻¹ n); ``None`` where it is empty."""
+    alpha = sum(x * x / wk for x, wk in zip(n, w)) if any(n) else 1.0
+    # Half-planes a u + c s <= d.
+    cons = []
+    for nk, pk, lk, hk in zip(n, p, lo, hi):
+        if abs(nk) + abs(pk) > 1e-14:
+            cons.append((nk, pk, hk))
+            cons.append((-nk, -pk, -lk))
+    for g, c, d in rows:
+        cons.append(
+            (
+                g[0] * n[0] + g[1] * n[1] + g[2] * n[2] + g[3] * n[3],
+                c + sum(gk * pk for gk, pk in zip(g, p)),
+                d,
+            )
+        )
+    # Start from the strip of s, wide enough in u to hold every point within the box
+    # (|u n_k + s p_k| <= max(|lo_k|, |hi_k|) with |n_k| >= 1/2 for the largest n_k).
+    span = max((max(-lk, hk) for lk, hk in zip(lo, hi)), default=math.inf)
+    reach = 2.0 * (span + max(abs(s_lo), abs(s_hi)) * max(abs(x) for x in p)) + 1.0
+    if not math.isfinite(reach):
+        reach = 1e6
+    poly = [(-reach, s_lo), (reach, s_lo), (reach, s_hi), (-reach, s_hi)]
+    for a, c, d in cons:
+        poly = _clip(poly, a, c, d)
+        if not poly:
+            return None
+    # The projection of (0, κ) onto the polygon's boundary, edge by edge.
+    best = None
+    m = len(poly)
+    for i in range(m):
+        ui, si = poly[i]
+        uj, sj = poly[i + 1 if i + 1 < m else 0]
+        du, ds = uj - ui, sj - si
+        den = alpha * du * du + beta * ds * ds
+        t = -(alpha * ui * du + beta * (si - kappa) * ds) / den if den > 0.0 else 0.0
+        t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+        u, s = ui + t * du, si + t * ds
+        f = alpha * u * u + beta * (s - kappa) * (s - kappa)
+        if best is None or f < best[0]:
+            best = (f, u, s)
+    assert best is not None
+    return best[1], best[2]
