@@ -110,7 +110,7 @@ BAD_INPUT = [
     (["bridge", "mixer", "--rate", "-20"], "--rate"),
     (["bridge", "sim", "--pile", "99999"], "--pile"),
     (["bridge", "mixer", "--listen", "tcp/not an endpoint"], "--listen"),
-    (["piles", "generate", "--n", "0", "--out", "x.npz"], "--n"),
+    (["piles", "generate", "--n", "0", "--seed", "1", "--out", "x.npz"], "--n"),
 ]
 
 
