@@ -41,6 +41,7 @@ class Command:
 COMMANDS: tuple[Command, ...] = (
     Command(("demo",), "craneassist.demo", "Run the best shipped policy on evaluation piles."),
     Command(("eval",), "craneassist.rollout.evaluate", "Evaluate a policy on many piles."),
+    Command(("train",), "craneassist.learning.cli", "Train a grasping agent from a config."),
     Command(("piles", "generate"), "craneassist.sim.library_cli", "Generate a pile library."),
     Command(("piles", "info"), "craneassist.sim.library_info", "Summarise a pile library."),
     Command(("study", "perturb"), "craneassist.studies.perturb", "Offset the target over a grid."),
