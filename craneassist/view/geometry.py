@@ -1,10 +1,11 @@
 """What the 3D view draws, as plain arrays: crane boxes and link poses, logs, ground, zones.
 
 Nothing here imports Rerun. The crane's shapes are the URDF's collision boxes (read through
-Pinocchio's geometry model), each expressed in its link's frame; a link's pose comes either
-from the PyBullet world of :mod:`craneassist.sim` (:func:`world_link_poses`) or, where only
-the wire's joint values are known, from Pinocchio's forward kinematics
-(:class:`CraneKinematics`). World frame, metres, quaternions (x, y, z, w).
+Pinocchio's geometry model), each expressed in its link's frame. Link poses come from
+Pinocchio's forward kinematics of the same URDF (:class:`CraneKinematics`): at the joint
+positions of the PyBullet world of :mod:`craneassist.sim` (:func:`world_joint_positions`;
+PyBullet's cached link states lag one physics step behind its joints), or at the joints a
+crane reports on the wire. World frame, metres, quaternions (x, y, z, w).
 """
 
 from __future__ import annotations
