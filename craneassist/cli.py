@@ -82,7 +82,7 @@ COMMANDS: tuple[Command, ...] = (
     ),
     Command(
         ("bridge", "view"),
-        "craneassist.bridge.nodes.view",
+        "craneassist.view.bridge",
         "Watch a running bridge in the 3D viewer.",
     ),
     Command(

@@ -114,9 +114,11 @@ def run_demo(
     difficulty: float = 1.0,
     frames_every: int = 4,
     on_pile: Callable[[dict], None] | None = None,
+    recorder=None,
 ) -> list[dict]:
     """``policy_name`` on the evaluation library's piles 0 .. ``piles`` - 1; pile 0's grasp is
-    written as frames to ``out``. Returns one row per pile (``on_pile`` gets each as it ends):
+    written as frames to ``out``; a :class:`craneassist.view.EpisodeRecorder` as ``recorder``
+    also records every pile in Rerun. Returns one row per pile (``on_pile`` gets each as it ends):
     pile, logs, success, grasped, steps, return, wall_s [s]."""
     from craneassist.policies import load
     from craneassist.rollout import EpisodeSpec, run_episode
@@ -126,18 +128,19 @@ def run_demo(
     out.mkdir(parents=True, exist_ok=True)
     policy = load(policy_name)
     env = make_env(EnvConfig(pile_library="eval", difficulty=difficulty))
+    ep_env = recorder.wrap(env) if recorder is not None else env
     rows = []
     try:
         for i in range(piles):
             t0 = time.perf_counter()
             spec = EpisodeSpec(episode=i, pile_seed=i, n_logs=None, difficulty=difficulty, pile=i)
             if i == 0:
-                watched = _LastObservation(env)
+                watched = _LastObservation(ep_env)
                 frames = FrameRecorder(env, frames_every)
                 rec = run_episode(watched, policy, spec, recorder=frames)
                 _save_frames([*frames.frames, frames.frame(watched.obs)], out)
             else:
-                rec = run_episode(env, policy, spec)
+                rec = run_episode(ep_env, policy, spec)
             row = {
                 "pile": i,
                 "logs": rec["n_logs"],
@@ -183,6 +186,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--hub", default="tcp/127.0.0.1:7447", help="--bridge: the mixer's endpoint"
     )
+    from craneassist.view.sink import view_target
+
+    parser.add_argument(
+        "--view",
+        type=view_target,
+        default=None,
+        metavar="TARGET",
+        help="also show the grasps in Rerun: 'web' (the viewer served on loopback, its address "
+        "printed), a rerun+http:// URL of a running viewer, or a .rrd file (needs the view extra)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -193,6 +206,7 @@ def run(args: argparse.Namespace) -> int:
 
         return cli_main(
             ["bridge", "all", "--policy", name, "--duration", str(args.duration), "--hub", args.hub]
+            + (["--view", args.view] if args.view else [])
         )
     from craneassist.rollout import check_policy
 
@@ -208,16 +222,35 @@ def run(args: argparse.Namespace) -> int:
             flush=True,
         )
 
-    rows = run_demo(name, args.piles, args.out, args.difficulty, on_pile=show)
-    k = sum(r["success"] for r in rows)
-    print()
-    print("pile | logs | result  | grasped | steps | return")
-    for r in rows:
-        print(
-            f"{r['pile']:>4} | {r['logs']:>4} | {_result(r):<7} | "
-            f"{r['grasped']:>7} | {r['steps']:>5} | {r['return']:6.1f}"
+    recorder = None
+    if args.view is not None:
+        from craneassist.view import EpisodeRecorder
+
+        recorder = EpisodeRecorder(args.view, recording_name=f"craneassist demo: {name}")
+        if recorder.url:
+            print(f"craneassist demo: Rerun viewer at {recorder.url}", flush=True)
+    try:
+        rows = run_demo(
+            name, args.piles, args.out, args.difficulty, on_pile=show, recorder=recorder
         )
-    print(f"\n{k}/{len(rows)} successful; frames of pile 0 in {args.out}/grasp.gif and grasp_*.png")
+        k = sum(r["success"] for r in rows)
+        print()
+        print("pile | logs | result  | grasped | steps | return")
+        for r in rows:
+            print(
+                f"{r['pile']:>4} | {r['logs']:>4} | {_result(r):<7} | "
+                f"{r['grasped']:>7} | {r['steps']:>5} | {r['return']:6.1f}"
+            )
+        print(
+            f"\n{k}/{len(rows)} successful; frames of pile 0 in {args.out}/grasp.gif "
+            "and grasp_*.png" + (f"; Rerun recording in {args.view}" if args.view else "")
+        )
+        if recorder is not None and recorder.url:
+            print("craneassist demo: the Rerun viewer stays up until Ctrl-C", flush=True)
+            recorder.hold()
+    finally:
+        if recorder is not None:
+            recorder.close()
     return 0
 
 

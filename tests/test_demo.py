@@ -64,3 +64,17 @@ def test_an_unknown_policy_exits_2_at_once(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("craneassist demo: error: unknown policy 'nosuch'")
     assert not (tmp_path / "d").exists()
+
+
+def test_demo_view_writes_a_recording_of_every_tick(tmp_path, capsys):
+    pytest.importorskip("rerun")
+    from craneassist.view.readback import read_recording
+
+    rrd = tmp_path / "demo.rrd"
+    argv = ["demo", "--policy", "scripted", "--piles", "1", "--difficulty", "0"]
+    assert exit_code([*argv, "--out", str(tmp_path / "d"), "--view", str(rrd)]) == 0
+    text = capsys.readouterr().out
+    steps = int(text.split("|")[-2])  # the table's last row: ... | steps | return
+    rec = read_recording(rrd)
+    assert rec.ticks["/scene/crane/grapple_head"] == list(range(steps + 1))
+    assert any(e.startswith("/camera") for e in rec.entities)
