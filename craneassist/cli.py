@@ -116,21 +116,6 @@ COMMANDS: tuple[Command, ...] = (
 LEGACY: dict[str, tuple[str, int]] = {
     "craneassist.sim.library_cli": ("craneassist.sim.library", 1),
     "craneassist.sim.library_info": ("craneassist.sim.library", 1),
-    "craneassist.studies.perturb": ("craneassist.studies", 1),
-    "craneassist.studies.noise_eval": ("craneassist.studies", 1),
-    "craneassist.studies.sensitivity": ("craneassist.studies", 1),
-    "craneassist.studies.retrain": ("craneassist.studies", 1),
-    "craneassist.bridge.nodes.sim": ("craneassist.bridge.nodes", 1),
-    "craneassist.bridge.nodes.agent": ("craneassist.bridge.nodes", 1),
-    "craneassist.bridge.nodes.operator": ("craneassist.bridge.nodes", 1),
-    "craneassist.bridge.nodes.mixer": ("craneassist.bridge.nodes", 1),
-    "craneassist.bridge.nodes.launcher": ("craneassist.bridge.nodes", 1),
-    "craneassist.benchmarks.resolver": ("craneassist.benchmarks.resolver", 2),
-    "craneassist.benchmarks.vcam": ("craneassist.benchmarks.vcam", 2),
-    "craneassist.benchmarks.sim": ("craneassist.benchmarks.sim", 2),
-    "craneassist.benchmarks.env": ("craneassist.benchmarks.env", 2),
-    "craneassist.benchmarks.bridge": ("craneassist.benchmarks.bridge", 2),
-    "craneassist.demo": ("craneassist.demo", 1),
 }
 
 
