@@ -106,6 +106,11 @@ COMMANDS: tuple[Command, ...] = (
         "Time the grasping env's step and its parts.",
     ),
     Command(
+        ("bench", "fence"),
+        "craneassist.benchmarks.fence",
+        "Drive an adversarial operator at the fence and report the closest approaches.",
+    ),
+    Command(
         ("bench", "bridge"),
         "craneassist.benchmarks.bridge",
         "Time the Zenoh command round trip and the mixer.",
