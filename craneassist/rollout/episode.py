@@ -1,9 +1,9 @@
 """One episode of a policy in the grasping env, and the episodes of an evaluation.
 
-An evaluation's episode ``i`` is fixed by the run seed and ``i`` alone
-(:func:`episode_specs`), so its record does not depend on how many worker processes run
-the episodes. :func:`run_episode` is the only episode loop of the package: ``craneassist
-eval``, training's stage evaluations, the studies and the demo all call it.
+An evaluation's episode ``i`` is fixed by the run seed and ``i`` alone, on a pile library
+by the library too (:func:`episode_specs`), so its record does not depend on how many worker
+processes run the episodes. :func:`run_episode` is the only episode loop of the package:
+``craneassist eval``, training's stage evaluations, the studies and the demo all call it.
 """
 
 from __future__ import annotations
@@ -77,12 +77,49 @@ def logs_range(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(str(exc).removeprefix("--logs ")) from None
 
 
-def episode_specs(n: int, seed: int, logs: tuple[int, int], difficulty: float) -> list[EpisodeSpec]:
-    """Episode ``i``'s pile seed and size, from ``seed`` alone (independent of workers)."""
+#: mixed into the seed of a library evaluation's episodes (the library's pile seeds follow)
+LIBRARY_STREAM = 0x4C1B
+
+
+def episode_specs(
+    n: int,
+    seed: int,
+    logs: tuple[int, int],
+    difficulty: float,
+    library: str | Path | None = None,
+) -> list[EpisodeSpec]:
+    """Episode ``i``'s pile seed and size, from ``seed`` alone (independent of workers).
+
+    With ``library`` (a pile library path, or ``"train"`` / ``"eval"``), episode ``i`` runs on
+    the library's pile ``i`` (``pile=i``; ``n_logs`` is that pile's size) and its reset seed,
+    which draws where the pile lies (the target position and yaw, see
+    :func:`craneassist.sim.placement.pile_pose`), comes from ``seed`` combined with the
+    library's pile seeds: two libraries evaluated with the same ``seed`` share no placements,
+    and one library evaluated twice with it gets the same ones. Raises InvalidInput for
+    ``n`` < 1, a difficulty outside [0, 1], or more episodes than the library has piles.
+    """
     if n < 1:
         raise InvalidInput(f"--episodes must be >= 1, got {n}")
     if not (0.0 <= difficulty <= 1.0):
         raise InvalidInput(f"--difficulty must lie in [0, 1], got {difficulty}")
+    if library is not None:
+        from craneassist.sim.library import load_library
+
+        lib = load_library(library)
+        if n > len(lib):
+            raise InvalidInput(f"--episodes {n} exceeds the {len(lib)} piles of library {library}")
+        entropy = [int(seed), LIBRARY_STREAM, *(int(p.seed) for p in lib)]
+        ss = np.random.SeedSequence(entropy)
+        return [
+            EpisodeSpec(
+                i,
+                int(np.random.default_rng(child).integers(0, 2**31 - 1)),
+                int(lib[i].n_logs),
+                float(difficulty),
+                pile=i,
+            )
+            for i, child in enumerate(ss.spawn(n))
+        ]
     ss = np.random.SeedSequence(seed)
     out = []
     for i, child in enumerate(ss.spawn(n)):
