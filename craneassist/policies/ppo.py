@@ -67,6 +67,41 @@ def replace_layout(path: Path, layout: dict) -> None:
     tmp.replace(path)  # atomic: an interrupted rewrite leaves the checkpoint as it was
 
 
+def network_inputs(model) -> dict:
+    """What an SB3 model's network takes: camera channels and state scalars, read from its
+    observation space and, where it has them, its first convolution's and the state scaling's
+    weights (``{"channels": C, "state": S}``; C is 0 without a camera)."""
+    spaces = getattr(model.observation_space, "spaces", {})
+    got = {
+        "channels": int(spaces["camera"].shape[0]) if "camera" in spaces else 0,
+        "state": int(spaces["state"].shape[0]) if "state" in spaces else -1,
+    }
+    weights = model.policy.state_dict()
+    conv = weights.get("features_extractor.cnn.0.weight")
+    scale = weights.get("features_extractor.state_scale")
+    for key, n in (
+        ("channels", None if conv is None else conv.shape[1]),
+        ("state", None if scale is None else scale.shape[0]),
+    ):
+        if n is not None and int(n) != got[key]:
+            got[key] = -1  # the weights disagree with the space: no layout fits
+    return got
+
+
+def check_network_layout(model, layout: dict, path: Path) -> None:
+    """Refuse (InvalidInput) a checkpoint whose layout record (camera channels, number of
+    state scalars) disagrees with what its network takes (:func:`network_inputs`)."""
+    want = {"channels": len(layout.get("channels") or []), "state": layout.get("state")}
+    got = network_inputs(model)
+    if got != want:
+        raise InvalidInput(
+            f"checkpoint {Path(path).name} records {want['channels']} camera channels "
+            f"{list(layout.get('channels') or [])} and {want['state']} state scalars, but its "
+            f"network takes {got['channels']} channels and {got['state']} scalars: its layout "
+            "record does not describe its weights"
+        )
+
+
 def recorded_success(layout: dict | None) -> float:
     """The success a checkpoint records: its evaluation of record (``craneassist eval
     --record``) where it has one, else its training-stage evaluation, else 0."""
@@ -141,6 +176,7 @@ class PPOPolicy(Policy):
             model = PPO.load(path, device="cpu")
         except Exception as exc:  # SB3 raises many kinds on a foreign zip
             raise InvalidInput(f"cannot load checkpoint {path}: {exc}") from exc
+        check_network_layout(model, layout, path)
         return cls(model, layout, path)
 
     def _check(self, obs: Any) -> None:
