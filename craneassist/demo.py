@@ -186,6 +186,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--hub", default="tcp/127.0.0.1:7447", help="--bridge: the mixer's endpoint"
     )
+    parser.add_argument(
+        "--tls",
+        default=None,
+        metavar="DIR",
+        help="--bridge: authenticate every node with the certificates in DIR "
+        "(craneassist bridge keys --out DIR); the hub becomes tls/",
+    )
     from craneassist.view.sink import view_target
 
     parser.add_argument(
@@ -204,9 +211,13 @@ def run(args: argparse.Namespace) -> int:
     if args.bridge:
         from craneassist.cli import main as cli_main
 
+        hub = args.hub
+        if args.tls and hub.startswith("tcp/"):  # under --tls every endpoint is tls/
+            hub = "tls/" + hub[len("tcp/") :]
         return cli_main(
-            ["bridge", "all", "--policy", name, "--duration", str(args.duration), "--hub", args.hub]
+            ["bridge", "all", "--policy", name, "--duration", str(args.duration), "--hub", hub]
             + (["--view", args.view] if args.view else [])
+            + (["--tls", args.tls] if args.tls else [])
         )
     from craneassist.rollout import check_policy
 

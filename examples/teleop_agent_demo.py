@@ -10,8 +10,15 @@ world (``env.step`` resolves the filtered tip velocity into joint drives). The c
 read from the bundled URDF (``examples/zones.toml``, kind ``urdf_box``).
 Over Zenoh instead: ``craneassist bridge all --zones examples/zones.toml``.
 
+With ``--tls DIR`` (certificates of ``craneassist bridge keys --out DIR``) the same run goes
+over authenticated Zenoh on loopback: the mixer is a Zenoh node (mutual TLS, access control
+by role), and this process publishes ``state`` as the crane, ``cmd/agent`` as the agent and
+``cmd/operator`` as the operator, each with its role's certificate, and applies the
+``cmd/out`` that answers them, tick by tick.
+
     python examples/teleop_agent_demo.py                 # writes runs/teleop_demo.png
     python examples/teleop_agent_demo.py --policy scripted --out runs/teleop_scripted.png
+    craneassist bridge keys --out keys && python examples/teleop_agent_demo.py --tls keys
 """
 
 from __future__ import annotations
@@ -63,9 +70,127 @@ PROFILE = {
 }
 
 
-def run(seconds: float = 34.0, policy: str = "ppo") -> dict:
+class LocalMixer:
+    """The mixer in this process (``craneassist.bridge.Mixer``), one decision per tick."""
+
+    def __init__(self, fence: GeoFence):
+        self.mixer = Mixer(Arbiter(), fence)
+
+    def decide(self, t: float, state, agent_cmd, seg):
+        """(command, source, limited) at sim time ``t`` [s] for the crane's ``state``, the
+        agent's command and the operator's profile segment (None: the operator is idle)."""
+        m = self.mixer
+        m.update_tip(state.tip)
+        if seg is not None:
+            m.arbiter.submit("operator", seg.cmd, t, deadman=seg.deadman)
+        m.arbiter.submit("agent", agent_cmd, t)
+        out = m.output(t)
+        return out.cmd, out.source, out.limited
+
+    def close(self) -> None:
+        pass
+
+
+class WireMixer:
+    """The mixer as a Zenoh node under mutual TLS on loopback (``run_mixer`` on a thread of
+    this process, with its own session and certificate); this process speaks for the crane
+    (``state``), the agent (``cmd/agent``) and the operator (``cmd/operator``), one session
+    and certificate each, and each tick applies the ``cmd/out`` that answers the tick's
+    commands (its ``ref`` is the winning command's stamp).
+
+    Args:
+        tls: the certificate directory (``craneassist bridge keys --out DIR``).
+        fence: the mixer's geo-fence.
+        timeout: longest wait for the mixer [s].
+    """
+
+    def __init__(self, tls: str, fence: GeoFence, timeout: float = 20.0):
+        import socket
+        import threading
+
+        from craneassist.bridge.config import TransportConfig
+        from craneassist.bridge.nodes.mixer import run_mixer
+        from craneassist.bridge.nodes.transport import open_session, session_config, wait_matched
+
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            port = sock.getsockname()[1]
+        hub = f"tls/127.0.0.1:{port}"
+        self.timeout = timeout
+        self._stop = threading.Event()
+        tc = TransportConfig(listen=(hub,), tls=tls, role="mixer")
+        self._thread = threading.Thread(
+            target=run_mixer, args=(tc, None, fence), kwargs={"stop": self._stop}, daemon=True
+        )
+        self._thread.start()
+        self.tc = TransportConfig(connect=(hub,), tls=tls, role="sim")
+        self._sessions = [
+            open_session(session_config(TransportConfig(connect=(hub,), tls=tls, role=role)))
+            for role in ("sim", "agent", "operator")
+        ]
+        sim, agent, operator = self._sessions
+        self._cond = threading.Condition()
+        self._outs: dict[float, object] = {}
+        self._sub = sim.declare_subscriber(self.tc.key("cmd/out"), self._on_out)
+        self._pubs = {
+            "state": sim.declare_publisher(self.tc.key("state"), express=True),
+            "agent": agent.declare_publisher(self.tc.key("cmd/agent"), express=True),
+            "operator": operator.declare_publisher(self.tc.key("cmd/operator"), express=True),
+        }
+        if not wait_matched(self._pubs.values(), timeout):
+            self.close()
+            raise RuntimeError(f"the mixer on {hub} did not answer within {timeout} s")
+
+    def _on_out(self, sample) -> None:
+        from craneassist.bridge import schema
+        from craneassist.errors import InvalidInput
+
+        try:
+            m = schema.decode_command(sample.payload.to_bytes())
+        except InvalidInput:
+            return
+        if m.ref is not None:
+            with self._cond:
+                self._outs[m.ref] = m
+                self._cond.notify_all()
+
+    def decide(self, t: float, state, agent_cmd, seg):
+        """As :meth:`LocalMixer.decide`, over the wire (stamps: this host's wall clock)."""
+        import time
+
+        from craneassist.bridge import schema
+
+        msg = schema.StateMsg(time.time(), state.q, state.qdot, state.tip)
+        self._pubs["state"].put(msg.to_json())
+        want = None
+        if seg is not None:
+            stamp = time.time()
+            self._pubs["operator"].put(schema.encode_command(seg.cmd, stamp, deadman=seg.deadman))
+            want = stamp if seg.deadman else None
+        stamp = time.time()
+        self._pubs["agent"].put(schema.encode_command(agent_cmd, stamp))
+        want = stamp if want is None else want  # a held deadman wins over the agent
+        with self._cond:
+            if not self._cond.wait_for(lambda: want in self._outs, self.timeout):
+                raise RuntimeError(f"no cmd/out answered the command stamped {want}")
+            out = self._outs.pop(want)
+            self._outs.clear()
+        return out.cmd, out.source, bool(out.limited)
+
+    def close(self) -> None:
+        """Undeclare, close the sessions, stop the mixer node."""
+        self._sub.undeclare()
+        for s in self._sessions:
+            s.close()
+        self._stop.set()
+        self._thread.join(10)
+
+
+def run(seconds: float = 34.0, policy: str = "ppo", tls: str | None = None) -> dict:
     """Run the demo for ``seconds`` [s] of sim time with the agent ``policy`` (a registered
-    name or a checkpoint). Returns the timeline rows, the fence and whether the grasp succeeded.
+    name or a checkpoint); ``tls``: a certificate directory, and the commands go over
+    authenticated Zenoh (:class:`WireMixer`). Returns the timeline rows, the fence and whether
+    the grasp succeeded.
     """
     sim = SimConfig()
     steps = int(seconds / DT) + 1
@@ -74,33 +199,30 @@ def run(seconds: float = 34.0, policy: str = "ppo") -> dict:
     )
     fence = GeoFence.from_file(HERE / "zones.toml")
     cab = next(k for k in fence.keepouts if k.name == "cab")
-    mixer = Mixer(Arbiter(), fence)
     profile = OperatorProfile.from_dict(PROFILE)
     agent = load(policy)
     agent.reset()
     obs, info = env.reset(seed=PILE, options={"pile": PILE})
     rows = []
     t_op = None  # when the operator took over [s]
+    mixer = LocalMixer(fence) if tls is None else WireMixer(tls, fence)
     try:
         for k in range(int(seconds / DT)):
             t = k * DT
-            tip = env.world.state().tip.copy()
-            mixer.update_tip(tip)
+            state = env.world.state()
+            tip = state.tip.copy()
             if t_op is None and _over_the_pile(info):
                 t_op = t
             seg = profile.segment_at(t - t_op) if t_op is not None else None
-            if seg is not None:
-                mixer.arbiter.submit("operator", seg.cmd, t, deadman=seg.deadman)
             # the agent keeps watching while overridden: it acts on every state
-            mixer.arbiter.submit("agent", agent.act(obs, info), t)
-            out = mixer.output(t)
-            obs, _, done, _, info = env.step(env.action_from_command(out.cmd))
+            cmd, source, limited = mixer.decide(t, state, agent.act(obs, info), seg)
+            obs, _, done, _, info = env.step(env.action_from_command(cmd))
             rows.append(
                 (
                     t,
                     *tip,
-                    out.source,
-                    out.limited,
+                    source,
+                    limited,
                     cab.signed_distance(tip)[0],
                     getattr(agent, "phase", "-"),
                     seg.label if seg else ("idle" if t_op is None else ""),
@@ -110,6 +232,7 @@ def run(seconds: float = 34.0, policy: str = "ppo") -> dict:
             if done:
                 break
     finally:
+        mixer.close()
         env.close()
     return {"rows": rows, "fence": fence, "success": bool(info.get("is_success"))}
 
@@ -197,8 +320,22 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="where the figure goes (PNG)")
     p.add_argument("--seconds", type=positive_float, default=34.0, help="sim time to run [s]")
+    p.add_argument(
+        "--tls",
+        default=None,
+        metavar="DIR",
+        help="run the mixer as a Zenoh node with the certificates in DIR "
+        "(craneassist bridge keys --out DIR): every command over authenticated Zenoh",
+    )
     args = p.parse_args(argv)
-    res = run(args.seconds, args.policy)
+    if args.tls is not None:
+        from craneassist.bridge.tls import check_tls_dir
+
+        for role in ("sim", "mixer", "agent", "operator"):
+            check_tls_dir(args.tls, role)
+    res = run(args.seconds, args.policy, args.tls)
+    if args.tls is not None:
+        print(f"commands over Zenoh with mutual TLS (certificates in {args.tls})")
     rows, fence = res["rows"], res["fence"]
     print("timeline (source, fence, agent phase, operator segment):")
     print("\n".join(timeline(rows)))

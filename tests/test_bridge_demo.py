@@ -76,3 +76,39 @@ def test_demo_defaults_to_the_shipped_agent_and_writes_under_runs(tmp_path):
     assert any(" agent " in ln.split("agent:")[0] for ln in rows[first_op:])  # the agent resumed
     assert "ticks inside a keep-out volume: 0" in out
     assert "grasp succeeded" in out
+
+
+def test_demo_with_tls_sends_every_command_over_authenticated_zenoh(tmp_path):
+    """``--tls DIR``: the mixer is a Zenoh node under mutual TLS, and the demo's crane, agent
+    and operator talk to it with their own certificates; the agent drives and the fence holds."""
+    pytest.importorskip("pybullet")
+    pytest.importorskip("zenoh")
+    pytest.importorskip("cryptography")
+    from craneassist.bridge.tls import make_keys
+
+    make_keys(tmp_path / "keys")
+    proc = subprocess.run(
+        [sys.executable, str(EXAMPLE), "--tls", str(tmp_path / "keys"), "--seconds", "3"]
+        + ["--policy", "scripted", "--out", str(tmp_path / "demo.png")],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    out = proc.stdout
+    assert f"commands over Zenoh with mutual TLS (certificates in {tmp_path / 'keys'})" in out
+    rows = [ln for ln in out.splitlines() if ln.strip().startswith("t=")]
+    assert rows and " agent " in rows[-1]  # the mixer node passed the agent's commands on
+    assert "ticks inside a keep-out volume: 0" in out
+    assert (tmp_path / "demo.png").stat().st_size > 10_000
+
+
+def test_demo_with_tls_refuses_a_directory_without_certificates(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, str(EXAMPLE), "--tls", str(tmp_path), "--seconds", "1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode != 0 and "sim" in proc.stderr

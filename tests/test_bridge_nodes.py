@@ -234,6 +234,34 @@ def test_bench_round_trip_answers_every_command(tmp_path, echo):
 
     zones = tmp_path / "zones.toml"
     zones.write_text(ZONES)
-    rtt, lost = round_trip(30, None, zones, echo=echo)
+    res = round_trip(30, None, zones, echo=echo)
+    rtt, lost = res.rtt, res.lost
     assert lost == 0 and len(rtt) == 30
     assert all(0.0 < t < 0.5 for t in rtt)
+
+
+def test_bench_round_trip_under_tls_answers_every_command(tmp_path):
+    """``craneassist bench bridge --tls``: the mixer node and this process on mutual TLS."""
+    pytest.importorskip("cryptography")
+    from craneassist.benchmarks.bridge import ZONES, round_trip
+    from craneassist.bridge.tls import make_keys
+
+    zones = tmp_path / "zones.toml"
+    zones.write_text(ZONES)
+    make_keys(tmp_path / "keys")
+    res = round_trip(30, 50.0, zones, tls=tmp_path / "keys")
+    assert res.lost == 0 and len(res.rtt) == 30 and all(0.0 < t < 0.5 for t in res.rtt)
+
+
+def test_bench_round_trip_with_a_view_draws_the_state_feed(tmp_path):
+    """``craneassist bench bridge --view``: a view node draws the 20 Hz state feed while the
+    commands go round; it keeps up (a frame per state, give or take the first and last)."""
+    pytest.importorskip("rerun")
+    from craneassist.benchmarks.bridge import ZONES, round_trip
+
+    zones = tmp_path / "zones.toml"
+    zones.write_text(ZONES)
+    res = round_trip(100, 50.0, zones, view=tmp_path / "v.rrd")
+    assert res.lost == 0 and len(res.rtt) == 100
+    assert res.states >= 40 and res.frames >= res.states - 3
+    assert (tmp_path / "v.rrd").stat().st_size > 0

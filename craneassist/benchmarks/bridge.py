@@ -11,6 +11,10 @@ same way: what the transport and the host's wake-ups cost without the mixer.
 
 Mixer cost: Arbiter + GeoFence per command, in-process, in microseconds, with the tip far
 from every zone (the fence is the identity) and pressed against the cab (the QP runs).
+
+With --view, the paced round trip under a 20 Hz state and camera feed, without and with a
+view node drawing it into an .rrd file, and how many of the states it drew; with --tls, the
+paced round trip with every link mutual TLS (certificates made in a temporary directory).
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -25,6 +30,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -92,41 +98,108 @@ def echo_node(endpoint: str, lowlatency: bool = False) -> None:
         sub.undeclare()
 
 
+class RoundTrip(NamedTuple):
+    """One round-trip run: times [s] of the commands answered, commands lost, and with a
+    view node the frames it drew of the states published while it ran."""
+
+    rtt: list[float]
+    lost: int
+    frames: int | None = None
+    states: int = 0
+
+
+class _Feed:
+    """``state`` and ``camera`` published at ``hz`` from a thread, as the sim node does."""
+
+    def __init__(self, state_pub, camera_pub, hz: float = 20.0) -> None:
+        from craneassist.bridge import schema
+
+        self.pubs, self.period, self.sent = (state_pub, camera_pub), 1.0 / hz, 0
+        self.image = schema.encode_camera(np.full((2, 64, 64), 0.5, np.float32))
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        from craneassist.bridge import schema
+
+        q = np.array([0.0, 0.3, -0.6, 1.0])
+        nxt = time.monotonic()
+        while not self.stop.is_set():
+            k = self.sent
+            st = schema.StateMsg(
+                time.time(), q + 1e-3 * (k % 100), np.zeros(4), np.array([5.0, 0.0, 2.0])
+            )
+            self.pubs[1].put(self.image)
+            self.pubs[0].put(st.to_json())
+            self.sent += 1
+            nxt += self.period
+            self.stop.wait(max(0.0, nxt - time.monotonic()))
+
+    def close(self) -> int:
+        self.stop.set()
+        self.thread.join(5)
+        return self.sent
+
+
 def round_trip(
-    n: int, hz: float | None, zones: Path, lowlatency: bool = False, echo: bool = False
-) -> tuple[list[float], int]:
+    n: int,
+    hz: float | None,
+    zones: Path,
+    lowlatency: bool = False,
+    echo: bool = False,
+    tls: str | Path | None = None,
+    view: str | Path | None = None,
+    feed: bool = False,
+) -> RoundTrip:
     """Round-trip times [s] of ``n`` commands (``hz`` None: back to back), and the losses;
     ``lowlatency``: zenoh's low-latency transport on both ends (``--lowlatency``); ``echo``:
-    through :func:`echo_node` instead of the mixer (the transport alone)."""
+    through :func:`echo_node` instead of the mixer (the transport alone); ``tls``: a
+    certificate directory, every link mutual TLS (this process is the operator, its state
+    feed the sim); ``feed``: ``state`` and a camera image at 20 Hz throughout, as a sim
+    node; ``view``: an ``.rrd`` path, and a view node (``craneassist bridge view``) draws
+    the feed there meanwhile (implies ``feed``)."""
+    import signal
+
     import zenoh
 
     from craneassist.bridge import schema
     from craneassist.bridge.config import TransportConfig
-    from craneassist.bridge.nodes.transport import session_config
+    from craneassist.bridge.nodes.transport import session_config, wait_matched
     from craneassist.kinematics.types import TipCommand
 
     port = _free_port()
-    node = (
-        ["-m", "craneassist.benchmarks.bridge", "--echo-node", f"tcp/127.0.0.1:{port}"]
-        if echo
-        else [
-            "-m",
-            "craneassist.bridge.nodes",
-            "mixer",
-            "--listen",
-            f"tcp/127.0.0.1:{port}",
-            "--zones",
-            str(zones),
-        ]
-    )
+    proto = "tls" if tls else "tcp"
+    hub = f"{proto}/127.0.0.1:{port}"
+    secure = ["--tls", str(tls)] if tls else []
+    if echo:
+        node = ["-m", "craneassist.benchmarks.bridge", "--echo-node", hub]
+    else:
+        node = ["-m", "craneassist.bridge.nodes", "mixer", "--listen", hub, "--zones", str(zones)]
     mixer = subprocess.Popen(
-        [sys.executable] + node + (["--lowlatency"] if lowlatency else []),
+        [sys.executable] + node + (["--lowlatency"] if lowlatency else []) + secure,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
     )
-    tc = TransportConfig(connect=(f"tcp/127.0.0.1:{port}",), lowlatency=lowlatency)
-    conf = session_config(tc)
+    viewer = None
+    if view is not None:
+        time.sleep(0.3)  # the hub listens first
+        viewer = subprocess.Popen(
+            [sys.executable, "-m", "craneassist.bridge.nodes", "view", "--connect", hub]
+            + ["--view", str(view), "--zones", str(zones)]
+            + secure,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
+        feed = True
+
+    def tc(role: str) -> TransportConfig:
+        return TransportConfig(
+            connect=(hub,), lowlatency=lowlatency, tls=tls and str(tls), role=tls and role
+        )
+
     arrived: dict[float, float] = {}
     got = threading.Event()
     pending: list[float | None] = [None]
@@ -139,15 +212,21 @@ def round_trip(
             if ref == pending[0]:
                 got.set()
 
+    frames, states = None, 0
     try:
-        with zenoh.open(conf) as session:
+        with (
+            zenoh.open(session_config(tc("operator"))) as session,
+            zenoh.open(session_config(tc("sim"))) as crane,
+        ):
+            key = tc("operator").key
             # indirect=False: stamp the arrival on zenoh's network thread, not after a hop to
             # a Python thread (the default), which would add a wake-up to every measurement
             sub = session.declare_subscriber(
-                tc.key("cmd/out"), zenoh.handlers.Callback(on_out, indirect=False)
+                key("cmd/out"), zenoh.handlers.Callback(on_out, indirect=False)
             )
-            pub = session.declare_publisher(tc.key("cmd/operator"), express=True)
-            state = session.declare_publisher(tc.key("state"))
+            pub = session.declare_publisher(key("cmd/operator"), express=True)
+            state = crane.declare_publisher(key("state"), express=True)
+            camera = crane.declare_publisher(key("camera"), express=True)
             st = schema.StateMsg(0.0, np.zeros(4), np.zeros(4), np.array([5.0, 0.0, 2.0]))
             end = time.monotonic() + 20
             while not arrived and time.monotonic() < end:  # wait for the link and the first tick
@@ -158,7 +237,10 @@ def round_trip(
                 raise RuntimeError(
                     f"mixer did not answer: {mixer.stderr.read() if mixer.poll() else ''}"
                 )
-            time.sleep(0.2)
+            if viewer is not None and not wait_matched([camera], 30):  # only the view takes it
+                raise RuntimeError("the view node did not subscribe within 30 s")
+            stream = _Feed(state, camera) if feed else None
+            time.sleep(0.2 if stream is None else 1.0)
             sent: dict[float, float] = {}
             rng = np.random.default_rng(0)
             for i in range(n):
@@ -173,12 +255,21 @@ def round_trip(
                 else:
                     time.sleep(max(0.0, sent[stamp] + 1.0 / hz - time.perf_counter()))
             time.sleep(0.3)
+            if stream is not None:
+                states = stream.close()
+            if viewer is not None:
+                viewer.send_signal(signal.SIGTERM)
+                text, _ = viewer.communicate(timeout=30)
+                m = re.search(r"(\d+) frames drawn", text or "")
+                frames = int(m.group(1)) if m else 0
             del sub
     finally:
-        mixer.terminate()
-        mixer.wait(timeout=10)
+        for proc in (viewer, mixer):
+            if proc is not None and proc.poll() is None:
+                proc.terminate()
+                proc.wait(timeout=10)
     rtt = [arrived[s] - t for s, t in sent.items() if s in arrived]
-    return rtt, n - len(rtt)
+    return RoundTrip(rtt, n - len(rtt), frames, states)
 
 
 def mixer_cost(n: int, zones: Path) -> dict[str, float]:
@@ -217,6 +308,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="zone file (default: a reach limit, ground clearance, a cab box and a tree)",
     )
     parser.add_argument(
+        "--view",
+        action="store_true",
+        help="also the round trip with and without a view node drawing the 20 Hz state "
+        "(needs the view extra)",
+    )
+    parser.add_argument(
+        "--tls",
+        action="store_true",
+        help="also the round trip with every link mutual TLS (certificates made in a "
+        "temporary directory)",
+    )
+    parser.add_argument(
         "--echo-node", metavar="ENDPOINT", help=argparse.SUPPRESS
     )  # the baseline's node
     parser.add_argument("--lowlatency", action="store_true", help=argparse.SUPPRESS)
@@ -251,20 +354,58 @@ def run(args: argparse.Namespace) -> int:
         ]
         p50s = []
         for label, hz, ll, echo in runs:
-            rtt, lost = round_trip(args.n, hz, zones, lowlatency=ll, echo=echo)
-            p50, p99 = _pct(rtt)
-            p50s.append(p50)
-            ok = "" if echo else f"   ({'meets' if p50 <= 1.0 and p99 <= 3.0 else 'misses'} target)"
-            print(
-                f"  {label:<27} p50 {p50:6.3f} ms   p99 {p99:6.3f} ms   max {max(rtt) * 1e3:6.2f} ms   "
-                f"lost {lost}{ok}"
-            )
+            res = round_trip(args.n, hz, zones, lowlatency=ll, echo=echo)
+            p50s.append(_row(label, res, target=not echo)[0])
         print(f"  paced p50, --lowlatency / standard transport: {p50s[2] / p50s[0]:.2f}")
         print(
             f"  paced p50, mixer / bare echo (the same transport, no Arbiter, GeoFence or "
             f"validation): {p50s[0] / p50s[3]:.2f} (+{p50s[0] - p50s[3]:.3f} ms)"
         )
+        if args.view:
+            _view_runs(args, zones, Path(d))
+        if args.tls:
+            _tls_runs(args, zones, Path(d), p50s[0])
     return 0
+
+
+def _row(label: str, res: RoundTrip, target: bool = True) -> tuple[float, float]:
+    """Print one round-trip run's line; returns its (p50, p99) [ms]."""
+    p50, p99 = _pct(res.rtt)
+    ok = f"   ({'meets' if p50 <= 1.0 and p99 <= 3.0 else 'misses'} target)" if target else ""
+    print(
+        f"  {label:<27} p50 {p50:6.3f} ms   p99 {p99:6.3f} ms   max {max(res.rtt) * 1e3:6.2f} ms"
+        f"   lost {res.lost}{ok}"
+    )
+    return p50, p99
+
+
+def _view_runs(args: argparse.Namespace, zones: Path, tmp: Path) -> None:
+    """The paced round trip with a 20 Hz state + camera feed, without and with a view node."""
+    print(
+        f"live view: paced at {args.hz:g} Hz, state + camera at 20 Hz from a sim-like feed, "
+        "view node (craneassist bridge view) drawing into an .rrd file:"
+    )
+    bare = round_trip(args.n, args.hz, zones, feed=True)
+    a = _row("without a view", bare)
+    viewed = round_trip(args.n, args.hz, zones, view=tmp / "bench.rrd")
+    b = _row("with a view", viewed)
+    drawn = viewed.frames or 0
+    print(
+        f"  the view drew {drawn} frames of {viewed.states} states "
+        f"({100.0 * drawn / max(viewed.states, 1):.1f} %); with / without: "
+        f"p50 {b[0] / a[0]:.2f}, p99 {b[1] / a[1]:.2f}"
+    )
+
+
+def _tls_runs(args: argparse.Namespace, zones: Path, tmp: Path, plain_p50: float) -> None:
+    """The paced round trip with every link mutual TLS, beside the plain run's p50."""
+    from craneassist.bridge.tls import make_keys
+
+    keys = tmp / "keys"
+    make_keys(keys)
+    print("mutual TLS (certificates of craneassist.bridge.keys in a temporary directory):")
+    p50, _ = _row(f"paced at {args.hz:g} Hz, --tls", round_trip(args.n, args.hz, zones, tls=keys))
+    print(f"  paced p50, --tls / plain tcp: {p50 / plain_p50:.2f} (+{p50 - plain_p50:.3f} ms)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -30,6 +30,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "craneassist.bridge.nodes.sim",
         "simulated crane: apply cmd/out, publish state + camera",
     ),
+    "view": (
+        "craneassist.view.bridge",
+        "live 3D view in Rerun of state, cmd/* and camera",
+    ),
     "keys": ("craneassist.bridge.keys", "make a CA and one certificate per role for --tls"),
     "all": (
         "craneassist.bridge.nodes.launcher",

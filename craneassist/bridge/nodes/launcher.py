@@ -1,6 +1,6 @@
 """Run every node on this machine: the mixer (the hub), the simulated crane, an agent and,
 once the agent drives, a scripted operator that takes over mid-grasp, each in its own
-process over loopback.
+process over loopback; with --view, also the live 3D view of the crane in Rerun.
 
 At the end it prints a timeline of who was in control, the crane tip and the logs held.
 """
@@ -70,6 +70,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=20.0,
         help="seconds to run once the agent drives; 0: until Ctrl-C",
     )
+    from craneassist.view.sink import view_target
+
+    parser.add_argument(
+        "--view",
+        type=view_target,
+        default=None,
+        metavar="TARGET",
+        help="also run the view node (craneassist bridge view): 'web' (the viewer served on "
+        "loopback), a rerun+http:// URL of a running viewer, or a .rrd file (needs the view extra)",
+    )
     add_tls_options(parser)
 
 
@@ -96,6 +106,7 @@ def run(args: argparse.Namespace) -> int:
         duration=args.duration if args.duration > 0 else None,
         tls=args.tls,
         acl=args.acl,
+        view=args.view,
     )
 
 
@@ -186,6 +197,7 @@ def launch_all(
     out=None,
     tls: str | None = None,
     acl: str | None = None,
+    view: str | None = None,
 ) -> int:
     """Mixer (the hub), sim, agent and a scripted operator as separate processes on loopback.
 
@@ -194,7 +206,10 @@ def launch_all(
     :data:`TAKEOVER_PROFILE`) starts once the agent drives, so it takes over mid-grasp.
     Runs ``duration`` [s] from then (None: until Ctrl-C), stops every node with SIGINT and
     prints a timeline of who was in control, the tip and the logs held to ``out`` (default
-    stdout). Returns 0, or 1 when the nodes never came up or one died.
+    stdout). With ``view`` (a ``--view`` target of ``craneassist bridge view``) the view node
+    runs too, drawing the ``zones``; it starts after the mixer, the sim and the agent, and
+    only those three are watched for an early exit. Returns 0, or 1 when the nodes never
+    came up or one died.
     """
     import signal
     import tempfile
@@ -210,6 +225,13 @@ def launch_all(
         base + ["sim", "--connect", hub] + args,
         base + ["agent", "--connect", hub, "--policy", policy] + args,
     ]
+    if view is not None:
+        cmds.append(
+            base
+            + ["view", "--connect", hub, "--view", str(view)]
+            + (["--zones", zones] if zones else [])
+            + args
+        )
     tmp = tempfile.TemporaryDirectory()
     if profile is None:
         profile = str(Path(tmp.name) / "takeover.json")
@@ -228,7 +250,9 @@ def launch_all(
         with open_session(session_config(tc)) as session:
             obs = Observer(session, tc)
             say(
-                f"craneassist bridge all: mixer hub on {hub}, sim, agent ({policy}); waiting for the agent"
+                f"craneassist bridge all: mixer hub on {hub}, sim, agent ({policy})"
+                + (f", view ({view})" if view is not None else "")
+                + "; waiting for the agent"
             )
             end = time.monotonic() + startup_timeout
             while not obs.agent_seen.wait(0.2):
