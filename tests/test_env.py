@@ -216,3 +216,31 @@ def test_generated_piles_are_cached_without_changing_an_episode(monkeypatch):
     finally:
         cached.close()
         fresh.close()
+
+
+def test_the_scripted_expert_grasps_with_the_pile_frozen_until_it_comes_near():
+    from dataclasses import replace
+
+    from craneassist.rollout import episode_specs
+    from craneassist.sim.config import ShortcutConfig
+
+    cfg = EnvConfig(pile_library="eval")
+    cfg = replace(cfg, sim=replace(cfg.sim, shortcuts=ShortcutConfig(freeze_logs=True)))
+    env = make_env(cfg)
+    policy = load("scripted")
+    try:
+        specs = episode_specs(9, 1, (2, 5), 1.0)
+        wins = 0
+        for i in (1, 5, 8):
+            obs, info = env.reset(seed=specs[i].pile_seed, options={"pile": i})
+            assert env.world._shortcuts.frozen  # asleep from the reset
+            policy.reset()
+            done = False
+            while not done:
+                obs, _, term, trunc, info = env.step(env.action_from_command(policy.act(obs, info)))
+                done = term or trunc
+            assert not env.world._shortcuts.frozen  # woken on the way down
+            wins += bool(info["is_success"])
+        assert wins >= 2
+    finally:
+        env.close()

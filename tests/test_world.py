@@ -7,7 +7,11 @@ import pytest
 
 from craneassist.errors import InvalidInput
 from craneassist.kinematics.types import TipCommand
+from craneassist.sim.config import ShortcutConfig, SimConfig
 from craneassist.sim.world import World
+
+#: the physics shortcuts on
+FAST = ShortcutConfig(freeze_logs=True)
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +42,10 @@ def _peak(x: np.ndarray) -> float:
     return float(np.max(np.abs(x - x.mean())))
 
 
-def test_swing_decays_after_sudden_stop(world):
+@pytest.mark.parametrize("shortcuts", [False, True])
+def test_swing_decays_after_sudden_stop(world, shortcuts):
+    if shortcuts:
+        world = World(SimConfig(shortcuts=FAST))
     s = world.reset()
     assert s.grapple_tilt < 0.01  # starts hanging plumb
     for _ in range(30):  # 1.5 s sideways at 0.5 m/s, then a sudden stop
@@ -50,6 +57,8 @@ def test_swing_decays_after_sudden_stop(world):
     assert first > 0.03, first  # it did swing
     assert later < 0.5 * first, (first, later)  # halved within 3 s
     assert tilt[-1] < 0.05  # and not frozen at a tilt
+    if shortcuts:
+        world.close()
 
 
 def test_same_actions_same_states():
@@ -145,3 +154,38 @@ def test_pybullet_imports_without_its_banner():
     assert output(quiet) == "after\n"
     world = "from craneassist.sim.world import World; World().close(); print('after')"
     assert output(world) == "after\n"
+
+
+def test_a_frozen_pile_stays_put_until_the_grapple_comes_near():
+    from craneassist.sim.library import load_library
+    from craneassist.sim.placement import pile_pose
+
+    pile = load_library("eval")[3]
+    moved = {}
+    for sc in (ShortcutConfig(), FAST):
+        with World(SimConfig(shortcuts=sc)) as w:
+            pose = pile_pose(
+                0.0, np.random.default_rng(0), w.start_tip_xy, w.config, target_xy=pile.target[:2]
+            )
+            w.reset(pile=pile, pile_pose=pose)
+            w.apply(TipCommand.zero())
+            first = w.step().log_poses
+            for _ in range(20):
+                w.apply(TipCommand.zero())
+                s = w.step()
+            moved[sc.freeze_logs] = float(np.abs(s.log_poses - first).max())
+            if not sc.freeze_logs:
+                continue
+            assert w._shortcuts.frozen == tuple(w.log_ids)
+            for _ in range(80):  # down onto the pile
+                w.apply(TipCommand(v_tip=(0.0, 0.0, -0.5), grip=-1.0))
+                s = w.step()
+                if not w._shortcuts.frozen:
+                    break
+            assert not w._shortcuts.frozen and s.grapple_pos[2] > pose[2] + 0.5  # woken early
+    assert moved[True] == 0.0 < moved[False]  # the reference physics creeps, a frozen pile not
+
+
+def test_shortcut_settings_are_checked():
+    with pytest.raises(InvalidInput):
+        World(SimConfig(shortcuts=ShortcutConfig(freeze_logs=True, freeze_clearance=-1.0)))

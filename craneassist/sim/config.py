@@ -1,6 +1,6 @@
 """Every number of the simulator, in one place, with the paper's values as defaults.
 
-Each concern has its own frozen dataclass (terrain, logs, piles, machine, crane, episode);
+Each concern has its own frozen dataclass (terrain, logs, piles, machine, crane, physics shortcuts, episode);
 ``SimConfig`` nests them. Units are in each field's comment.
 """
 
@@ -97,6 +97,23 @@ class CraneConfig:
 
 
 @dataclass(frozen=True)
+class ShortcutConfig:
+    """Cheaper physics that changes the simulated world slightly; off by default.
+
+    ``freeze_logs``: the logs of a pile spawned at reset sleep (PyBullet deactivation: no
+    contacts with the terrain computed, no motion) until a grapple link comes within
+    ``freeze_clearance`` of one of them; then they wake for the rest of the episode (PyBullet
+    also wakes a sleeping log that something awake touches). A spawned pile is verified still,
+    so this drops only its sub-millimetre creep and the log-terrain contacts that cost most of
+    a physics step while the grapple is away. Measured with the scripted expert on the 80 piles
+    of the bundled libraries: an env step about 13 % cheaper, success 71 against 73.
+    """
+
+    freeze_logs: bool = False
+    freeze_clearance: float = 0.5  # [m]
+
+
+@dataclass(frozen=True)
 class EpisodeConfig:
     steps: int = 200  # actions per episode (10 s at 20 Hz)
     lift_height_d0: float = 0.25  # lift needed for success at d = 0 [m]
@@ -117,6 +134,7 @@ class SimConfig:
     pile: PileConfig = field(default_factory=PileConfig)
     machine: MachineConfig = field(default_factory=MachineConfig)
     crane: CraneConfig = field(default_factory=CraneConfig)
+    shortcuts: ShortcutConfig = field(default_factory=ShortcutConfig)
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)
 
 

@@ -29,6 +29,7 @@ from craneassist.sim.bullet import import_pybullet
 from craneassist.sim.config import SimConfig
 from craneassist.sim.grapple import grapple_contacts
 from craneassist.sim.logs import create_log
+from craneassist.sim.shortcuts import Shortcuts
 from craneassist.sim.state import GRAPPLE_POINT, GRASP_DEPTH, WorldState
 
 __all__ = ["World", "WorldState", "make_crane"]
@@ -97,6 +98,10 @@ class World:
         self.start_tip_xy = self.crane.tip_position(q0)[:2].copy()
         self._state: WorldState | None = None
         self._closed = False
+        sc = self.config.shortcuts
+        self._shortcuts = None
+        if sc.freeze_logs:
+            self._shortcuts = Shortcuts(self._p, self.client, sc)
 
     # -- episode ------------------------------------------------------------------------
     def reset(self, pile=None, pile_pose=None, q0=None) -> WorldState:
@@ -183,6 +188,8 @@ class World:
         self.t = 0.0
         if pile is not None:
             self._spawn_pile(pile, pile_pose)
+        if self._shortcuts is not None:
+            self._shortcuts.reset(self.log_ids)
         self._state = None
         return self.state()
 
@@ -221,6 +228,8 @@ class World:
             b = create_log(self._p, self.client, pose[:3], pose[3:], float(g), lc)
             self._register_log(b)
             ids.append(b)
+        if self._shortcuts is not None:  # a log dropped on a frozen pile must move it
+            self._shortcuts.unfreeze()
         self._state = None
         return ids
 
@@ -297,7 +306,10 @@ class World:
         if self.crane_id < 0:
             raise InvalidInput("call reset() before step()")
         p, c = self._p, self.client
-        pos = self._driven_positions(self.state())
+        st = self.state()
+        if self._shortcuts is not None:
+            self._shortcuts.before_step(self.crane_id, self._idx.grapple_links)
+        pos = self._driven_positions(st)
         self._set_targets(pos)
         for _ in range(self.substeps):
             p.stepSimulation(physicsClientId=c)
