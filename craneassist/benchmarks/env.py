@@ -35,12 +35,17 @@ from craneassist.argtypes import HelpFormatter, description, nonnegative_int, po
 TARGET_STEPS_PER_S = 500.0
 
 
-def _make_env():
+def _make_env(freeze_logs: bool = False):
     """Factory of the benchmarked env (module level, so subprocess workers can pickle it)."""
-    from craneassist.sim.config import EnvConfig
+    from dataclasses import replace
+
+    from craneassist.sim.config import EnvConfig, ShortcutConfig
     from craneassist.sim.env import make_env
 
-    return make_env(EnvConfig(pile_library="eval"))
+    cfg = EnvConfig(pile_library="eval")
+    if freeze_logs:
+        cfg = replace(cfg, sim=replace(cfg.sim, shortcuts=ShortcutConfig(freeze_logs=True)))
+    return make_env(cfg)
 
 
 class _Driver:
@@ -210,11 +215,14 @@ def reference_ratio(env, driver: _Driver, blocks: int, block_steps: int, seed: i
     return {"env": e, "reference": r, "ratio": e / r}
 
 
-def _vec_rate(workers: int, steps: int, seed: int) -> float:
+def _vec_rate(workers: int, steps: int, seed: int, freeze_logs: bool = False) -> float:
     """Env steps per second of ``workers`` SubprocVecEnv workers (random actions)."""
+    from functools import partial
+
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
-    vec = SubprocVecEnv([_make_env] * workers, start_method="forkserver")
+    factory = partial(_make_env, freeze_logs)
+    vec = SubprocVecEnv([factory] * workers, start_method="forkserver")
     try:
         vec.seed(seed)
         vec.reset()
@@ -257,11 +265,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--block-steps", type=positive_int, default=100, help="env steps per block of the ratio"
     )
+    parser.add_argument(
+        "--freeze-logs",
+        action="store_true",
+        help="the physics shortcut ShortcutConfig(freeze_logs=True): a pile sleeps until the "
+        "grapple comes near",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     """Time the env, print the figures; exit 1 if one core is below the target rate."""
-    env = _make_env()
+    env = _make_env(args.freeze_logs)
     driver = _Driver(env, args.policy, args.seed)
     _run(env, driver, 50, args.seed)  # warm-up: library load, caches
     rates, reset_costs = [], []
@@ -273,9 +287,10 @@ def run(args: argparse.Namespace) -> int:
     ref = reference_ratio(env, driver, args.blocks, args.block_steps, args.seed + 200)
     env.close()
     rate = float(np.median(rates))
+    frozen = ", logs frozen until approached" if args.freeze_logs else ""
     print(
         f"env: craneassist/MultiLogGrasp-v0, pile library 'eval', {args.policy} actions, "
-        f"camera on; medians of {args.repeats} x {args.steps} steps on a shared machine"
+        f"camera on{frozen}; medians of {args.repeats} x {args.steps} steps on a shared machine"
     )
     print(
         f"one core:  {rate:7.0f} env steps/s  ({1e3 / rate:.3f} ms per step, resets included; "
@@ -286,7 +301,7 @@ def run(args: argparse.Namespace) -> int:
         f"{'met' if rate >= TARGET_STEPS_PER_S else 'NOT met'}"
     )
     if args.workers:
-        vrate = _vec_rate(args.workers, args.steps, args.seed)
+        vrate = _vec_rate(args.workers, args.steps, args.seed, args.freeze_logs)
         print(
             f"{args.workers} subprocess envs (SubprocVecEnv, forkserver): {vrate:7.0f} env steps/s "
             f"in all ({vrate / rate:.2f}x one core)"
