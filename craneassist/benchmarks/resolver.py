@@ -105,8 +105,10 @@ def measure(
     speed: float = 1.0,
     solvers: Sequence[str] | None = None,
     pink: bool = True,
+    hydraulics: bool = True,
 ) -> dict[str, dict[str, Any]]:
-    """Time every backend (and pink) on the same pairs; {name: {"p50", "p99" [us], "err_all", "err_tracked", "saturated" [-],
+    """Time every backend (and pink, and the default backend with the bundled crane's
+    hydraulic limits) on the same pairs; {name: {"p50", "p99" [us], "err_all", "err_tracked", "saturated" [-],
     "qdot"}}."""
     import craneassist as ca
     from craneassist.kinematics.resolver import DEFAULT_SOLVER, known_solvers
@@ -118,6 +120,11 @@ def measure(
         (name, ca.CartesianResolver(crane, solver=name))
         for name in [DEFAULT_SOLVER] + [s for s in names if s != DEFAULT_SOLVER]
     ]
+    if hydraulics:
+        from craneassist.kinematics.hydraulics import HydraulicModel
+
+        r = ca.CartesianResolver(crane, hydraulics=HydraulicModel.default())
+        runs.insert(1, (f"{DEFAULT_SOLVER}+hydraulics", r))
     results: dict[str, dict[str, Any]] = {}
     tracked = None
     for name, r in runs:
@@ -177,6 +184,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="backend to time (repeatable; default: every installed one)",
     )
     parser.add_argument("--no-pink", action="store_true", help="skip the pink comparison")
+    parser.add_argument(
+        "--no-hydraulics",
+        action="store_true",
+        help="skip the default backend with the bundled crane's hydraulic limits",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -194,6 +206,7 @@ def run(args: argparse.Namespace) -> int:
         args.speed,
         args.solver or list(known_solvers()),
         pink=not args.no_pink,
+        hydraulics=not args.no_hydraulics,
     )
     ref = res[DEFAULT_SOLVER]["qdot"]
     print(
@@ -212,6 +225,12 @@ def run(args: argparse.Namespace) -> int:
         )
     d = res[DEFAULT_SOLVER]
     print(f"commands not fully feasible (scaled down along v): {100 * d['saturated']:.1f} %")
+    hyd = res.get(f"{DEFAULT_SOLVER}+hydraulics")
+    if hyd is not None:
+        print(
+            f"with the hydraulic limits (cylinder speeds, pump flow): {100 * hyd['saturated']:.1f} %"
+            f" scaled down; p50 {hyd['p50'] / d['p50']:.1f}x the default's"
+        )
     pk = [k for k in res if k.startswith("pink")]
     if pk:
         p = res[pk[0]]

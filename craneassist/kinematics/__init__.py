@@ -1,6 +1,7 @@
 """The stable core: crane model (Pinocchio) and the Cartesian velocity resolver.
 
 Imports nothing from the rest of craneassist; needs numpy, pin, qpsolvers and osqp only.
+The hydraulic limits (:mod:`.hydraulics`) read TOML with the standard library's tomllib.
 """
 
 from __future__ import annotations
@@ -23,6 +24,12 @@ _LAZY = {
     "Constraint": "craneassist.kinematics.limits",
     "ConfigurationLimit": "craneassist.kinematics.limits",
     "VelocityLimit": "craneassist.kinematics.limits",
+    "HydraulicModel": "craneassist.kinematics.hydraulics",
+    "Cylinder": "craneassist.kinematics.hydraulics",
+    "Linkage": "craneassist.kinematics.hydraulics",
+    "SlewMotor": "craneassist.kinematics.hydraulics",
+    "CylinderSpeedLimit": "craneassist.kinematics.hydraulics",
+    "PumpFlowLimit": "craneassist.kinematics.hydraulics",
 }
 
 __all__ = sorted([*_LAZY, "TipCommand"])

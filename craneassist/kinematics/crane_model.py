@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -88,7 +89,7 @@ class SlewBoomChain:
         eye = np.eye(3)
         if not all(np.array_equal(model.jointPlacements[i].rotation, eye) for i in range(1, 5)):
             return None
-        axes = [ax for i in range(1, 5) if (ax := _joint_axis(model.joints[i])) is not None]
+        axes = [ax for i in range(1, 5) if (ax := joint_axis(model.joints[i])) is not None]
         if len(axes) != 4:
             return None
         (k1, z), (k2, a), (k3, a3), (k4, d) = axes
@@ -155,7 +156,7 @@ class SlewBoomChain:
 _AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 
 
-def _joint_axis(joint) -> tuple[str, tuple[float, float, float]] | None:
+def joint_axis(joint: Any) -> tuple[str, tuple[float, float, float]] | None:
     """("R" or "P", unit axis in the joint frame) of a 1-dof revolute or prismatic joint."""
     name = joint.shortname()
     for kind, prefix in (("R", "JointModelR"), ("P", "JointModelP")):

@@ -30,8 +30,8 @@ import numpy as np
 
 from craneassist.errors import InvalidInput
 
-#: A row ``g · q̇ + c s <= d`` of the QP: (g (4 floats), c, d).
-Row = tuple[list[float], float, float]
+#: A half-plane ``a u + c s <= d`` of the 2-variable problem: (a, c, d).
+Row = tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -124,20 +124,23 @@ def build(
     scale_cost: float,
     lo: list[float],
     hi: list[float],
-    rows: list[Row],
+    G_lim: np.ndarray | None,
+    h_lim: np.ndarray | None,
     tips: TipConstraints | None,
 ) -> ResolverQP:
-    """The :class:`ResolverQP` of one tick from its parts (see the module docstring)."""
+    """The :class:`ResolverQP` of one tick from its parts (see the module docstring):
+    ``G_lim q̇ <= h_lim`` the limits' rows, ``tips`` the tip constraints."""
     Jm = np.array(J)
     wv = np.array(w)
-    G = h = None
-    g_rows = [[*g, c] for g, c, _ in rows]
-    h_rows = [d for _, _, d in rows]
+    g_parts, h_parts = [], []
+    if G_lim is not None and h_lim is not None:
+        g_parts.append(np.hstack([G_lim, np.zeros((len(h_lim), 1))]))
+        h_parts.append(h_lim)
     if tips is not None and tips.av.size:
-        g_rows += [[0.0, 0.0, 0.0, 0.0, a] for a in tips.av.tolist()]
-        h_rows += tips.b.tolist()
-    if g_rows:
-        G, h = np.array(g_rows), np.array(h_rows)
+        g_parts.append(np.hstack([np.zeros((tips.av.size, 4)), tips.av[:, None]]))
+        h_parts.append(tips.b)
+    G = np.vstack(g_parts) if g_parts else None
+    h = np.concatenate(h_parts) if h_parts else None
     return ResolverQP(
         P=np.diag(np.concatenate([1.0 / wv, [scale_cost]])),
         q=np.array([0.0, 0.0, 0.0, 0.0, -gamma]),
@@ -151,7 +154,7 @@ def build(
         weights=wv,
         v_target=np.array(v),
         damped=damped,
-        limit_rows=len(rows),
+        limit_rows=0 if h_lim is None else len(h_lim),
     )
 
 
@@ -208,7 +211,8 @@ def solve_plane(
     beta: float,
 ) -> tuple[float, float] | None:
     """(u, s) minimising ½ α u² + ½ β (s − κ)² over the polygon of q̇ = u n + s p within
-    the box, the rows and s_lo <= s <= s_hi (α = nᵀ W⁻¹ n); ``None`` where it is empty."""
+    the box, the limits' rows (as half-planes in (u, s): ``(G n, G p, h)``) and
+    s_lo <= s <= s_hi (α = nᵀ W⁻¹ n); ``None`` where it is empty."""
     alpha = sum(x * x / wk for x, wk in zip(n, w)) if any(n) else 1.0
     # Half-planes a u + c s <= d.
     cons = []
@@ -216,14 +220,7 @@ def solve_plane(
         if abs(nk) + abs(pk) > 1e-14:
             cons.append((nk, pk, hk))
             cons.append((-nk, -pk, -lk))
-    for g, c, d in rows:
-        cons.append(
-            (
-                g[0] * n[0] + g[1] * n[1] + g[2] * n[2] + g[3] * n[3],
-                c + sum(gk * pk for gk, pk in zip(g, p)),
-                d,
-            )
-        )
+    cons += rows
     # Start from the strip of s, wide enough in u to hold every point within the box
     # (|u n_k + s p_k| <= max(|lo_k|, |hi_k|) with |n_k| >= 1/2 for the largest n_k).
     span = max((max(-lk, hk) for lk, hk in zip(lo, hi)), default=math.inf)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -43,6 +43,9 @@ from craneassist.kinematics.qp_backends import (
     make_backend,
 )
 from craneassist.kinematics.tip import make_tip
+
+if TYPE_CHECKING:
+    from craneassist.kinematics.hydraulics import HydraulicModel
 from craneassist.kinematics.types import as_vector
 
 #: Default backend: the closed form, exact for every active set and the fastest
@@ -52,7 +55,7 @@ DEFAULT_SOLVER = ANALYTIC
 _F64 = np.dtype(np.float64)
 _BOOL = np.dtype(bool)
 _array, _zeros, _ndarray = np.array, np.zeros, np.ndarray
-_NO_ROWS: list = []
+_NO_ROWS: tuple[np.ndarray | None, np.ndarray | None, list[str]] = (None, None, [])
 
 
 class _Tick(NamedTuple):
@@ -66,7 +69,10 @@ class _Tick(NamedTuple):
     w: list[float]
     lo: list[float]
     hi: list[float]
-    rows: list[_qp.Row]
+    G: np.ndarray | None  # the rows G q̇ <= h of the limits that are not boxes
+    h: np.ndarray | None
+    row_limits: list[str]  # the name of each row's limit
+    tips: TipConstraints | None
 
 
 @dataclass(frozen=True)
@@ -137,6 +143,10 @@ class Resolution(NamedTuple):
             optimum: stopped).
         damped: True where singularity damping changed the command.
         solver: Backend that produced the answer.
+        flow: Pump flow the answer needs [L/min] (with a hydraulic model; else ``None``).
+        binding: Names of the limits (:attr:`Limit.name <.limits.Limit.name>`, or
+            ``"tip_constraints"``) that hold the answer back where it is not ``"tracked"``;
+            empty where the command is met.
 
     Immutable (a named tuple: cheap to build at every tick).
     """
@@ -149,6 +159,8 @@ class Resolution(NamedTuple):
     status: str
     damped: bool
     solver: str
+    flow: float | None = None
+    binding: tuple[str, ...] = ()
 
 
 def default_limits(crane: CraneModel, config: ResolverConfig) -> tuple[Limit, ...]:
@@ -192,6 +204,9 @@ class CartesianResolver:
         limits: The limits the answer respects (:mod:`.limits`); by default
             :func:`default_limits`. The articulation weights come from the first
             :class:`ConfigurationLimit` among them (all 1 without one).
+        hydraulics: A :class:`~craneassist.kinematics.hydraulics.HydraulicModel`: its
+            cylinder-speed and pump-flow limits join the others, and each answer reports
+            its flow.
 
     Raises:
         UnknownName: ``solver`` is not known; the message lists the known ones.
@@ -204,6 +219,7 @@ class CartesianResolver:
         solver: str = DEFAULT_SOLVER,
         config: ResolverConfig | None = None,
         limits: Sequence[Limit] | None = None,
+        hydraulics: HydraulicModel | None = None,
     ):
         if not isinstance(crane, CraneModel):
             raise InvalidInput(f"crane must be a CraneModel, got {type(crane).__name__}")
@@ -214,12 +230,14 @@ class CartesianResolver:
         self.limits: tuple[Limit, ...] = (
             default_limits(crane, cfg) if limits is None else tuple(limits)
         )
+        self.hydraulics = hydraulics
+        if hydraulics is not None:
+            self.limits += hydraulics.limits()
         for lim in self.limits:
             if not isinstance(lim, Limit):
                 raise InvalidInput(f"limits must be Limit objects, got {type(lim).__name__}")
-        self._bounds = JointBounds(
-            [lim for lim in self.limits if isinstance(lim, BoxLimit)], cfg.dt
-        ).evaluate
+        self._box_limits = [lim for lim in self.limits if isinstance(lim, BoxLimit)]
+        self._bounds = JointBounds(self._box_limits, cfg.dt).evaluate
         self._others = [lim for lim in self.limits if not isinstance(lim, BoxLimit)]
         self._boxes_only = self._backend is None and not self._others
         self._tip = make_tip(crane, cfg.singular_value, cfg.damping)
@@ -268,15 +286,15 @@ class CartesianResolver:
         self.crane.check_configuration(qa, self.config.limit_tolerance)  # raises, naming the joint
         return ql, vl
 
-    def _rows(self, q: list[float]) -> list[_qp.Row]:
-        """The rows of the limits that are not boxes, at q."""
+    def _rows(self, q: list[float]) -> tuple[np.ndarray | None, np.ndarray | None, list[str]]:
+        """G, h of the limits that are not boxes at q, and the name of each row's limit."""
         if not self._others:
             return _NO_ROWS
-        rows: list[_qp.Row] = []
-        for lim in self._others:
-            G, h = lim.compute_qp_inequalities(q, self.config.dt)
-            rows += [(g, 0.0, d) for g, d in zip(G.tolist(), h.tolist())]
-        return rows
+        parts = [lim.compute_qp_inequalities(q, self.config.dt) for lim in self._others]
+        names = [lim.name for lim, c in zip(self._others, parts) for _ in range(len(c.h))]
+        if len(parts) == 1:
+            return parts[0].G, parts[0].h, names
+        return np.vstack([c.G for c in parts]), np.concatenate([c.h for c in parts]), names
 
     def solve(self, q: Any, v_tip: Any, A: Any = None, b: Any = None) -> Resolution:
         """Joint velocity targets that move the crane tip at ``v_tip``, or slower along it.
@@ -324,48 +342,59 @@ class CartesianResolver:
                         "tracked",
                         damped,
                         self.solver,
+                        None,
+                        (),
                     ),
                 )
-        p, v, damped, _, terms = step
-        t = _Tick(ql, p, v, damped, terms, w, lo, hi, self._rows(ql))
-        return self._solve(t, None if A is None and b is None else TipConstraints(A, b, v))
+        return self._solve(self._tick(ql, w, lo, hi, step, A, b))
 
-    def _solve(self, t: _Tick, tips: TipConstraints | None) -> Resolution:
+    def _tick(self, ql, w, lo, hi, step, A, b) -> _Tick:
+        p, v, damped, _, terms = step
+        tips = None if A is None and b is None else TipConstraints(A, b, v)
+        return _Tick(ql, p, v, damped, terms, w, lo, hi, *self._rows(ql), tips)
+
+    def _solve(self, t: _Tick) -> Resolution:
+        tips = t.tips
         if tips is not None and tips.infeasible:
             return self._finish(t, [0.0, 0.0, 0.0, 0.0], 0.0, "infeasible")
         v0, v1, v2 = t.v
         if v0 == 0.0 and v1 == 0.0 and v2 == 0.0:
             return self._finish(t, [0.0, 0.0, 0.0, 0.0], 1.0)
         if self._backend is not None:
-            z = self._backend.solve(self._build(t, tips))
+            z = self._backend.solve(self._build(t))
             if z is None or not np.all(np.isfinite(z)):
                 return self._finish(t, [0.0, 0.0, 0.0, 0.0], 0.0, "failed")
             zl = z.tolist()
             return self._finish(t, zl[:4], min(max(zl[4], 0.0), 1.0))
         # The closed form: the unconstrained optimum u = 0, s = κ, within the s interval ...
-        p, w, lo, hi, rows = t.p, t.w, t.lo, t.hi, t.rows
+        p, w, lo, hi, G, h = t.p, t.w, t.lo, t.hi, t.G, t.h
         s_lo, s_hi = (0.0, 1.0) if tips is None else (tips.s_lo, tips.s_hi)
         kappa = self.config.scale_reward
         s = s_hi if kappa > s_hi else (s_lo if kappa < s_lo else kappa)
         qdot = [s * pk for pk in p]
-        if all(lk <= x <= hk for x, lk, hk in zip(qdot, lo, hi)) and all(
-            sum(gk * xk for gk, xk in zip(g, qdot)) <= d for g, _, d in rows
+        if all(lk <= x <= hk for x, lk, hk in zip(qdot, lo, hi)) and (
+            G is None or h is None or bool(np.all(G @ qdot <= h))
         ):
             return self._finish(t, qdot, s)
         # ... and where the limits cut it off, the 2-variable problem over the polygon.
         n = _qp.null_vector(self._tip.jacobian(t.terms))
         beta = _qp.speed_cost(p, w, self.config.scale_cost)
+        rows = (
+            []
+            if G is None or h is None
+            else list(zip((G @ n).tolist(), (G @ p).tolist(), h.tolist()))
+        )
         us = _qp.solve_plane(n, p, w, lo, hi, rows, s_lo, s_hi, kappa, beta)
         if us is None:
             return self._finish(t, [0.0, 0.0, 0.0, 0.0], 0.0, "infeasible")
         u, s = us
         return self._finish(t, [u * nk + s * pk for nk, pk in zip(n, p)], min(max(s, 0.0), 1.0))
 
-    def _build(self, t: _Tick, tips: TipConstraints | None) -> ResolverQP:
+    def _build(self, t: _Tick) -> ResolverQP:
         cfg = self.config
         gamma = cfg.scale_reward * _qp.speed_cost(t.p, t.w, cfg.scale_cost)
         J = self._tip.jacobian(t.terms)
-        return _qp.build(J, t.w, t.v, t.damped, gamma, cfg.scale_cost, t.lo, t.hi, t.rows, tips)
+        return _qp.build(J, t.w, t.v, t.damped, gamma, cfg.scale_cost, t.lo, t.hi, t.G, t.h, t.tips)
 
     def _finish(
         self, t: _Tick, qdot: list[float], s: float, status: str | None = None
@@ -374,13 +403,11 @@ class CartesianResolver:
         sat = [x >= hk - 1e-9 or x <= lk + 1e-9 for x, lk, hk in zip(qdot, lo, hi)]
         if True in sat:  # clip: removes solver tolerance (~1e-9) only; the bounds are the law
             qdot = [lk if x < lk else (hk if x > hk else x) for x, lk, hk in zip(qdot, lo, hi)]
-        if t.rows:  # scale into the rows (standing still meets them): removes tolerance only
-            worst = 1.0
-            for g, _, d in t.rows:
-                x = sum(gk * xk for gk, xk in zip(g, qdot))
-                if x > d:
-                    worst = min(worst, d / x if d > 0.0 else 0.0)
-            if worst < 1.0:
+        if t.G is not None and t.h is not None:  # scale into the rows (standing still meets
+            over = t.G @ qdot  # them): removes tolerance only
+            big = over > t.h
+            if big.any():
+                worst = float(np.min(np.maximum(t.h[big], 0.0) / over[big]))
                 qdot = [worst * x for x in qdot]
                 s *= worst
         if status is None:
@@ -391,6 +418,7 @@ class CartesianResolver:
                 status = "blocked"
             else:
                 status = "scaled"
+        hyd = self.hydraulics
         return tuple.__new__(
             Resolution,
             (
@@ -402,8 +430,35 @@ class CartesianResolver:
                 status,
                 t.damped,
                 self.solver,
+                None if hyd is None else hyd.flow(t.q, qdot),
+                () if status == "tracked" else self._binding(t, qdot, s),
             ),
         )
+
+    def _binding(self, t: _Tick, qdot: list[float], s: float) -> tuple[str, ...]:
+        """The limits whose constraints are active at the answer, in the order given."""
+        names = []
+        for lim in self._box_limits:
+            lo, hi = lim.box(t.q, self.config.dt)
+            for x, lk, hk, L, H in zip(qdot, lo, hi, t.lo, t.hi):
+                if (x >= H - 1e-9 and hk <= H + 1e-12) or (x <= L + 1e-9 and lk >= L - 1e-12):
+                    names.append(lim.name)
+                    break
+        if t.G is not None and t.h is not None:
+            active = t.G @ qdot >= t.h - 1e-9 * (1.0 + np.abs(t.h))
+            for name in (t.row_limits[k] for k in np.flatnonzero(active)):
+                if name not in names:
+                    names.append(name)
+        tips = t.tips
+        if tips is not None and (
+            tips.infeasible
+            or any(
+                a * s >= bj - 1e-9 * (1 + abs(bj))
+                for a, bj in zip(tips.av.tolist(), tips.b.tolist())
+            )
+        ):
+            names.append("tip_constraints")
+        return tuple(names)
 
     # -- public -------------------------------------------------------------------------
     def build_qp(self, q: Any, v_tip: Any, A: Any = None, b: Any = None) -> ResolverQP:
@@ -413,9 +468,7 @@ class CartesianResolver:
         """
         ql, vl = self._read(q, v_tip)
         w, lo, hi = self._bounds(ql)
-        p, v, damped, _, terms = self._step(ql, w, vl)
-        t = _Tick(ql, p, v, damped, terms, w, lo, hi, self._rows(ql))
-        return self._build(t, None if A is None and b is None else TipConstraints(A, b, v))
+        return self._build(self._tick(ql, w, lo, hi, self._step(ql, w, vl), A, b))
 
     def __repr__(self) -> str:
         return f"CartesianResolver({self.crane!r}, solver={self.solver!r})"
