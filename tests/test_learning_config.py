@@ -99,7 +99,11 @@ def test_the_shipped_config_files_parse_into_settings():
     assert len(files) >= 5
     for path in files:
         cfg = apply_overrides(TrainConfig(), config_from_file(path))
-        assert cfg.expert == "servo" and cfg.pile_library == "runs/piles_train300.npz", path
+        assert cfg.expert == "servo", path
+        if path.name.startswith("agent"):  # the lineage's runs train on its 300 piles
+            assert cfg.pile_library == "runs/piles_train300.npz", path
+        else:  # the recipe makes its own training piles
+            assert path.name == "recipe.json" and cfg.staged and cfg.train_piles > 0, path
     with pytest.raises(ValueError, match="cannot read training config"):
         config_from_file(Path(files[0]).with_name("none.json"))
 

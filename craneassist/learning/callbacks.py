@@ -85,6 +85,23 @@ class CurriculumCallback(_cb.BaseCallback):
         self.log: list[dict] = []  # every evaluation: steps, lesson, d, reward, success
         self._last = 0
 
+    def state(self) -> dict:
+        """Where the curriculum is (difficulty, lesson, this lesson's evaluation rewards, every
+        evaluation so far), as JSON-able data for :meth:`restore`."""
+        return {
+            "difficulty": self.difficulty,
+            "lesson": self.lesson,
+            "history": list(self.history),
+            "log": list(self.log),
+        }
+
+    def restore(self, state: dict) -> None:
+        """Go on from :meth:`state`'s record (an interrupted run's curriculum)."""
+        self.difficulty = float(state["difficulty"])
+        self.lesson = int(state["lesson"])
+        self.history = [float(x) for x in state["history"]]
+        self.log = list(state["log"])
+
     def _on_training_start(self) -> None:
         self._last = self.num_timesteps
         self.training_env.env_method("set_difficulty", self.difficulty)
@@ -153,12 +170,28 @@ class StageEval(_cb.BaseCallback):
         return True
 
 
-def evaluate_success(model_path: Path, cfg: TrainConfig, workers: int) -> dict:
+def evaluate_success(
+    model_path: Path, cfg: TrainConfig, workers: int, folder: Path | None = None
+) -> dict:
     """The summary (:func:`craneassist.rollout.summarize`) of checkpoint ``model_path`` on
     ``cfg.eval_episodes`` held-out piles (``eval_library``; fresh ones from ``eval_seed`` if
-    None) at ``cfg.difficulty``: the evaluation after each stage."""
-    from craneassist.rollout import episode_specs, run_specs, summarize
+    None) at ``cfg.difficulty``: the evaluation after each stage. With ``folder``, its
+    episodes (``episodes.jsonl``), ``summary.json`` and figures are written there."""
+    import json
+
+    from craneassist.rollout import episode_specs, plot_summary, run_specs, summarize
 
     specs = episode_specs(cfg.eval_episodes, cfg.eval_seed, (2, 5), cfg.difficulty)
     env_kwargs = {"config": env_config(cfg, library=cfg.eval_library)}
-    return summarize(list(run_specs(str(model_path), specs, workers, env_kwargs)))
+    records = sorted(
+        run_specs(str(model_path), specs, workers, env_kwargs), key=lambda r: r["episode"]
+    )
+    summary = summarize(records)
+    if folder is not None:
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+        (folder / "summary.json").write_text(json.dumps(summary, indent=1))
+        where = cfg.eval_library or "fresh piles"
+        plot_summary(records, summary, folder, f"{Path(model_path).name} on {where}")
+    return summary

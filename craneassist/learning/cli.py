@@ -5,6 +5,9 @@ grip.
 The settings are the defaults, then ``--config FILE`` (JSON), then the flags, then each
 ``--set KEY=VALUE`` in order (see :class:`craneassist.learning.config.TrainConfig`). The run
 writes its checkpoints, ``evals.jsonl``, ``train.log`` and ``training.png`` into ``--out``.
+The recipe, ``--config configs/recipe.json``, is a staged run (one folder per stage, a stages
+record, the final checkpoint ``ppo.zip``) that the same command again continues after an
+interruption (:mod:`craneassist.learning.recipe`).
 """
 
 from __future__ import annotations
@@ -83,6 +86,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "RUN1+RUN2 counts a run resumed from RUN1 on from RUN1's end",
     )
     parser.add_argument(
+        "--curve",
+        type=Path,
+        default=None,
+        metavar="PNG",
+        help="with --report: also draw the runs' success against env steps and wall-clock "
+        "into this PNG",
+    )
+    parser.add_argument(
         "--average",
         type=Path,
         nargs="+",
@@ -141,10 +152,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"averaged {len(args.average)} checkpoints: {path}")
         return 0
     if args.report:
-        from craneassist.learning.report import efficiency_table
+        from craneassist.learning.report import efficiency_table, plot_curves
 
         print("\n".join(efficiency_table(args.report)))
+        if args.curve is not None:
+            print(f"curve: {plot_curves(args.report, args.curve)}")
         return 0
+    if args.curve is not None:
+        raise InvalidInput("--curve draws the runs of --report RUN...: give --report")
     cfg = config_from_args(args)
     if not cfg.clones and cfg.ppo_steps == 0:
         raise InvalidInput(
@@ -152,9 +167,27 @@ def run(args: argparse.Namespace) -> int:
         )
     from craneassist.learning.pipeline import train
 
-    best = train(cfg, args.out, args.resume)
-    print(f"best checkpoint: {best}")
+    result = train(cfg, args.out, args.resume, command_line(args))
+    print(f"{'final' if cfg.staged else 'best'} checkpoint: {result}")
     return 0
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The ``craneassist train`` command line of a parsed training run, as a shell line."""
+    import shlex
+
+    parts = ["craneassist", "train"]
+    if args.config:
+        parts += ["--config", str(args.config)]
+    for key in FLAG_SETTINGS:
+        if getattr(args, key) is not None:
+            parts += [f"--{key.replace('_', '-')}", str(getattr(args, key))]
+    parts += ["--out", str(args.out)]
+    if args.resume:
+        parts += ["--resume", str(args.resume)]
+    for kv in args.set:
+        parts += ["--set", kv]
+    return shlex.join(parts)
 
 
 def main(argv: list[str] | None = None) -> int:

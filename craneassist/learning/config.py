@@ -191,6 +191,27 @@ class TrainConfig:
     ppo_evals: int = 4  # evaluations (and last.zip checkpoints) spread over the PPO steps
     eval_seed: int = 900_000  # evaluation pile seeds start here (disjoint from training)
     eval_library: str | None = "eval"  # stage evaluations: held-out library piles (None: fresh)
+    # PPO's updates (craneassist.learning.anchor): for the first ppo_critic_steps PPO steps only
+    # the value head learns; after them the cloning loss on the run's demonstrations is added,
+    # weighted ppo_bc_weight * 0.5 ** (steps / ppo_bc_half_life) (half life 0: constant), on
+    # ppo_bc_batch states per gradient step
+    ppo_critic_steps: int = 0
+    ppo_bc_weight: float = 0.0
+    ppo_bc_half_life: int = 0
+    ppo_bc_batch: int = 256
+    # a staged run (craneassist.learning.recipe, configs/recipe.json): every stage in its own
+    # folder with its checkpoint, evaluation and figures, a stages record, and the same command
+    # again goes on from the last finished stage (or PPO checkpoint)
+    staged: bool = False
+    # staged: first generate a training library of this many piles (library seed
+    # train_piles_seed) and train on it instead of pile_library (0: pile_library as given)
+    train_piles: int = 0
+    train_piles_seed: int = 11
+    # staged: the final evaluation of the last PPO checkpoint, final_eval_episodes episodes at
+    # `difficulty` from seed final_eval_seed, on final_eval_library's piles (None: fresh piles)
+    final_eval_episodes: int = 0
+    final_eval_seed: int = 1
+    final_eval_library: str | None = None
     ppo: PPOConfig = field(default_factory=PPOConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     net: NetworkConfig = field(default_factory=NetworkConfig)
@@ -207,10 +228,24 @@ class TrainConfig:
             "resume_value_warmup",
             "ppo_evals",
             "eval_seed",
+            "ppo_critic_steps",
+            "ppo_bc_half_life",
+            "train_piles",
+            "train_piles_seed",
+            "final_eval_episodes",
+            "final_eval_seed",
         ):
             _whole(name, getattr(self, name), 0)
-        for name in ("bc_batch", "dagger_episodes", "resume_value_epochs", "eval_episodes"):
+        for name in (
+            "bc_batch",
+            "dagger_episodes",
+            "resume_value_epochs",
+            "eval_episodes",
+            "ppo_bc_batch",
+        ):
             _whole(name, getattr(self, name), 1)
+        _number("ppo_bc_weight", self.ppo_bc_weight, lambda v: v >= 0, "[0, inf)")
+        _optional_text("final_eval_library", self.final_eval_library)
         for name in ("obs_variant", "expert_config", "bc_data", "init_from"):
             if not isinstance(getattr(self, name), str):
                 raise InvalidInput(f"{name} must be a text, got {getattr(self, name)!r}")
@@ -230,8 +265,9 @@ class TrainConfig:
             or not (math.isfinite(hw) and hw >= 0)
         ):
             raise InvalidInput(f"bc_hard_weight must be a finite number >= 0, got {hw!r}")
-        if not isinstance(self.bc_saturation, bool):
-            raise InvalidInput(f"bc_saturation must be true or false, got {self.bc_saturation!r}")
+        for name in ("bc_saturation", "staged"):
+            if not isinstance(getattr(self, name), bool):
+                raise InvalidInput(f"{name} must be true or false, got {getattr(self, name)!r}")
         _number("dagger_beta", self.dagger_beta, lambda v: 0 <= v <= 1, "[0, 1]")
         _finite("post_bc_log_std", self.post_bc_log_std)
         _number("post_bc_learning_rate", self.post_bc_learning_rate, lambda v: v > 0, "(0, inf)")

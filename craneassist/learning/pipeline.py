@@ -33,18 +33,25 @@ log = logging.getLogger(__name__)
 class Run:
     """Bookkeeping of one training run: the clock, env steps, evaluations, ``train.log``."""
 
-    def __init__(self, out: Path, cfg: TrainConfig):
+    def __init__(self, out: Path, cfg: TrainConfig, env_steps: int = 0, wall_s: float = 0.0):
         self.out = Path(out)
         self.cfg = cfg
-        self.t0 = time.perf_counter()
-        self.env_steps = 0
+        self.t0 = time.perf_counter() - float(wall_s)  # a resumed run's clock goes on
+        self.env_steps = int(env_steps)
         self.evals_path = self.out / "evals.jsonl"
+        self.teacher_success: float | None = None  # of the last teacher episodes run
+        self.round_success: float | None = None  # of the last DAgger round's episodes
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "config.json").write_text(json.dumps(asdict(cfg), indent=1))
 
+    @property
+    def wall_s(self) -> float:
+        """The run's wall-clock so far [s]."""
+        return time.perf_counter() - self.t0
+
     def log(self, msg: str) -> None:
         """Log ``msg`` and append it to ``train.log`` with the run's wall-clock [s]."""
-        line = f"[{time.perf_counter() - self.t0:8.1f} s] {msg}"
+        line = f"[{self.wall_s:8.1f} s] {msg}"
         log.info("%s", line)
         with (self.out / "train.log").open("a") as f:
             f.write(line + "\n")
@@ -54,15 +61,23 @@ class Run:
         rec = {
             "stage": stage,
             "env_steps": self.env_steps,
-            "wall_s": round(time.perf_counter() - self.t0, 1),
+            "wall_s": round(self.wall_s, 1),
             "success": summary["success_rate"],
             "mean_return": summary["mean_return"],
             "by_size": {k: v["success_rate"] for k, v in summary["by_pile_size"].items()},
-            "checkpoint": checkpoint.name,
+            "checkpoint": _relative(checkpoint, self.out),
         }
         with self.evals_path.open("a") as f:
             f.write(json.dumps(rec) + "\n")
         self.log(f"eval {stage}: success {rec['success']:.1%} at {self.env_steps} env steps")
+
+
+def _relative(path: Path, root: Path) -> str:
+    """``path`` relative to ``root`` where it lies inside it, else its name."""
+    try:
+        return str(Path(path).resolve().relative_to(Path(root).resolve()))
+    except ValueError:
+        return Path(path).name
 
 
 def check_run(cfg: TrainConfig, out: Path, resume: Path | None) -> dict:
@@ -72,7 +87,7 @@ def check_run(cfg: TrainConfig, out: Path, resume: Path | None) -> dict:
 
     if resume is not None and not Path(resume).is_file():
         raise InvalidInput(f"--resume checkpoint not found: {resume}")
-    if resume is None:
+    if resume is None and not cfg.staged:
         for name, cloning in (
             ("resume_log_std", "post_bc_log_std"),
             ("resume_learning_rate", "post_bc_learning_rate"),
@@ -83,6 +98,19 @@ def check_run(cfg: TrainConfig, out: Path, resume: Path | None) -> dict:
                 )
         if cfg.resume_value_warmup > 0:
             raise InvalidInput("resume_value_warmup applies to --resume CHECKPOINT only")
+    for name in ("train_piles", "final_eval_episodes"):
+        if getattr(cfg, name) > 0 and not cfg.staged:
+            raise InvalidInput(f"{name} is a stage of a staged run: it needs staged=true")
+    if cfg.staged and resume is not None:
+        raise InvalidInput(
+            "a staged run goes on by itself: run the same command on the same --out again "
+            "(no --resume)"
+        )
+    if cfg.ppo_bc_weight > 0 and not cfg.clones:
+        raise InvalidInput(
+            "ppo_bc_weight adds the cloning loss on the run's demonstrations: "
+            "it needs bc_demos or bc_data"
+        )
     taught = {"teacher": teacher_name(cfg.expert, cfg.expert_config)}
     if cfg.teacher_ensemble:
         from craneassist.policies.ppo import PPOPolicy
@@ -107,10 +135,12 @@ def check_run(cfg: TrainConfig, out: Path, resume: Path | None) -> dict:
     return taught
 
 
-def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
+def train(cfg: TrainConfig, out: Path, resume: Path | None = None, command: str = "") -> Path:
     """Run the stages ``cfg`` asks for into folder ``out`` (PPO from checkpoint ``resume`` if
     given); returns the path of the best checkpoint (``out/best.zip``, the best stage
-    evaluation's)."""
+    evaluation's). A ``staged`` run is :func:`craneassist.learning.recipe.run_staged`'s
+    (``command``, the command line, is recorded in its final checkpoint) and returns its final
+    checkpoint."""
     import torch
 
     torch.manual_seed(cfg.seed)
@@ -122,6 +152,10 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
 
     out = Path(out)
     taught = check_run(cfg, out, resume)
+    if cfg.staged:
+        from craneassist.learning.recipe import run_staged
+
+        return run_staged(cfg, out, taught, command)
     run = Run(out, cfg)
     workers = n_workers(cfg)
     best = {"success": -1.0, "path": out / "best.zip"}
@@ -152,10 +186,16 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
                             else "; without bc_saturation the fits pull its grip back toward +-1"
                         )
                     )
+        demos = None
         if cfg.clones and resume is None:
-            _clone_and_dagger(model, cfg, out, run, workers, taught, consider)
+            demos = _clone_and_dagger(model, cfg, out, run, workers, taught, consider)
+        elif cfg.ppo_bc_weight > 0:  # --resume: the cloning term draws from bc_data
+            from craneassist.learning.demonstrations import load_demonstrations
+
+            demos = load_demonstrations(Path(cfg.bc_data))[0]
+            label_data(demos, cfg, env_config(cfg).tip_speed)
         if cfg.ppo_steps > 0:
-            learn(model, cfg, out, run, consider, run.log, resumed=resume is not None)
+            learn(model, cfg, out, run, consider, run.log, resumed=resume is not None, demos=demos)
     finally:
         if owns_processes:
             env.close()
@@ -167,64 +207,13 @@ def train(cfg: TrainConfig, out: Path, resume: Path | None = None) -> Path:
     return best["path"]
 
 
-def _clone_and_dagger(
-    model, cfg: TrainConfig, out: Path, run: Run, workers: int, taught: dict, consider
-) -> None:
-    """Stages 1 and 2: cloning and DAgger (``demonstrations.npz`` keeps the data so far after
-    every round)."""
-    from craneassist.learning.checkpoint import save_checkpoint
-    from craneassist.learning.demonstrations import (
-        ensemble_labels,
-        load_demonstrations,
-        relabel,
-        rollouts,
-        save_demonstrations,
-        stack,
-    )
-    from craneassist.learning.imitation import clone_with
-
-    ecfg = env_config(cfg)
-    own = out / "demonstrations.npz"
+def warm_start_plan(cfg: TrainConfig) -> tuple[list[int], list[tuple[list[int], list[bool]]]]:
+    """The reset seeds of the ``bc_demos`` teacher episodes, and of each DAgger round's
+    episodes with whether the teacher (or the ensemble) drives each: all drawn from ``seed``,
+    in this order, so a run resumed at round k gets the rounds an uninterrupted one does."""
     rng = np.random.default_rng(cfg.seed)
-    seeds = [int(s) for s in rng.integers(0, 2**31 - 1, cfg.bc_demos)]
-    if cfg.bc_data:
-        data, steps = load_demonstrations(Path(cfg.bc_data))
-        run.env_steps += steps
-        run.log(f"{len(data['action'])} demonstrated states from {cfg.bc_data} ({steps} env steps)")
-        if Path(cfg.bc_data).resolve() != own.resolve():
-            save_demonstrations(own, data, run.env_steps)
-    else:
-        eps = rollouts(
-            ecfg,
-            seeds,
-            cfg.difficulty,
-            cfg.ppo.gamma,
-            workers,
-            desc="expert demos",
-            expert=cfg.expert,
-            expert_config=cfg.expert_config,
-        )
-        run.env_steps += sum(e["steps"] for e in eps)
-        ok = sum(e["success"] for e in eps)
-        run.log(f"{len(eps)} expert demos, {ok} successful, {run.env_steps} steps")
-        data = stack([e for e in eps if e["success"]] or eps)
-        save_demonstrations(own, data, run.env_steps)
-
-    def label(d: dict) -> None:
-        # the servo's phases stay (bc_balance); the labels are the ensemble's where it teaches
-        relabel(d, cfg.expert, ecfg.tip_speed, cfg.expert_config)
-        if cfg.teacher_ensemble:
-            d["action"] = ensemble_labels(cfg.teacher_ensemble, d)
-
-    label(data)
-    if cfg.teacher_ensemble:
-        run.log(
-            f"{len(data['action'])} states labelled by the ensemble of {len(cfg.teacher_ensemble)}"
-        )
-    clone_with(model, data, cfg, cfg.seed, cfg.bc_epochs, run.log)
-    where = f"{out.parent.name}/{out.name}"
-    path = save_checkpoint(model, out / "bc.zip", cfg, {**taught, "stage": f"bc ({where})"})
-    consider("bc", path)
+    demo_seeds = [int(s) for s in rng.integers(0, 2**31 - 1, cfg.bc_demos)]
+    rounds = []
     for k in range(cfg.dagger):
         seeds = [int(s) for s in rng.integers(0, 2**31 - 1, cfg.dagger_episodes)]
         drives = [bool(x) for x in rng.random(cfg.dagger_episodes) < cfg.dagger_beta ** (k + 1)]
@@ -235,25 +224,124 @@ def _clone_and_dagger(
                 if n
                 else [False] * len(seeds)
             )
-        new = rollouts(
-            ecfg,
-            seeds,
-            cfg.difficulty,
-            cfg.ppo.gamma,
-            workers,
-            str(path),
-            desc=f"dagger {k + 1}",
-            expert_drives=drives,
-            expert=cfg.expert,
-            expert_config=cfg.expert_config,
-            driver="+".join(cfg.teacher_ensemble) if cfg.ensemble_drives > 0 else "",
+        rounds.append((seeds, drives))
+    return demo_seeds, rounds
+
+
+def label_data(data: dict, cfg: TrainConfig, tip_speed: float) -> None:
+    """Label the stored states with the run's teacher (:func:`~.demonstrations.relabel`, which
+    also records the servo's phases for ``bc_balance``), or with ``teacher_ensemble``."""
+    from craneassist.learning.demonstrations import ensemble_labels, relabel
+
+    relabel(data, cfg.expert, tip_speed, cfg.expert_config)
+    if cfg.teacher_ensemble:
+        data["action"] = ensemble_labels(cfg.teacher_ensemble, data)
+
+
+def teacher_demonstrations(
+    cfg: TrainConfig, seeds: list[int], own: Path, run: Run, workers: int
+) -> dict:
+    """The cloning data: ``bc_data`` (copied to ``own``) or the teacher's episodes on
+    ``seeds`` (the successful ones, written to ``own``); their env steps are added to
+    ``run.env_steps``. Returns the arrays (as stored; :func:`label_data` labels them)."""
+    from craneassist.learning.demonstrations import (
+        load_demonstrations,
+        rollouts,
+        save_demonstrations,
+        stack,
+    )
+
+    if cfg.bc_data:
+        data, steps = load_demonstrations(Path(cfg.bc_data))
+        run.env_steps += steps
+        run.log(f"{len(data['action'])} demonstrated states from {cfg.bc_data} ({steps} env steps)")
+        if Path(cfg.bc_data).resolve() != own.resolve():
+            save_demonstrations(own, data, run.env_steps)
+        return data
+    eps = rollouts(
+        env_config(cfg),
+        seeds,
+        cfg.difficulty,
+        cfg.ppo.gamma,
+        workers,
+        desc="expert demos",
+        expert=cfg.expert,
+        expert_config=cfg.expert_config,
+    )
+    run.env_steps += sum(e["steps"] for e in eps)
+    ok = sum(e["success"] for e in eps)
+    run.log(f"{len(eps)} expert demos, {ok} successful, {run.env_steps} steps")
+    run.teacher_success = ok / max(len(eps), 1)
+    data = stack([e for e in eps if e["success"]] or eps)
+    save_demonstrations(own, data, run.env_steps)
+    return data
+
+
+def dagger_round(
+    model,
+    cfg: TrainConfig,
+    k: int,
+    plan: tuple[list[int], list[bool]],
+    learner: Path,
+    data: dict,
+    own: Path,
+    run: Run,
+    workers: int,
+) -> dict:
+    """DAgger round ``k`` (0-based): checkpoint ``learner`` drives the ``plan``'s episodes
+    (the teacher or the ensemble those marked), the teacher labels them, they join ``data``
+    (written to ``own``) and ``model`` is refitted; returns the aggregate."""
+    from craneassist.learning.demonstrations import rollouts, save_demonstrations, stack
+    from craneassist.learning.imitation import clone_with
+
+    seeds, drives = plan
+    ecfg = env_config(cfg)
+    new = rollouts(
+        ecfg,
+        seeds,
+        cfg.difficulty,
+        cfg.ppo.gamma,
+        workers,
+        str(learner),
+        desc=f"dagger {k + 1}",
+        expert_drives=drives,
+        expert=cfg.expert,
+        expert_config=cfg.expert_config,
+        driver="+".join(cfg.teacher_ensemble) if cfg.ensemble_drives > 0 else "",
+    )
+    run.env_steps += sum(e["steps"] for e in new)
+    run.round_success = sum(e["success"] for e in new) / max(len(new), 1)
+    fresh = stack(new)
+    label_data(fresh, cfg, ecfg.tip_speed)  # labelled by this teacher already: adds the phases
+    data = stack([data, fresh])
+    save_demonstrations(own, data, run.env_steps)
+    clone_with(model, data, cfg, cfg.seed + k + 1, cfg.dagger_epochs or cfg.bc_epochs, run.log)
+    return data
+
+
+def _clone_and_dagger(
+    model, cfg: TrainConfig, out: Path, run: Run, workers: int, taught: dict, consider
+) -> dict:
+    """Stages 1 and 2: cloning and DAgger (``demonstrations.npz`` keeps the data so far after
+    every round); returns the data."""
+    from craneassist.learning.checkpoint import save_checkpoint
+    from craneassist.learning.imitation import clone_with
+
+    ecfg = env_config(cfg)
+    own = out / "demonstrations.npz"
+    demo_seeds, rounds = warm_start_plan(cfg)
+    data = teacher_demonstrations(cfg, demo_seeds, own, run, workers)
+    label_data(data, cfg, ecfg.tip_speed)
+    if cfg.teacher_ensemble:
+        run.log(
+            f"{len(data['action'])} states labelled by the ensemble of {len(cfg.teacher_ensemble)}"
         )
-        run.env_steps += sum(e["steps"] for e in new)
-        fresh = stack(new)
-        label(fresh)  # labelled by this teacher already: this adds the phases
-        data = stack([data, fresh])
-        save_demonstrations(own, data, run.env_steps)
-        clone_with(model, data, cfg, cfg.seed + k + 1, cfg.dagger_epochs or cfg.bc_epochs, run.log)
+    clone_with(model, data, cfg, cfg.seed, cfg.bc_epochs, run.log)
+    where = f"{out.parent.name}/{out.name}"
+    path = save_checkpoint(model, out / "bc.zip", cfg, {**taught, "stage": f"bc ({where})"})
+    consider("bc", path)
+    for k, plan in enumerate(rounds):
+        data = dagger_round(model, cfg, k, plan, path, data, own, run, workers)
         path = save_checkpoint(
             model,
             out / f"dagger_{k + 1}.zip",
@@ -261,3 +349,4 @@ def _clone_and_dagger(
             {**taught, "stage": f"dagger {k + 1} ({where})"},
         )
         consider(f"dagger {k + 1}", path)
+    return data

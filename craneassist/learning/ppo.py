@@ -18,9 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
+from craneassist.errors import InvalidInput
 from craneassist.learning.config import TrainConfig, env_config
 
 log = logging.getLogger(__name__)
+
+#: the curriculum's state at the last stage checkpoint (``last.zip``), in a PPO stage's folder
+CURRICULUM_STATE = "curriculum_state.json"
 
 
 def _make_env_fn(env_cfg, rank: int, seed: int):
@@ -94,7 +98,8 @@ def resume_model(
     discount (a checkpoint's own are only its history), ``resume_learning_rate`` and
     ``resume_log_std`` where set; with ``resume_value_warmup`` episodes its value head is
     refitted first (:func:`~craneassist.learning.imitation.fit_value`). The warm-up episodes'
-    env steps are added to ``counter.env_steps``."""
+    env steps are added to ``counter.env_steps``, their success rate is
+    ``counter.round_success``."""
     import torch
     from stable_baselines3 import PPO
 
@@ -136,6 +141,7 @@ def resume_model(
             desc="value warm-up",
         )
         counter.env_steps += sum(e["steps"] for e in eps)
+        counter.round_success = sum(e["success"] for e in eps) / len(eps)
         k = max(1, len(eps) // 5)  # a fifth of the episodes judges the fit
         fit_value(
             model,
@@ -158,11 +164,24 @@ def learn(
     consider: Callable[[str, Path], None],
     note: Callable[[str], None],
     resumed: bool,
+    *,
+    demos: dict | None = None,
+    steps: int | None = None,
+    start: int | None = None,
+    curriculum_state: dict | None = None,
+    logs: str = "logs",
 ) -> None:
-    """``cfg.ppo_steps`` PPO steps with the curriculum (from ``cfg.difficulty`` after cloning):
-    a checkpoint at every lesson (``lesson_K.zip``) and ``ppo_evals`` stage checkpoints
-    (``ppo_N.zip``, copied to ``last.zip``), each judged by ``consider(stage, path)``. Writes
-    ``curriculum.json`` and the SB3 logs (``logs/``)."""
+    """``steps`` (default ``cfg.ppo_steps``) PPO steps with the curriculum (from
+    ``cfg.difficulty`` after cloning): a checkpoint at every lesson (``lesson_K.zip``) and
+    ``ppo_evals`` stage checkpoints (``ppo_N.zip``, copied to ``last.zip``), each judged by
+    ``consider(stage, path)``. Writes ``curriculum.json``, the curriculum's state at the last
+    stage checkpoint (:data:`CURRICULUM_STATE`) and the SB3 logs (folder ``logs``).
+
+    With ``ppo_critic_steps`` or ``ppo_bc_weight`` the updates are changed as
+    :mod:`craneassist.learning.anchor` says, the cloning term drawing from ``demos``; ``start``
+    is the model's PPO step count when the stage began (default: now), which their schedule
+    counts from. ``curriculum_state`` (the :data:`CURRICULUM_STATE` of an interrupted stage)
+    puts the curriculum back where it was."""
     from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.logger import configure
 
@@ -177,12 +196,13 @@ def learn(
         fmt.append("tensorboard")
     except ImportError:
         pass
-    model.set_logger(configure(str(out / "logs"), fmt))
+    model.set_logger(configure(str(out / logs), fmt))
     cur_cfg = cfg.curriculum
     if cfg.clones:
         cur_cfg = replace(cur_cfg, start=cfg.difficulty)
     eval_env = make_env(env_config(cfg, library=None))
     steps0 = counter.env_steps
+    total = cfg.ppo_steps if steps is None else int(steps)
 
     def on_lesson(cb) -> None:
         p = save_checkpoint(
@@ -198,15 +218,28 @@ def learn(
         # by: the candidates get judged on more piles), and last.zip resumes
         path = save_checkpoint(model, out / f"ppo_{model.num_timesteps}.zip", cfg)
         shutil.copyfile(path, out / "last.zip")
+        (out / CURRICULUM_STATE).write_text(json.dumps(cur.state()))
         consider(f"ppo {model.num_timesteps}", path)
 
     cur = CurriculumCallback(eval_env, cur_cfg, on_lesson=on_lesson)
-    every = max(cfg.ppo_steps // max(cfg.ppo_evals, 1), 1)
+    if curriculum_state:
+        cur.restore(curriculum_state)
+    every = max(total // max(cfg.ppo_evals, 1), 1)
     stage_cb = StageEval(stage, every=every, counter=counter, steps0=steps0)
+    callbacks = [cur, stage_cb]
+    if cfg.ppo_critic_steps > 0 or cfg.ppo_bc_weight > 0:
+        from craneassist.learning.anchor import UpdateHooks
+
+        if cfg.ppo_bc_weight > 0 and demos is None:
+            raise InvalidInput(
+                "ppo_bc_weight adds the cloning loss on the run's demonstrations: "
+                "the run needs bc_demos or bc_data"
+            )
+        callbacks.append(UpdateHooks(cfg, demos, model.num_timesteps if start is None else start))
     try:
         model.learn(
-            cfg.ppo_steps,
-            callback=CallbackList([cur, stage_cb]),
+            total,
+            callback=CallbackList(callbacks),
             progress_bar=True,
             reset_num_timesteps=not resumed,
         )

@@ -4,7 +4,8 @@ training-curve figure.
 Every stage evaluation of a run is a line of ``RUN/evals.jsonl`` (stage, env steps,
 wall-clock [s], success at the run's difficulty, ...). :func:`efficiency_table` is
 ``craneassist train --report``: for each run, the env steps and minutes to the first
-evaluation at 50, 80 and 90 % success.
+evaluation at 50, 80, 90 and 95 % success; :func:`plot_curves` (``--curve``) draws success
+against env steps and against wall-clock.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 from craneassist.errors import InvalidInput
 
 #: the success levels of the learning-efficiency table
-LEVELS = (0.5, 0.8, 0.9)
+LEVELS = (0.5, 0.8, 0.9, 0.95)
 
 
 def read_evals(run_dir: Path) -> list[dict]:
@@ -81,9 +82,61 @@ def efficiency_table(runs: list[str]) -> list[str]:
     return lines
 
 
-def plot_training(out: Path) -> Path:
+def plot_curves(runs: list[str], path: Path) -> Path:
+    """``path`` (PNG): each run's evaluation success against env steps and against
+    wall-clock [min], the levels of the learning-efficiency table dotted; ``"A+B"`` as in
+    :func:`efficiency_table`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for run_dir in runs:
+        evals = sorted(
+            chained_evals([Path(x) for x in run_dir.split("+")]), key=lambda e: e["env_steps"]
+        )
+        label = Path(run_dir.split("+")[-1]).name
+        ys = [100 * e["success"] for e in evals]
+        axes[0].plot([e["env_steps"] for e in evals], ys, "o-", ms=3, label=label)
+        axes[1].plot([e["wall_s"] / 60 for e in evals], ys, "o-", ms=3, label=label)
+    for ax, xlabel in zip(axes, ("env steps", "wall-clock [min]")):
+        for lv in LEVELS:
+            ax.axhline(100 * lv, color="grey", lw=0.6, ls=":")
+        ax.set_xlabel(xlabel)
+        ax.set_ylim(0, 100)
+    axes[0].set_ylabel("success at the run's difficulty [%]")
+    axes[0].legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_reports(out: Path, progress: list[Path] | None = None) -> list[Path]:
+    """A run's ``training.png`` (:func:`plot_training`, PPO logs ``progress``), ``curve.png``
+    (:func:`plot_curves`) and ``efficiency.md`` (:func:`efficiency_table`)."""
+    out = Path(out)
+    table = out / "efficiency.md"
+    table.write_text("\n".join(efficiency_table([str(out)])) + "\n")
+    return [plot_training(out, progress), plot_curves([str(out)], out / "curve.png"), table]
+
+
+def _progress_rows(files: list[Path]) -> list[dict]:
+    import csv
+
+    rows: list[dict] = []
+    for path in files:
+        with Path(path).open() as f:
+            rows += list(csv.DictReader(f))
+    return sorted(rows, key=lambda r: float(r.get("time/total_timesteps") or 0))
+
+
+def plot_training(out: Path, progress: list[Path] | None = None) -> Path:
     """``out/training.png``: evaluation success vs env steps, and the PPO reward and lesson
-    where ``out/logs/progress.csv`` has them."""
+    from the SB3 logs ``progress`` (default ``out/logs/progress.csv`` where it exists)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -95,7 +148,8 @@ def plot_training(out: Path) -> Path:
         if (out / "evals.jsonl").exists()
         else []
     )
-    prog = out / "logs" / "progress.csv"
+    if progress is None:
+        progress = [p for p in [out / "logs" / "progress.csv"] if p.exists()]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     if evals:
         axes[0].plot([e["env_steps"] for e in evals], [100 * e["success"] for e in evals], "o-")
@@ -105,11 +159,8 @@ def plot_training(out: Path) -> Path:
     axes[0].set_ylabel("success at d=1 [%]")
     axes[0].set_ylim(0, 100)
     axes[0].set_title("evaluation")
-    if prog.exists():
-        import csv
-
-        with prog.open() as f:
-            rows = list(csv.DictReader(f))
+    if progress:
+        rows = _progress_rows(progress)
         xs = [float(r["time/total_timesteps"]) for r in rows if r.get("rollout/ep_rew_mean")]
         ys = [float(r["rollout/ep_rew_mean"]) for r in rows if r.get("rollout/ep_rew_mean")]
         if ys:
