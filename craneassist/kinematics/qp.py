@@ -17,7 +17,9 @@ instead of turning; where no motion along v is possible, s = 0 and the tip stops
 The closed form (:func:`solve_analytic`): q̇ = u n + s p, with n the null vector of J,
 leaves a 2-variable problem with a diagonal Hessian (n and p are W⁻¹-orthogonal) over a
 convex polygon. Its optimum is the unconstrained point when that is feasible, else the
-H-metric projection of (0, κ) onto the polygon's boundary.
+H-metric projection of (0, κ) onto the polygon's boundary: onto the line of one violated
+constraint where that is feasible (the common case), else onto an edge or a vertex of the
+polygon, which clipping the strip 0 <= s <= 1 by each constraint gives.
 """
 
 from __future__ import annotations
@@ -221,6 +223,18 @@ def solve_plane(
             cons.append((nk, pk, hk))
             cons.append((-nk, -pk, -lk))
     cons += rows
+    cons.append((0.0, 1.0, s_hi))
+    cons.append((0.0, -1.0, -s_lo))
+    # The optimum lies on the line of a half-plane that (0, κ) violates: where the
+    # projection onto such a line is feasible, it is the optimum (the common case) ...
+    ia, ib = 1.0 / alpha, 1.0 / beta
+    for a, c, d in cons:
+        if c * kappa > d:
+            lam = (c * kappa - d) / (a * a * ia + c * c * ib)
+            u, s = -lam * a * ia, kappa - lam * c * ib
+            if all(a2 * u + c2 * s - d2 <= 1e-12 * (1.0 + abs(d2)) for a2, c2, d2 in cons):
+                return u, s
+    # ... else it is on the boundary of the polygon, found by clipping.
     # Start from the strip of s, wide enough in u to hold every point within the box
     # (|u n_k + s p_k| <= max(|lo_k|, |hi_k|) with |n_k| >= 1/2 for the largest n_k).
     span = max((max(-lk, hk) for lk, hk in zip(lo, hi)), default=math.inf)
