@@ -197,7 +197,9 @@ class CraneKinematics:
 def world_joint_positions(world) -> dict[str, float]:
     """Every one-degree-of-freedom joint of the crane in a :class:`craneassist.sim.world.World`
     (PyBullet) by name: its position after the last step [rad or m]. Only reads the world."""
-    p = require("pybullet", "sim")
+    from craneassist.sim.bullet import import_pybullet
+
+    p = import_pybullet()
     c, b = world.client, world.crane_id
     if b < 0:
         raise InvalidInput("the world has no crane yet: call reset() first")

@@ -1,6 +1,6 @@
 """Record episodes of the grasping env as a live 3D view or an ``.rrd`` file.
 
-Example (the episode loop of ``craneassist.policies.evaluate.run_episode``)::
+Example (the episode loop of ``craneassist.rollout.run_episode``)::
 
     with EpisodeRecorder("runs/episode.rrd", zones="examples/zones.toml") as view:
         obs, info = env.reset(seed=0, options={"pile": 0})
@@ -261,9 +261,10 @@ class ViewedEnv(gym.Wrapper):
 
 def _log_greys(world) -> list[float]:
     """Each log's grey level, read from its colour in the PyBullet world."""
-    from craneassist.errors import require
 
-    p = require("pybullet", "sim")
+    from craneassist.sim.bullet import import_pybullet
+
+    p = import_pybullet()
     out = []
     for b in world.log_ids:
         shapes = p.getVisualShapeData(b, physicsClientId=world.client)
