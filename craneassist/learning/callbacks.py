@@ -148,19 +148,26 @@ class CurriculumCallback(_cb.BaseCallback):
 
 class StageEval(_cb.BaseCallback):
     """Calls ``fn()`` every ``every`` PPO steps of this run (a resumed model counts on from its
-    checkpoint's steps) and keeps the run's env-step count (``counter.env_steps``: ``steps0``
-    plus this run's PPO steps) up to date."""
+    checkpoint's steps; ``aligned``: at every multiple of ``every`` of the model's PPO steps)
+    and keeps the run's env-step count (``counter.env_steps``: ``steps0`` plus this run's PPO
+    steps) up to date."""
 
-    def __init__(self, fn: Callable[[], None], every: int, counter, steps0: int):
+    def __init__(
+        self, fn: Callable[[], None], every: int, counter, steps0: int, aligned: bool = False
+    ):
         super().__init__()
         self.fn, self.every, self.counter, self.steps0 = fn, every, counter, steps0
+        self.aligned = aligned
         self._start, self._next = 0, every
 
     def _on_training_start(self) -> None:
         # evaluate every `every` steps of *this* run (not at every step until the count of a
         # resumed model catches up)
         self._start = self.model.num_timesteps
-        self._next = self._start + self.every
+        if self.aligned:
+            self._next = (self._start // self.every + 1) * self.every
+        else:
+            self._next = self._start + self.every
 
     def _on_step(self) -> bool:
         self.counter.env_steps = self.steps0 + self.num_timesteps - self._start

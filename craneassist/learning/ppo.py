@@ -170,6 +170,7 @@ def learn(
     start: int | None = None,
     curriculum_state: dict | None = None,
     logs: str = "logs",
+    eval_every: int | None = None,
 ) -> None:
     """``steps`` (default ``cfg.ppo_steps``) PPO steps with the curriculum (from
     ``cfg.difficulty`` after cloning): a checkpoint at every lesson (``lesson_K.zip``) and
@@ -181,7 +182,9 @@ def learn(
     :mod:`craneassist.learning.anchor` says, the cloning term drawing from ``demos``; ``start``
     is the model's PPO step count when the stage began (default: now), which their schedule
     counts from. ``curriculum_state`` (the :data:`CURRICULUM_STATE` of an interrupted stage)
-    puts the curriculum back where it was."""
+    puts the curriculum back where it was. ``eval_every``: the stage checkpoints at every
+    multiple of this many PPO steps of the model (default: ``ppo_evals`` spread over
+    ``steps``, counted from now)."""
     from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.logger import configure
 
@@ -224,8 +227,10 @@ def learn(
     cur = CurriculumCallback(eval_env, cur_cfg, on_lesson=on_lesson)
     if curriculum_state:
         cur.restore(curriculum_state)
-    every = max(total // max(cfg.ppo_evals, 1), 1)
-    stage_cb = StageEval(stage, every=every, counter=counter, steps0=steps0)
+    every = eval_every or max(total // max(cfg.ppo_evals, 1), 1)
+    stage_cb = StageEval(
+        stage, every=every, counter=counter, steps0=steps0, aligned=eval_every is not None
+    )
     callbacks = [cur, stage_cb]
     if cfg.ppo_critic_steps > 0 or cfg.ppo_bc_weight > 0:
         from craneassist.learning.anchor import UpdateHooks

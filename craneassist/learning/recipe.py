@@ -302,6 +302,7 @@ def ppo_stage(
                 start=0,
                 curriculum_state=state,
                 logs=logs,
+                eval_every=max(cfg.ppo_steps // max(cfg.ppo_evals, 1), 1),
             )
         name, path = f"ppo {model.num_timesteps}", folder / f"ppo_{model.num_timesteps}.zip"
         if not (path.exists() and any(e["stage"] == name for e in read_evals(out))):
