@@ -42,8 +42,11 @@ COMMANDS: tuple[Command, ...] = (
     Command(("demo",), "craneassist.demo", "Run the best shipped policy on evaluation piles."),
     Command(("eval",), "craneassist.rollout.evaluate", "Evaluate a policy on many piles."),
     Command(("train",), "craneassist.learning.cli", "Train a grasping agent from a config."),
-    Command(("piles", "generate"), "craneassist.sim.library_cli", "Generate a pile library."),
-    Command(("piles", "info"), "craneassist.sim.library_info", "Summarise a pile library."),
+    Command(
+        ("piles", "generate"), "craneassist.sim.library_cli:Generate", "Generate a pile library."
+    ),
+    Command(("piles", "info"), "craneassist.sim.library_cli:Info", "Summarise a pile library."),
+    Command(("piles", "render"), "craneassist.sim.library_cli:Render", "Draw one pile to a PNG."),
     Command(("study", "perturb"), "craneassist.studies.perturb", "Offset the target over a grid."),
     Command(
         ("study", "noise-eval"),
@@ -117,25 +120,6 @@ COMMANDS: tuple[Command, ...] = (
     ),
 )
 
-# Transitional: old-style modules whose ``main(argv)`` parses the words after the group's.
-LEGACY: dict[str, tuple[str, int]] = {
-    "craneassist.sim.library_cli": ("craneassist.sim.library", 1),
-    "craneassist.sim.library_info": ("craneassist.sim.library", 1),
-}
-
-
-def _legacy(cmd: Command, argv: list[str]) -> int | None:
-    """Run ``cmd`` through its old-style module while its new module lacks configure/run."""
-    if cmd.module not in LEGACY:
-        return None
-    if _installed(cmd.module) and hasattr(importlib.import_module(cmd.module), "configure"):
-        return None
-    module, strip = LEGACY[cmd.module]
-    if not _installed(module):
-        return None
-    return int(importlib.import_module(module).main(argv[strip:]) or 0)
-
-
 GROUPS: dict[str, str] = {
     "piles": "Generate or summarise pile libraries.",
     "study": "The paper's studies of why the agent works.",
@@ -152,7 +136,14 @@ def _installed(module: str) -> bool:
 
 
 def _usable(cmd: Command) -> bool:
-    return _installed(cmd.module) or (cmd.module in LEGACY and _installed(LEGACY[cmd.module][0]))
+    return _installed(cmd.module.partition(":")[0])
+
+
+def _implementation(cmd: Command):
+    """The module (or the ``module:attr`` object) that has the leaf's configure and run."""
+    module, _, attr = cmd.module.partition(":")
+    found = importlib.import_module(module)
+    return getattr(found, attr) if attr else found
 
 
 def _verbosity() -> argparse.ArgumentParser:
@@ -213,11 +204,10 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
             parents=[common],
         )
         leaf.set_defaults(_parser=leaf, _command=cmd)
-        if cmd is chosen and _installed(cmd.module):
-            mod = importlib.import_module(cmd.module)
-            leaf.description = description(mod.__doc__) or cmd.help
-            if hasattr(mod, "configure"):
-                mod.configure(leaf)
+        if cmd is chosen:
+            impl = _implementation(cmd)
+            leaf.description = description(impl.__doc__) or cmd.help
+            impl.configure(leaf)
     return root
 
 
@@ -252,14 +242,6 @@ def _fail(cmd: Command, exc: BaseException) -> int:
 
 
 def _main(argv: list[str]) -> int:
-    chosen = _selected(argv)
-    if chosen is not None:
-        try:
-            code = _legacy(chosen, argv)
-        except (ValueError, KeyboardInterrupt) as exc:  # every input error is a ValueError
-            return _fail(chosen, exc)
-        if code is not None:
-            return code
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     command: Command | None = getattr(args, "_command", None)
@@ -268,7 +250,7 @@ def _main(argv: list[str]) -> int:
         return 2
     _configure_logging(args.verbose, args.quiet)
     try:
-        return int(importlib.import_module(command.module).run(args) or 0)
+        return int(_implementation(command).run(args) or 0)
     except (ValueError, KeyboardInterrupt) as exc:  # every input error is a ValueError
         return _fail(command, exc)
 

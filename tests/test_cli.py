@@ -59,7 +59,9 @@ def test_every_option_has_help_and_the_description_is_a_sentence(leaf):
     for action in parser._actions:
         if isinstance(action, argparse._HelpAction) or not action.option_strings:
             continue
-        assert action.help and action.help is not argparse.SUPPRESS, (leaf, action.option_strings)
+        if action.help is argparse.SUPPRESS:  # an internal option, hidden from users
+            continue
+        assert action.help, (leaf, action.option_strings)
 
 
 @pytest.mark.parametrize("group", sorted(cli.GROUPS))

@@ -9,13 +9,13 @@ import zipfile
 import numpy as np
 import pytest
 
+from craneassist.cli import main as cli_main
 from craneassist.errors import InvalidInput
 from craneassist.sim.library import (
     FORMAT_VERSION,
     PileLibrary,
     generate_library,
     load_library,
-    main,
     pile_seed,
 )
 from craneassist.sim.piles import generate_pile
@@ -108,10 +108,15 @@ def test_bad_arguments():
 
 def test_cli_generate_and_info(tmp_path, capsys):
     out = tmp_path / "cli.npz"
-    assert main(["generate", "--n", "2", "--seed", "5", "--out", str(out), "--no-progress"]) == 0
+    assert (
+        cli_main(
+            ["piles", "generate", "--n", "2", "--seed", "5", "--out", str(out), "--no-progress"]
+        )
+        == 0
+    )
     assert out.is_file()
     capsys.readouterr()
-    assert main(["info", str(out)]) == 0
+    assert cli_main(["piles", "info", str(out)]) == 0
     text = capsys.readouterr().out
     assert "piles         2" in text and "seed          5" in text
     assert "2 logs: 1  3 logs: 1" in text and str(pile_seed(5, 0)) in text

@@ -29,7 +29,6 @@ CLI::
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 import zipfile
@@ -367,7 +366,7 @@ def load_library(name_or_path: str | Path) -> PileLibrary:
 # --- CLI ----------------------------------------------------------------------------
 
 
-def _format_summary(lib: PileLibrary, where: str) -> str:
+def format_summary(lib: PileLibrary, where: str) -> str:
     s = lib.summary()
     seeds = s["pile_seeds"]
     shown = ", ".join(str(v) for v in seeds[:6]) + (", ..." if len(seeds) > 6 else "")
@@ -391,54 +390,3 @@ def _format_summary(lib: PileLibrary, where: str) -> str:
     if "generation_s" in lib.header and s["count"]:
         lines.append(f"generation    {lib.header['generation_s'] / s['count']:.2f} s per pile")
     return "\n".join(lines)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``craneassist piles generate|info|render``."""
-    ap = argparse.ArgumentParser(
-        prog="craneassist piles", description="generate or summarise a pile library"
-    )
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    g = sub.add_parser("generate", help="generate N piles from a seed into an .npz library")
-    g.add_argument("--n", type=int, required=True, help="number of piles")
-    g.add_argument("--seed", type=int, required=True, help="library seed")
-    g.add_argument("--out", required=True, help="output file (.npz)")
-    g.add_argument("--min-logs", type=int, default=2)
-    g.add_argument("--max-logs", type=int, default=5)
-    g.add_argument(
-        "--split", default="custom", help="name stored in the library (train, eval, ...)"
-    )
-    g.add_argument("--no-progress", action="store_true", help="no progress bar")
-    i = sub.add_parser("info", help="summarise a library")
-    i.add_argument("file", help="library file, or 'train' / 'eval' for the shipped ones")
-    r = sub.add_parser("render", help="render one pile of a library to a PNG")
-    r.add_argument("file", help="library file, or 'train' / 'eval'")
-    r.add_argument("--index", type=int, default=0)
-    r.add_argument("--out", required=True, help="output PNG")
-    r.add_argument("--size", type=int, default=640, help="image width [px]")
-    args = ap.parse_args(argv)
-
-    if args.cmd == "generate":
-        lib = generate_library(
-            args.n,
-            args.seed,
-            (args.min_logs, args.max_logs),
-            args.split,
-            progress=not args.no_progress,
-        )
-        out = lib.save(args.out)
-        print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB)")
-        print(_format_summary(lib, str(out)))
-        return 0
-    if args.cmd == "info":
-        lib = load_library(args.file)
-        print(_format_summary(lib, args.file))
-        return 0
-    lib = load_library(args.file)
-    if not 0 <= args.index < len(lib):
-        raise InvalidInput(f"--index {args.index} outside 0..{len(lib) - 1}")
-    from craneassist.sim.pile_render import render_pile_png
-
-    out = render_pile_png(lib[args.index], args.out, width=args.size)
-    print(f"wrote {out}")
-    return 0
