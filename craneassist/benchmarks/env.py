@@ -113,15 +113,15 @@ def _profile(env, driver: _Driver, steps: int, seed: int) -> dict[str, float]:
     proxy = types.ModuleType("pybullet_timed")
     proxy.__dict__.update(pybullet.__dict__)
     proxy.stepSimulation = _timed(pybullet.stepSimulation, acc["physics"])
-    saved = (world._p, env.camera.render, world.resolver.solve)
-    world._p = proxy
+    saved = (world.bullet, env.camera.render, world.resolver.solve)
+    world.bullet = proxy
     env.camera.render = _timed(env.camera.render, acc["camera"])
     world.resolver.solve = _timed(world.resolver.solve, acc["resolver"])
     driver.action = _timed(driver.action, acc["policy"])  # the action draw is not the env's
     try:
         total, _, t_reset = _run(env, driver, steps, seed)
     finally:
-        world._p = saved[0]
+        world.bullet = saved[0]
         del env.camera.render
         del world.resolver.solve
         del driver.action

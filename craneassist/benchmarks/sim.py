@@ -68,7 +68,7 @@ def _timed_pybullet(p, acc: list[float]):
 def _time_scene(world, setup, cmds, repeats: int) -> tuple[float, float, float]:
     """Median seconds of len(cmds) control steps, of as many bare physics steps, and of the
     world's own time in those control steps (total minus its timed stepSimulation calls)."""
-    p, c = world._p, world.client
+    p, c = world.bullet, world.client
     world_t, bare_t, own_t = [], [], []
     timed = [0.0]
     proxy = _timed_pybullet(p, timed)
@@ -84,7 +84,7 @@ def _time_scene(world, setup, cmds, repeats: int) -> tuple[float, float, float]:
         setup()
         _settle(world)
         timed[0] = 0.0
-        world._p = proxy
+        world.bullet = proxy
         try:
             t0 = time.perf_counter()
             for cmd in cmds:
@@ -92,7 +92,7 @@ def _time_scene(world, setup, cmds, repeats: int) -> tuple[float, float, float]:
                 world.step()
             own_t.append(time.perf_counter() - t0 - timed[0])
         finally:
-            world._p = p
+            world.bullet = p
         setup()
         _settle(world)
         n = len(cmds) * world.substeps

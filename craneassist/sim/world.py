@@ -72,7 +72,8 @@ class World:
     """
 
     def __init__(self, config: SimConfig | None = None, seed: int = 0):
-        self._p = import_pybullet()
+        #: the pybullet module this world calls (a benchmark may put a timing proxy here)
+        self.bullet = import_pybullet()
         self.config = config if config is not None else SimConfig()
         m = self.config.machine
         ratio = m.physics_hz / m.control_hz
@@ -86,7 +87,7 @@ class World:
         self.seed = int(seed)
         self.rng = np.random.default_rng(self.seed)
         self.crane, self.resolver = make_crane(self.config)
-        self.client = self._p.connect(self._p.DIRECT)
+        self.client = self.bullet.connect(self.bullet.DIRECT)
         self.crane_id = -1
         self.ground_ids: list[int] = []
         self.log_ids: list[int] = []
@@ -101,7 +102,7 @@ class World:
         sc = self.config.shortcuts
         self._shortcuts = None
         if sc.freeze_logs:
-            self._shortcuts = Shortcuts(self._p, self.client, sc)
+            self._shortcuts = Shortcuts(self.bullet, self.client, sc)
 
     # -- episode ------------------------------------------------------------------------
     def reset(self, pile=None, pile_pose=None, q0=None) -> WorldState:
@@ -109,7 +110,7 @@ class World:
         hanging still, and ``pile`` (a ``piles.Pile``) spawned at ``pile_pose`` =
         (x, y, z, yaw) [m, rad]; no pile gives an empty world on a ground plane at z = 0.
         """
-        p, c = self._p, self.client
+        p, c = self.bullet, self.client
         m = self.config.machine
         q0 = self.start_q if q0 is None else self.crane.check_configuration(q0)
         p.resetSimulation(physicsClientId=c)
@@ -200,13 +201,15 @@ class World:
         if pile_pose is not None:
             pose = tuple(as_vector(pile_pose, 4, "pile_pose"))
         x, y, z, yaw = pose
-        spawned = piles.spawn_pile(self._p, self.client, pile, (x, y, z), yaw, cfg=self.config)
+        spawned = piles.spawn_pile(self.bullet, self.client, pile, (x, y, z), yaw, cfg=self.config)
         self.pile = spawned
         self.ground_ids.append(spawned.terrain_id)
         if spawned.apron_id is not None:
             self.ground_ids.append(spawned.apron_id)
         for g in self.ground_ids[1:]:
-            self._p.setCollisionFilterPair(g, self.crane_id, -1, -1, 0, physicsClientId=self.client)
+            self.bullet.setCollisionFilterPair(
+                g, self.crane_id, -1, -1, 0, physicsClientId=self.client
+            )
         for b in spawned.log_ids:
             self._register_log(int(b))
 
@@ -225,7 +228,7 @@ class World:
             raise InvalidInput(f"greys must have shape ({len(poses)},), got {greys.shape}")
         ids = []
         for pose, g in zip(poses, greys, strict=True):
-            b = create_log(self._p, self.client, pose[:3], pose[3:], float(g), lc)
+            b = create_log(self.bullet, self.client, pose[:3], pose[3:], float(g), lc)
             self._register_log(b)
             ids.append(b)
         if self._shortcuts is not None:  # a log dropped on a frozen pile must move it
@@ -234,7 +237,7 @@ class World:
         return ids
 
     def _register_log(self, body: int) -> None:
-        p, c = self._p, self.client
+        p, c = self.bullet, self.client
         # Vehicle-log collisions off: a pile placed across the forwarder is not pushed away.
         p.setCollisionFilterPair(body, self.crane_id, -1, -1, 0, physicsClientId=c)
         self.log_ids.append(body)
@@ -292,10 +295,10 @@ class World:
         self._drive()
 
     def _drive(self) -> None:
-        self._p.setJointMotorControlArray(
+        self.bullet.setJointMotorControlArray(
             self.crane_id,
             self._driven,
-            self._p.VELOCITY_CONTROL,
+            self.bullet.VELOCITY_CONTROL,
             targetVelocities=self._targets,
             forces=self._forces,
             physicsClientId=self.client,
@@ -305,7 +308,7 @@ class World:
         """One control step: ``substeps`` physics steps at ``physics_hz``; returns the state."""
         if self.crane_id < 0:
             raise InvalidInput("call reset() before step()")
-        p, c = self._p, self.client
+        p, c = self.bullet, self.client
         st = self.state()
         if self._shortcuts is not None:
             self._shortcuts.before_step(self.crane_id, self._idx.grapple_links)
@@ -330,7 +333,7 @@ class World:
             return self._state
         if self.crane_id < 0:
             raise InvalidInput("call reset() before state()")
-        p, c, b = self._p, self.client, self.crane_id
+        p, c, b = self.bullet, self.client, self.crane_id
         js = p.getJointStates(b, self._state_joints, physicsClientId=c)
         pos = np.array([s[0] for s in js])
         vel = np.array([s[1] for s in js])
@@ -398,7 +401,7 @@ class World:
     def _contacts(self, log_poses: np.ndarray, gp: np.ndarray, R: np.ndarray):
         head, jl, jr = self._idx.grapple_links
         return grapple_contacts(
-            self._p,
+            self.bullet,
             self.client,
             self.crane_id,
             (head, jl, jr),
@@ -419,7 +422,7 @@ class World:
         fov: float = 50.0,
     ) -> np.ndarray:
         """The scene seen from ``eye`` looking at ``target`` [m]: (h, w, 3) uint8 RGB."""
-        p, c = self._p, self.client
+        p, c = self.bullet, self.client
         w, h = int(size[0]), int(size[1])
         if w <= 0 or h <= 0:
             raise InvalidInput(f"size must be positive, got {size}")
@@ -459,7 +462,7 @@ class World:
         if not getattr(self, "_closed", True):
             self._closed = True
             try:
-                self._p.disconnect(physicsClientId=self.client)
+                self.bullet.disconnect(physicsClientId=self.client)
             except Exception:  # already gone (interpreter shutdown)
                 pass
 
