@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from craneassist.kinematics.types import wrap_half_pi, wrap_pi
-from craneassist.rollout import episode_specs, run_episode
 from craneassist.policies.scripted import ScriptedExpert, cylindrical_velocity, rotator_goal
+from craneassist.rollout import episode_specs, run_episode
 
 angles = st.floats(-math.pi, math.pi)
 
