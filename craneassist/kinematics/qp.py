@@ -14,12 +14,11 @@ the problem stays well scaled whatever |v|. Where v can be met, s = 1 and q̇ = 
 (W⁻¹ is the minimum-norm metric); where it cannot, s drops and the tip slows down along v
 instead of turning; where no motion along v is possible, s = 0 and the tip stops.
 
-The closed form (:func:`solve_analytic`): q̇ = u n + s p, with n the null vector of J,
+The closed form (:func:`solve_plane`): q̇ = u n + s p, with n the null vector of J,
 leaves a 2-variable problem with a diagonal Hessian (n and p are W⁻¹-orthogonal) over a
 convex polygon. Its optimum is the unconstrained point when that is feasible, else the
-H-metric projection of (0, κ) onto the polygon's boundary: onto the line of one violated
-constraint where that is feasible (the common case), else onto an edge or a vertex of the
-polygon, which clipping the strip 0 <= s <= 1 by each constraint gives.
+H-metric projection of (0, κ) onto the polygon: onto the line of one violated constraint
+where that is feasible (the common case), else a vertex on such a line.
 """
 
 from __future__ import annotations
@@ -180,23 +179,33 @@ def null_vector(J: list[list[float]]) -> list[float]:
     return [0.0, 0.0, 0.0, 0.0]
 
 
-def _clip(poly: list[tuple[float, float]], a: float, c: float, d: float) -> list:
-    """The convex polygon ``poly`` (vertices in order) cut by the half-plane a u + c s <= d."""
-    tol = 1e-12 * (1.0 + abs(d))
-    f = [a * u + c * s - d for u, s in poly]
-    if max(f) <= tol:
-        return poly
-    out = []
-    m = len(poly)
-    for i in range(m):
-        j = i + 1 if i + 1 < m else 0
-        fi, fj = f[i], f[j]
-        if fi <= tol:
-            out.append(poly[i])
-        if (fi < -tol and fj > tol) or (fi > tol and fj < -tol):
-            t = fi / (fi - fj)
-            (ui, si), (uj, sj) = poly[i], poly[j]
-            out.append((ui + t * (uj - ui), si + t * (sj - si)))
+def _hull_rows(rows: list[Row]) -> list[Row]:
+    """``rows`` less those the others imply: of half-planes a u + c s <= d sharing one
+    d > 0, only the vertices of the convex hull of their (a, c) bound the intersection."""
+    groups: dict[float, list[tuple[float, float]]] = {}
+    for a, c, d in rows:
+        groups.setdefault(d, []).append((a, c))
+    out: list[Row] = []
+    for d, pts in groups.items():
+        if d <= 0.0 or len(pts) < 3:
+            out += [(a, c, d) for a, c in pts]
+            continue
+        pts = sorted(set(pts))
+
+        def cross(o: tuple[float, float], x: tuple[float, float], y: tuple[float, float]) -> float:
+            return (x[0] - o[0]) * (y[1] - o[1]) - (x[1] - o[1]) * (y[0] - o[0])
+
+        lower: list[tuple[float, float]] = []
+        upper: list[tuple[float, float]] = []
+        for pt in pts:  # Andrew's monotone chain
+            while len(lower) >= 2 and cross(lower[-2], lower[-1], pt) <= 0.0:
+                lower.pop()
+            lower.append(pt)
+        for pt in reversed(pts):
+            while len(upper) >= 2 and cross(upper[-2], upper[-1], pt) <= 0.0:
+                upper.pop()
+            upper.append(pt)
+        out += [(a, c, d) for a, c in lower[:-1] + upper[:-1]]
     return out
 
 
@@ -212,53 +221,59 @@ def solve_plane(
     kappa: float,
     beta: float,
 ) -> tuple[float, float] | None:
-    """(u, s) minimising ½ α u² + ½ β (s − κ)² over the polygon of q̇ = u n + s p within
-    the box, the limits' rows (as half-planes in (u, s): ``(G n, G p, h)``) and
-    s_lo <= s <= s_hi (α = nᵀ W⁻¹ n); ``None`` where it is empty."""
-    alpha = sum(x * x / wk for x, wk in zip(n, w)) if any(n) else 1.0
+    """(u, s) minimising ½ α u² + ½ β s² − γ s (γ = κ β, α = nᵀ W⁻¹ n) over the polygon of
+    q̇ = u n + s p within the box, the limits' rows (as half-planes in (u, s):
+    ``(G n, G p, h)``) and s_lo <= s <= s_hi; ``None`` where no point is feasible.
+
+    The optimum is the H-metric projection of t* = (0, κ) onto the polygon: on the line of
+    a half-plane t* violates (where that projection is feasible, it is the optimum), else
+    at a vertex where such a line meets another (the feasible one of least objective).
+    """
+    if any(n):
+        alpha = sum(x * x / wk for x, wk in zip(n, w))
+    else:  # rank(J) < 3 exactly: no null-space freedom
+        alpha = 1.0
+    gamma = kappa * beta
+    ia, ib = 1.0 / alpha, 1.0 / beta
     # Half-planes a u + c s <= d.
     cons = []
     for nk, pk, lk, hk in zip(n, p, lo, hi):
         if abs(nk) + abs(pk) > 1e-14:
             cons.append((nk, pk, hk))
             cons.append((-nk, -pk, -lk))
-    cons += rows
+    cons += _hull_rows(rows) if len(rows) > 3 else rows
     cons.append((0.0, 1.0, s_hi))
     cons.append((0.0, -1.0, -s_lo))
-    # The optimum lies on the line of a half-plane that (0, κ) violates: where the
-    # projection onto such a line is feasible, it is the optimum (the common case) ...
-    ia, ib = 1.0 / alpha, 1.0 / beta
-    for a, c, d in cons:
-        if c * kappa > d:
-            lam = (c * kappa - d) / (a * a * ia + c * c * ib)
-            u, s = -lam * a * ia, kappa - lam * c * ib
-            if all(a2 * u + c2 * s - d2 <= 1e-12 * (1.0 + abs(d2)) for a2, c2, d2 in cons):
-                return u, s
-    # ... else it is on the boundary of the polygon, found by clipping.
-    # Start from the strip of s, wide enough in u to hold every point within the box
-    # (|u n_k + s p_k| <= max(|lo_k|, |hi_k|) with |n_k| >= 1/2 for the largest n_k).
-    span = max((max(-lk, hk) for lk, hk in zip(lo, hi)), default=math.inf)
-    reach = 2.0 * (span + max(abs(s_lo), abs(s_hi)) * max(abs(x) for x in p)) + 1.0
-    if not math.isfinite(reach):
-        reach = 1e6
-    poly = [(-reach, s_lo), (reach, s_lo), (reach, s_hi), (-reach, s_hi)]
-    for a, c, d in cons:
-        poly = _clip(poly, a, c, d)
-        if not poly:
-            return None
-    # The projection of (0, κ) onto the polygon's boundary, edge by edge.
-    best = None
-    m = len(poly)
-    for i in range(m):
-        ui, si = poly[i]
-        uj, sj = poly[i + 1 if i + 1 < m else 0]
-        du, ds = uj - ui, sj - si
-        den = alpha * du * du + beta * ds * ds
-        t = -(alpha * ui * du + beta * (si - kappa) * ds) / den if den > 0.0 else 0.0
-        t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
-        u, s = ui + t * du, si + t * ds
-        f = alpha * u * u + beta * (s - kappa) * (s - kappa)
-        if best is None or f < best[0]:
-            best = (f, u, s)
-    assert best is not None
-    return best[1], best[2]
+
+    def feasible(u: float, s: float) -> bool:
+        for a, c, d in cons:
+            if a * u + c * s - d > 1e-10 * (1.0 + abs(d)):
+                return False
+        return True
+
+    violated = [k for k, (a, c, d) in enumerate(cons) if c * kappa > d]
+    for k in violated:
+        a, c, d = cons[k]
+        lam = (c * kappa - d) / (a * a * ia + c * c * ib)
+        u, s = -lam * a * ia, kappa - lam * c * ib
+        if feasible(u, s):
+            return u, s
+    # The vertices on a violated line, by objective: the first feasible one is the optimum
+    # (the sort is stable: of equal ones, the first met).
+    vertices = []
+    for k in violated:
+        a, c, d = cons[k]
+        for m, (a2, c2, d2) in enumerate(cons):
+            if m == k:
+                continue
+            det = a * c2 - c * a2
+            if abs(det) < 1e-12:
+                continue
+            u = (d * c2 - d2 * c) / det
+            s = (a * d2 - a2 * d) / det
+            vertices.append((0.5 * alpha * u * u + 0.5 * beta * s * s - gamma * s, u, s))
+    vertices.sort(key=lambda x: x[0])
+    for _, u, s in vertices:
+        if feasible(u, s):
+            return u, s
+    return None

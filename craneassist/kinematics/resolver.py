@@ -14,35 +14,31 @@ tip moves along the command or slower along it, never elsewhere, and every limit
    the 2-variable problem of :func:`.qp.solve_plane`) or by a QP solver
    (:mod:`.qp_backends`) on :meth:`CartesianResolver.build_qp`'s problem;
 5. the :class:`Resolution`.
+
+The first case of the closed form, q̇ = p within the box, is most ticks; on a crane of the
+usual layout it computes p in closed form (:class:`.tip.ChainTip`, no Pinocchio call).
+Everything else works from Pinocchio's Jacobian (:class:`.tip.PinocchioTip`).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from craneassist.errors import InvalidInput
 from craneassist.kinematics import qp as _qp
-from craneassist.kinematics.crane_model import LIMIT_TOLERANCE, CraneModel
-from craneassist.kinematics.limits import (
-    BoxLimit,
-    ConfigurationLimit,
-    JointBounds,
-    Limit,
-    VelocityLimit,
-)
+from craneassist.kinematics.config import ResolverConfig, default_limits
+from craneassist.kinematics.crane_model import CraneModel
+from craneassist.kinematics.limits import BoxLimit, JointBounds, Limit
 from craneassist.kinematics.qp import ResolverQP, TipConstraints
 from craneassist.kinematics.qp_backends import (
     ANALYTIC,
-    BackendSettings,
     known_solvers,
     make_backend,
 )
-from craneassist.kinematics.tip import make_tip
+from craneassist.kinematics.tip import ChainTip, PinocchioTip
 
 if TYPE_CHECKING:
     from craneassist.kinematics.hydraulics import HydraulicModel
@@ -73,59 +69,6 @@ class _Tick(NamedTuple):
     h: np.ndarray | None
     row_limits: list[str]  # the name of each row's limit
     tips: TipConstraints | None
-
-
-@dataclass(frozen=True)
-class ResolverConfig:
-    """Parameters of :class:`CartesianResolver` (paper values as defaults).
-
-    Attributes:
-        dt: Control period [s]: no joint may pass a position limit within it (20 Hz).
-        max_joint_speed: Bound on every joint speed [rad/s or m/s] (paper: clipped to ±1).
-        weight_floor: Articulation weight at a range limit (paper: 10 %).
-        weight_margin: Fraction of each joint's range, from each limit, over which its
-            weight falls from 1 to ``weight_floor``.
-        singular_value: Smallest singular value of J W^½ [m/rad] below which damping starts.
-        damping: λ at an exact singularity [m/rad].
-        scale_reward: κ, the reward for achieving the command relative to its joint cost
-            (γ = κ (pᵀ W⁻¹ p + ε)); > 1, larger trades joint effort for speed when saturated.
-        scale_cost: ε, curvature on s [(rad/s)²] (keeps the QP strictly convex).
-        limit_tolerance: Accepted drift of q past a limit [rad or m]; beyond it the
-            configuration is rejected.
-        limit_margin: Distance kept from a limit when bounding the step [rad or m]; covers
-            floating-point rounding of q + q̇ dt.
-        solver_settings: Tolerances of the iterative backends.
-    """
-
-    dt: float = 0.05
-    max_joint_speed: float = 1.0
-    weight_floor: float = 0.1
-    weight_margin: float = 0.15
-    singular_value: float = 0.05
-    damping: float = 0.05
-    scale_reward: float = 10.0
-    scale_cost: float = 1e-3
-    limit_tolerance: float = LIMIT_TOLERANCE
-    limit_margin: float = 1e-10
-    solver_settings: BackendSettings = field(default_factory=BackendSettings)
-
-    def __post_init__(self) -> None:
-        for name in ("dt", "max_joint_speed", "weight_margin", "scale_reward", "scale_cost"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise InvalidInput(f"ResolverConfig.{name} must be a positive number, got {v!r}")
-        if self.scale_reward <= 1.0:
-            raise InvalidInput(
-                f"ResolverConfig.scale_reward must exceed 1, got {self.scale_reward!r}"
-            )
-        if not 0.0 < self.weight_floor <= 1.0:
-            raise InvalidInput(
-                f"ResolverConfig.weight_floor must be in (0, 1], got {self.weight_floor!r}"
-            )
-        for name in ("singular_value", "damping", "limit_tolerance", "limit_margin"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise InvalidInput(f"ResolverConfig.{name} must be a number >= 0, got {v!r}")
 
 
 class Resolution(NamedTuple):
@@ -161,25 +104,6 @@ class Resolution(NamedTuple):
     solver: str
     flow: float | None = None
     binding: tuple[str, ...] = ()
-
-
-def default_limits(crane: CraneModel, config: ResolverConfig) -> tuple[Limit, ...]:
-    """The position limits (with the articulation weights) and the speed limits of ``crane``:
-    ``config.max_joint_speed``, or a joint's URDF velocity limit where that is lower."""
-    cap = config.max_joint_speed
-    vmax = [
-        min(cap, v) if (math.isfinite(v) and v > 0) else cap for v in crane.max_velocity.tolist()
-    ]
-    return (
-        ConfigurationLimit(
-            crane.lower.tolist(),
-            crane.upper.tolist(),
-            margin=config.limit_margin,
-            weight_floor=config.weight_floor,
-            weight_margin=config.weight_margin,
-        ),
-        VelocityLimit(vmax),
-    )
 
 
 def _vector(x: Any, n: int, name: str) -> tuple[np.ndarray, list[float]]:
@@ -239,9 +163,12 @@ class CartesianResolver:
         self._box_limits = [lim for lim in self.limits if isinstance(lim, BoxLimit)]
         self._bounds = JointBounds(self._box_limits, cfg.dt).evaluate
         self._others = [lim for lim in self.limits if not isinstance(lim, BoxLimit)]
-        self._boxes_only = self._backend is None and not self._others
-        self._tip = make_tip(crane, cfg.singular_value, cfg.damping)
+        self._tip = PinocchioTip(crane, cfg.singular_value, cfg.damping)
         self._step = self._tip.step
+        # the closed form of the first case, on the usual crane layout without other rows
+        self._first = None
+        if crane.chain is not None and self._backend is None and not self._others:
+            self._first = ChainTip(crane.chain, cfg.singular_value, cfg.damping).step
         tol = cfg.limit_tolerance
         self._accept = tuple(
             x
@@ -251,36 +178,13 @@ class CartesianResolver:
 
     @property
     def closed_form(self) -> bool:
-        """True where the tip task runs in closed form (the crane has the usual layout)."""
-        return self.crane.chain is not None
+        """True where commands within the box are resolved in closed form (the crane has the
+        usual layout, the backend is ``"analytic"`` and every limit is a box)."""
+        return self._first is not None
 
     # -- one tick ---------------------------------------------------------------------
     def _read(self, q: Any, v_tip: Any) -> tuple[list[float], list[float]]:
         """q and v_tip as lists of floats, or the error that names what is wrong with them."""
-        if (
-            type(q) is _ndarray
-            and type(v_tip) is _ndarray
-            and q.dtype is _F64
-            and v_tip.dtype is _F64
-        ):
-            # A wrong shape fails here too: the unpacking (ValueError, TypeError for a 0-d
-            # array) or, where rows unpack, the comparisons on lists (TypeError).
-            try:
-                ql, vl = q.tolist(), v_tip.tolist()
-                x0, x1, x2, x3 = ql
-                v0, v1, v2 = vl
-                t = v0 + v1 + v2
-                L0, U0, L1, U1, L2, U2, L3, U3 = self._accept
-                if (
-                    t - t == 0.0  # v finite; q finite and within tolerance of its limits
-                    and L0 <= x0 <= U0
-                    and L1 <= x1 <= U1
-                    and L2 <= x2 <= U2
-                    and L3 <= x3 <= U3
-                ):
-                    return ql, vl
-            except (TypeError, ValueError):
-                pass
         qa, ql = _vector(q, 4, "q")
         _, vl = _vector(v_tip, 3, "v_tip")
         self.crane.check_configuration(qa, self.config.limit_tolerance)  # raises, naming the joint
@@ -315,13 +219,40 @@ class CartesianResolver:
             InvalidInput: a wrong shape or a non-finite value in q, v_tip, A or b.
             NotWithinConfigurationLimits: q lies further than the tolerance outside a limit.
         """
-        ql, vl = self._read(q, v_tip)
+        # q and v_tip as lists: at once for float64 arrays within the limits (a wrong shape
+        # fails the unpacking or, where rows unpack, the comparisons), else through _read,
+        # which names what is wrong
+        ql: Any = None
+        if (
+            type(q) is _ndarray
+            and type(v_tip) is _ndarray
+            and q.dtype is _F64
+            and v_tip.dtype is _F64
+        ):
+            try:
+                ql, vl = q.tolist(), v_tip.tolist()
+                x0, x1, x2, x3 = ql
+                v0, v1, v2 = vl
+                t = v0 + v1 + v2
+                L0, U0, L1, U1, L2, U2, L3, U3 = self._accept
+                if not (
+                    t - t == 0.0  # v finite; q finite and within tolerance of its limits
+                    and L0 <= x0 <= U0
+                    and L1 <= x1 <= U1
+                    and L2 <= x2 <= U2
+                    and L3 <= x3 <= U3
+                ):
+                    ql = None
+            except (TypeError, ValueError):
+                ql = None
+        if ql is None:
+            ql, vl = self._read(q, v_tip)
         w, lo, hi = self._bounds(ql)
-        step = self._step(ql, w, vl)
-        if A is None and b is None and self._boxes_only:
-            # The closed form's first case, most ticks: q̇ = p, s = 1 where p lies inside
-            # the box with no joint on a bound. Everything else goes on in _solve.
-            p, _, damped, v_p, _ = step
+        if A is None and b is None and self._first is not None:
+            # The closed form's first case, most ticks: q̇ = p, s = 1 where p lies within
+            # the box (the tip task in closed form). A command the box cuts off goes on to
+            # the QP proper, which works from Pinocchio's Jacobian.
+            p, _, damped, v_p, _ = self._first(ql, w, vl)
             p0, p1, p2, p3 = p
             l0, l1, l2, l3 = lo
             h0, h1, h2, h3 = hi
@@ -331,13 +262,26 @@ class CartesianResolver:
                 and l2 + 1e-9 < p2 < h2 - 1e-9
                 and l3 + 1e-9 < p3 < h3 - 1e-9
             ):
+                sat = _zeros(4, _BOOL)  # no joint on a bound
+            elif l0 <= p0 <= h0 and l1 <= p1 <= h1 and l2 <= p2 <= h2 and l3 <= p3 <= h3:
+                sat = _array(
+                    [
+                        p0 >= h0 - 1e-9 or p0 <= l0 + 1e-9,
+                        p1 >= h1 - 1e-9 or p1 <= l1 + 1e-9,
+                        p2 >= h2 - 1e-9 or p2 <= l2 + 1e-9,
+                        p3 >= h3 - 1e-9 or p3 <= l3 + 1e-9,
+                    ]
+                )
+            else:
+                sat = None
+            if sat is not None:
                 return tuple.__new__(
                     Resolution,
                     (
                         _array(p),
                         _array(v_p),
                         _array(w),
-                        _zeros(4, _BOOL),
+                        sat,
                         1.0,
                         "tracked",
                         damped,
@@ -346,7 +290,7 @@ class CartesianResolver:
                         (),
                     ),
                 )
-        return self._solve(self._tick(ql, w, lo, hi, step, A, b))
+        return self._solve(self._tick(ql, w, lo, hi, self._step(ql, w, vl), A, b))
 
     def _tick(self, ql, w, lo, hi, step, A, b) -> _Tick:
         p, v, damped, _, terms = step

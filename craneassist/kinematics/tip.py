@@ -9,12 +9,12 @@ the QP (:mod:`.qp`), which equals v where no damping applies.
 
 Two implementations give the same numbers (to rounding, ~1e-12):
 
+- :class:`PinocchioTip` for any crane: the world Jacobian from Pinocchio and the 3x3
+  algebra by cofactors; it also gives J and J q̇ for the QP.
 - :class:`ChainTip` for a crane of the usual knuckle-boom layout
   (:class:`~craneassist.kinematics.crane_model.SlewBoomChain`): closed form in the crane's
   own frame, where ``J_L W J_Lᵀ`` splits into the slew's 1x1 block and the boom plane's
-  2x2 block; no Pinocchio call.
-- :class:`PinocchioTip` for any other layout: the world Jacobian from Pinocchio and the
-  3x3 algebra by cofactors.
+  2x2 block; no Pinocchio call. The resolver's first case (q̇ = p) uses it.
 
 Both work in plain Python floats: for 3x4 matrices numpy's per-call cost exceeds the
 arithmetic (the resolver runs at every control tick).
@@ -36,7 +36,8 @@ from craneassist.kinematics.crane_model import CraneModel, SlewBoomChain
 #: - v: target tip velocity J p [m/s], world frame: the command itself unless damped;
 #: - damped: True where singularity damping changed the command;
 #: - v_p: tip velocity of q̇ = p [m/s], world frame (= v to rounding);
-#: - terms: the kinematic terms of the configuration, for ``velocity`` and ``jacobian``.
+#: - terms: the kinematic terms of the configuration, for ``velocity`` and ``jacobian``
+#:   (:class:`PinocchioTip`: J; :class:`ChainTip`: ``None``).
 TipStep = tuple[list[float], list[float], bool, list[float], Any]
 
 
@@ -121,33 +122,21 @@ class ChainTip:
             p3 = uw3 * yU + zw3 * yZ
         else:  # J == 0 (cannot happen with a sane URDF) or damping switched off at a singularity
             p0 = p1 = p2 = p3 = 0.0
+        if damped:  # the tip velocity the damped pseudo-inverse gives (crane frame)
+            vU = wU * p1 + eZ * p2 + dU * p3
+            vA = pU * p0
+            v2 = dZ * p3 - wZ * p1 - eU * p2
+            v = [vU * gux - vA * guy, vU * guy + vA * gux, v2]
+            zero = vU == 0.0 and vA == 0.0 and v2 == 0.0
+        else:
+            zero = v0 == 0.0 and v1 == 0.0 and v2 == 0.0
+        if zero:
+            p0 = p1 = p2 = p3 = 0.0  # stand still (every limit admits q̇ = 0)
         # J p, in the crane frame and then the world
         tU = wU * p1 + eZ * p2 + dU * p3
         tA = pU * p0
         v_p = [tU * gux - tA * guy, tU * guy + tA * gux, dZ * p3 - wZ * p1 - eU * p2]
-        terms = (pU, wU, wZ, eU, eZ, dU, dZ, gux, guy)
-        if damped:  # the tip velocity the damped pseudo-inverse gives
-            v = v_p
-        return [p0, p1, p2, p3], v, damped, v_p, terms
-
-    @staticmethod
-    def velocity(terms: Any, qdot: list[float]) -> list[float]:
-        """Tip velocity J q̇ [m/s], world frame, at the configuration of ``terms``."""
-        pU, wU, wZ, eU, eZ, dU, dZ, gux, guy = terms
-        x0, x1, x2, x3 = qdot
-        tU = wU * x1 + eZ * x2 + dU * x3
-        tA = pU * x0
-        return [tU * gux - tA * guy, tU * guy + tA * gux, dZ * x3 - wZ * x1 - eU * x2]
-
-    @staticmethod
-    def jacobian(terms: Any) -> list[list[float]]:
-        """J, world frame, shape (3, 4) as rows [m/rad, m/m] (column k: U_k g_u + A_k g_a + Z_k z)."""
-        pU, wU, wZ, eU, eZ, dU, dZ, gux, guy = terms
-        return [
-            [-pU * guy, wU * gux, eZ * gux, dU * gux],
-            [pU * gux, wU * guy, eZ * guy, dU * guy],
-            [0.0, -wZ, -eU, dZ],
-        ]
+        return [p0, p1, p2, p3], v, damped, v_p, None
 
 
 class PinocchioTip:
@@ -257,13 +246,3 @@ class PinocchioTip:
     def jacobian(terms: Any) -> list[list[float]]:
         """J, world frame, shape (3, 4) as rows [m/rad, m/m]."""
         return terms
-
-
-Tip = ChainTip | PinocchioTip
-
-
-def make_tip(crane: CraneModel, singular_value: float, damping: float) -> Tip:
-    """The closed form where the crane has the usual layout, else Pinocchio."""
-    if crane.chain is not None:
-        return ChainTip(crane.chain, singular_value, damping)
-    return PinocchioTip(crane, singular_value, damping)
