@@ -255,3 +255,21 @@ def test_models_in_python():
     r = ca.CartesianResolver(CRANE, hydraulics=h)
     res = r.solve(CRANE.neutral(), np.array([0.0, 0.0, 0.0]))
     assert res.flow == 0.0 and res.status == "tracked"
+
+
+def test_the_example_loop_under_the_hydraulics():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+    try:
+        import resolver_in_your_loop as ex
+    finally:
+        sys.path.pop(0)
+    goal = np.array([3.5, -4.0, 0.5])
+    _, tip, fast = ex.drive_to(goal, max_speed=3.0, gain=2.0)
+    flows: list[float] = []
+    _, tip_h, slow = ex.drive_to(goal, max_speed=3.0, gain=2.0, hydraulics="default", flows=flows)
+    assert np.linalg.norm(tip - goal) < 1e-3 and np.linalg.norm(tip_h - goal) < 1e-3
+    assert max(flows) == pytest.approx(HYD.pump_max_flow)  # the pump is the limit for a while
+    assert max(flows) <= HYD.pump_max_flow + 1e-9 and slow > fast

@@ -33,16 +33,12 @@ from craneassist.kinematics.config import ResolverConfig, default_limits
 from craneassist.kinematics.crane_model import CraneModel
 from craneassist.kinematics.limits import BoxLimit, JointBounds, Limit
 from craneassist.kinematics.qp import ResolverQP, TipConstraints
-from craneassist.kinematics.qp_backends import (
-    ANALYTIC,
-    known_solvers,
-    make_backend,
-)
-from craneassist.kinematics.tip import ChainTip, PinocchioTip
+from craneassist.kinematics.qp_backends import ANALYTIC, known_solvers, make_backend
+from craneassist.kinematics.tip import ChainTip, PinocchioTip, TipStep
+from craneassist.kinematics.types import as_vector
 
 if TYPE_CHECKING:
     from craneassist.kinematics.hydraulics import HydraulicModel
-from craneassist.kinematics.types import as_vector
 
 #: Default backend: the closed form, exact for every active set and the fastest
 #: (``craneassist bench resolver``).
@@ -292,7 +288,17 @@ class CartesianResolver:
                 )
         return self._solve(self._tick(ql, w, lo, hi, self._step(ql, w, vl), A, b))
 
-    def _tick(self, ql, w, lo, hi, step, A, b) -> _Tick:
+    def _tick(
+        self,
+        ql: list[float],
+        w: list[float],
+        lo: list[float],
+        hi: list[float],
+        step: TipStep,
+        A: Any,
+        b: Any,
+    ) -> _Tick:
+        """The tick of the QP proper: the tip task, the limits' rows, the tip constraints."""
         p, v, damped, _, terms = step
         tips = None if A is None and b is None else TipConstraints(A, b, v)
         return _Tick(ql, p, v, damped, terms, w, lo, hi, *self._rows(ql), tips)
