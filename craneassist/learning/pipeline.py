@@ -6,7 +6,14 @@
 2. **DAgger** (``dagger`` rounds): the learner drives, the teacher labels the states it
    visits, the data grow and the network is refitted; this fixes plain cloning's drift.
 3. **PPO** (``ppo_steps``) with the paper's hyperparameters and curriculum, from the cloned
-   network with a small action noise, or from a checkpoint (``--resume``).
+   network with a small action noise, or from a checkpoint (``--resume``); with
+   ``ppo_critic_steps`` / ``ppo_bc_weight`` its updates start critic-only and keep a decaying
+   cloning term (:mod:`craneassist.learning.anchor`).
+
+A ``staged`` run (the recipe) runs the same stages through
+:mod:`craneassist.learning.recipe`, each in its own folder, and goes on after an
+interruption; the pieces it shares with :func:`train` are here (:func:`warm_start_plan`,
+:func:`teacher_demonstrations`, :func:`label_data`, :func:`dagger_round`).
 
 Every stage writes a checkpoint (``bc.zip``, ``dagger_K.zip``, ``ppo_N.zip``,
 ``lesson_K.zip``, ``best.zip``, ``last.zip``) with the observation layout recorded inside,
@@ -40,7 +47,8 @@ class Run:
         self.env_steps = int(env_steps)
         self.evals_path = self.out / "evals.jsonl"
         self.teacher_success: float | None = None  # of the last teacher episodes run
-        self.round_success: float | None = None  # of the last DAgger round's episodes
+        # of the last DAgger round's (or value warm-up's) episodes
+        self.round_success: float | None = None
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "config.json").write_text(json.dumps(asdict(cfg), indent=1))
 

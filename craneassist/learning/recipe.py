@@ -242,6 +242,11 @@ def ppo_stage(
     if row and row["ppo_steps"] >= cfg.ppo_steps and (out / row["checkpoint"]).exists():
         return out / row["checkpoint"]
     folder.mkdir(parents=True, exist_ok=True)
+    spent = {"eval_s": 0.0}  # in the stage evaluations [s]
+
+    def timed(stage: str, path: Path, where: Path) -> None:
+        spent["eval_s"] += evaluate(stage, path, where)[1]
+
     env, owns = training_envs(cfg)
     try:
         if last.exists() and progress.exists():
@@ -261,9 +266,10 @@ def ppo_stage(
             state = json.loads(state_path.read_text()) if state_path.exists() else None
             logs = f"logs_from_{model.num_timesteps}"
             stage_start = (int(prog["stage_env_steps0"]), float(prog["stage_wall0"]))
+            spent["eval_s"] = float(prog.get("eval_s", 0.0))
             name, own = f"ppo {model.num_timesteps}", folder / f"ppo_{model.num_timesteps}.zip"
             if not any(e["stage"] == name for e in read_evals(out)):  # cut off in its evaluation
-                evaluate(name, own if own.exists() else last, folder / "eval" / own.stem)
+                timed(name, own if own.exists() else last, folder / "eval" / own.stem)
         else:
             stage_start, state, logs = mark(run), None, "logs"
             if start_from is None:
@@ -281,11 +287,12 @@ def ppo_stage(
                 "wall_s": run.wall_s,
                 "stage_env_steps0": stage_start[0],
                 "stage_wall0": stage_start[1],
+                "eval_s": spent["eval_s"],
             }
             tmp = progress.with_name(progress.name + ".part")
             tmp.write_text(json.dumps(prog))
             os.replace(tmp, progress)
-            evaluate(stage, path, folder / "eval" / path.stem)
+            timed(stage, path, folder / "eval" / path.stem)
 
         remaining = cfg.ppo_steps - int(model.num_timesteps)
         if remaining > 0:
@@ -319,6 +326,7 @@ def ppo_stage(
         "ppo",
         stage_start,
         success=success,
+        eval_s=round(spent["eval_s"], 1),
         ppo_steps=int(model.num_timesteps),
         checkpoint=str(path.relative_to(out)),
     )

@@ -94,6 +94,9 @@ def finish(stages: Stages, run, name: str, start: tuple[int, float], **fields) -
         "wall_total_s": round(run.wall_s, 1),
         **fields,
     }
+    busy = wall - float(fields.get("eval_s") or 0.0)  # without the stage's evaluations
+    if "eval_s" in fields and steps and busy > 0:
+        row["env_steps_per_s_without_eval"] = round(steps / busy, 1)
     stages.put(row)
     success = row.get("success")
     run.log(
