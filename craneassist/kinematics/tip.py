@@ -23,6 +23,7 @@ arithmetic (the resolver runs at every control tick).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -62,81 +63,85 @@ class ChainTip:
 
     def __init__(self, chain: SlewBoomChain, singular_value: float, damping: float):
         self.chain = chain
-        c = chain
-        self._k = (c.U2, c.U3, c.Z3, c.Ub, c.Zb, c.Ud, c.Zd, *c.eu)
-        self._sv2 = singular_value * singular_value
-        self._damp2 = damping * damping
+        self.step = self._bind(chain, singular_value * singular_value, damping * damping)
 
-    def step(self, q: list[float], w: list[float], v: list[float]) -> TipStep:
-        """The task for joint positions ``q`` [rad, m], weights ``w`` and command ``v`` [m/s]."""
-        U2, U3, Z3, Ub, Zb, Ud, Zd, eux, euy = self._k
-        x0, x1, x2, x3 = q
-        v0, v1, v2 = v
-        w0, w1, w2, w3 = w
-        # J_L (SlewBoomChain.local and .basis) and v in the crane frame (U, A, Z).
-        cb, sb = math.cos(x1), math.sin(x1)
-        x12 = x1 + x2
-        c, s = math.cos(x12), math.sin(x12)
-        r3U = cb * U3 + sb * Z3
-        r3Z = cb * Z3 - sb * U3
-        dU = c * Ud + s * Zd
-        dZ = c * Zd - s * Ud
-        eU = c * Ub + s * Zb + x3 * dU
-        eZ = c * Zb - s * Ub + x3 * dZ
-        wU = r3Z + eZ
-        wZ = r3U + eU
-        pU = U2 + wZ
-        ca, sa = math.cos(x0), math.sin(x0)
-        gux, guy = ca * eux - sa * euy, sa * eux + ca * euy
-        vU, vA = v0 * gux + v1 * guy, v1 * gux - v0 * guy
-        # M_L = J_L W J_Lᵀ: the slew's 1x1 block and the boom plane's 2x2 block.
-        pw0 = pU * w0
-        uw1, uw2, uw3 = wU * w1, eZ * w2, dU * w3
-        zw1, zw2, zw3 = wZ * w1, eU * w2, dZ * w3
-        mAA = pU * pw0
-        mUU = wU * uw1 + eZ * uw2 + dU * uw3
-        mZZ = wZ * zw1 + eU * zw2 + dZ * zw3
-        mUZ = dZ * uw3 - wZ * uw1 - eU * uw2
-        # Damping only below the singular-value threshold (Sylvester's test on M - σ0² I).
-        sv2 = self._sv2
-        damped = False
-        if not (mAA > sv2 and mUU > sv2 and (mUU - sv2) * (mZZ - sv2) - mUZ * mUZ > 0.0):
-            d = mUU - mZZ
-            big = 0.5 * (mUU + mZZ + math.sqrt(d * d + 4.0 * mUZ * mUZ))
-            small = (mUU * mZZ - mUZ * mUZ) / big if big > 0.0 else 0.0
-            lam2 = _damping(max(min(mAA, small), 0.0), sv2, self._damp2)
-            if lam2 > 0.0:
-                damped = True
-                mAA += lam2
-                mUU += lam2
-                mZZ += lam2
-        # p = W J_Lᵀ M_L⁻¹ v_L.
-        det = mUU * mZZ - mUZ * mUZ
-        if det > 0.0 and mAA > 0.0:
-            yA = vA / mAA
-            yU = (mZZ * vU - mUZ * v2) / det
-            yZ = (mUU * v2 - mUZ * vU) / det
-            p0 = pw0 * yA
-            p1 = uw1 * yU - zw1 * yZ
-            p2 = uw2 * yU - zw2 * yZ
-            p3 = uw3 * yU + zw3 * yZ
-        else:  # J == 0 (cannot happen with a sane URDF) or damping switched off at a singularity
-            p0 = p1 = p2 = p3 = 0.0
-        if damped:  # the tip velocity the damped pseudo-inverse gives (crane frame)
-            vU = wU * p1 + eZ * p2 + dU * p3
-            vA = pU * p0
-            v2 = dZ * p3 - wZ * p1 - eU * p2
-            v = [vU * gux - vA * guy, vU * guy + vA * gux, v2]
-            zero = vU == 0.0 and vA == 0.0 and v2 == 0.0
-        else:
-            zero = v0 == 0.0 and v1 == 0.0 and v2 == 0.0
-        if zero:
-            p0 = p1 = p2 = p3 = 0.0  # stand still (every limit admits q̇ = 0)
-        # J p, in the crane frame and then the world
-        tU = wU * p1 + eZ * p2 + dU * p3
-        tA = pU * p0
-        v_p = [tU * gux - tA * guy, tU * guy + tA * gux, dZ * p3 - wZ * p1 - eU * p2]
-        return [p0, p1, p2, p3], v, damped, v_p, None
+    @staticmethod
+    def _bind(c: SlewBoomChain, sv2: float, damp2: float) -> Callable[..., TipStep]:
+        """``step`` with the chain's constants bound (the resolver calls it at every tick)."""
+        U2, U3, Z3, Ub, Zb, Ud, Zd, (eux, euy) = c.U2, c.U3, c.Z3, c.Ub, c.Zb, c.Ud, c.Zd, c.eu
+        cos, sin, sqrt = math.cos, math.sin, math.sqrt
+
+        def step(q: list[float], w: list[float], v: list[float]) -> TipStep:
+            """The task for joint positions ``q`` [rad, m], weights ``w`` and command ``v``
+            [m/s]."""
+            x0, x1, x2, x3 = q
+            v0, v1, v2 = v
+            w0, w1, w2, w3 = w
+            # J_L (SlewBoomChain.local and .basis) and v in the crane frame (U, A, Z).
+            cb, sb = cos(x1), sin(x1)
+            x12 = x1 + x2
+            c, s = cos(x12), sin(x12)
+            r3U = cb * U3 + sb * Z3
+            r3Z = cb * Z3 - sb * U3
+            dU = c * Ud + s * Zd
+            dZ = c * Zd - s * Ud
+            eU = c * Ub + s * Zb + x3 * dU
+            eZ = c * Zb - s * Ub + x3 * dZ
+            wU = r3Z + eZ
+            wZ = r3U + eU
+            pU = U2 + wZ
+            ca, sa = cos(x0), sin(x0)
+            gux, guy = ca * eux - sa * euy, sa * eux + ca * euy
+            vU, vA = v0 * gux + v1 * guy, v1 * gux - v0 * guy
+            # M_L = J_L W J_Lᵀ: the slew's 1x1 block and the boom plane's 2x2 block.
+            pw0 = pU * w0
+            uw1, uw2, uw3 = wU * w1, eZ * w2, dU * w3
+            zw1, zw2, zw3 = wZ * w1, eU * w2, dZ * w3
+            mAA = pU * pw0
+            mUU = wU * uw1 + eZ * uw2 + dU * uw3
+            mZZ = wZ * zw1 + eU * zw2 + dZ * zw3
+            mUZ = dZ * uw3 - wZ * uw1 - eU * uw2
+            # Damping only below the singular-value threshold (Sylvester's test on M - σ0² I).
+            damped = False
+            if not (mAA > sv2 and mUU > sv2 and (mUU - sv2) * (mZZ - sv2) - mUZ * mUZ > 0.0):
+                d = mUU - mZZ
+                big = 0.5 * (mUU + mZZ + sqrt(d * d + 4.0 * mUZ * mUZ))
+                small = (mUU * mZZ - mUZ * mUZ) / big if big > 0.0 else 0.0
+                lam2 = _damping(max(min(mAA, small), 0.0), sv2, damp2)
+                if lam2 > 0.0:
+                    damped = True
+                    mAA += lam2
+                    mUU += lam2
+                    mZZ += lam2
+            # p = W J_Lᵀ M_L⁻¹ v_L.
+            det = mUU * mZZ - mUZ * mUZ
+            if det > 0.0 and mAA > 0.0:
+                yA = vA / mAA
+                yU = (mZZ * vU - mUZ * v2) / det
+                yZ = (mUU * v2 - mUZ * vU) / det
+                p0 = pw0 * yA
+                p1 = uw1 * yU - zw1 * yZ
+                p2 = uw2 * yU - zw2 * yZ
+                p3 = uw3 * yU + zw3 * yZ
+            else:  # J == 0 (cannot happen with a sane URDF) or damping switched off at a singularity
+                p0 = p1 = p2 = p3 = 0.0
+            if damped:  # the tip velocity the damped pseudo-inverse gives (crane frame)
+                vU = wU * p1 + eZ * p2 + dU * p3
+                vA = pU * p0
+                v2 = dZ * p3 - wZ * p1 - eU * p2
+                v = [vU * gux - vA * guy, vU * guy + vA * gux, v2]
+                zero = vU == 0.0 and vA == 0.0 and v2 == 0.0
+            else:
+                zero = v0 == 0.0 and v1 == 0.0 and v2 == 0.0
+            if zero:
+                p0 = p1 = p2 = p3 = 0.0  # stand still (every limit admits q̇ = 0)
+            # J p, in the crane frame and then the world
+            tU = wU * p1 + eZ * p2 + dU * p3
+            tA = pU * p0
+            v_p = [tU * gux - tA * guy, tU * guy + tA * gux, dZ * p3 - wZ * p1 - eU * p2]
+            return [p0, p1, p2, p3], v, damped, v_p, None
+
+        return step
 
 
 class PinocchioTip:
