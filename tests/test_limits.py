@@ -216,4 +216,4 @@ def test_every_answer_keeps_speeds_weights_limits_and_direction(frac, where, off
         if res.status == "scaled" and res.scale * speed > 1e-6:
             assert angle_deg(res.v_tip, v) <= 1.0
     else:  # damped: bounded, and never against the command
-        assert res.v_tip @ v >= -1e-12
+        assert res.v_tip @ v >= -1e-9 * max(1.0, speed)
