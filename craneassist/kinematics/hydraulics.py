@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from craneassist.errors import InvalidInput
-from craneassist.kinematics.crane_model import CraneModel, joint_axis
+from craneassist.kinematics.crane_model import LIMIT_TOLERANCE, CraneModel, joint_axis
 from craneassist.kinematics.limits import BoxLimit, Constraint, Limit
 
 if sys.version_info >= (3, 11):
@@ -275,9 +275,12 @@ class HydraulicModel:
         ]
 
     def _check_ranges(self) -> None:
+        """Over each boom joint's range (and the drift past its limits the resolver
+        accepts): the linkage assembles, the lever arm keeps its sign; within the range the
+        travel fits the stroke."""
         lo, up = self.crane.lower, self.crane.upper
         for k, (name, drive) in enumerate(zip(("main_boom", "outer_boom"), self._drives), 1):
-            qs = np.linspace(lo[k], up[k], 401)
+            qs = np.linspace(lo[k] - LIMIT_TOLERANCE, up[k] + LIMIT_TOLERANCE, 421)
             lengths, levers = np.array([drive.length_and_lever(float(q)) for q in qs]).T
             if not np.all(np.isfinite(lengths) & np.isfinite(levers)):
                 raise InvalidInput(f"the {name} linkage does not assemble over the joint's range")
@@ -286,7 +289,8 @@ class HydraulicModel:
                     f"the {name} cylinder's lever arm changes sign or vanishes over the joint's "
                     f"range ({levers.min():.3g}..{levers.max():.3g} m/rad)"
                 )
-            travel = float(lengths.max() - lengths.min())
+            nominal = [drive.length_and_lever(float(q))[0] for q in np.linspace(lo[k], up[k], 401)]
+            travel = max(nominal) - min(nominal)
             if travel > drive.cyl.stroke + 1e-9:
                 raise InvalidInput(
                     f"the {name} cylinder must travel {travel:.3f} m over the joint's range, "
