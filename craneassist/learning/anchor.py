@@ -98,11 +98,12 @@ class UpdateHooks(_cb.BaseCallback):
             self.logger.record("anchor/bc_loss", float(np.mean(self._losses)))
             self._losses = []
 
-    def bc_loss(self, idx):
-        """The cloning loss (weighted as the cloning's) of the policy mean on states ``idx``."""
+    def bc_loss(self, data: dict, idx):
+        """The cloning loss (weighted as the cloning's) of the policy mean on the states ``idx``
+        of ``data``, and its unweighted mean squared error."""
         import torch
 
-        data, policy = self.data, self.model.policy
+        policy = self.model.policy
         mean = policy.action_net(
             policy.mlp_extractor.forward_actor(policy.extract_features(batch_obs(data, idx)))
         )
@@ -121,12 +122,12 @@ class UpdateHooks(_cb.BaseCallback):
             for p in self._actor:
                 p.grad = None  # Adam leaves a parameter without a gradient alone
             return
-        w = bc_weight(self.cfg, t)
-        if w <= 0 or self.data is None:
+        w, data = bc_weight(self.cfg, t), self.data
+        if w <= 0 or data is None:
             return
-        n = len(self.data["action"])
+        n = len(data["action"])
         idx = np.sort(self.rng.integers(0, n, min(self.cfg.ppo_bc_batch, n)))
-        loss, plain = self.bc_loss(idx)
+        loss, plain = self.bc_loss(data, idx)
         params = [p for p in self._actor if p.requires_grad]
         grads = torch.autograd.grad(w * loss, params, allow_unused=True)
         for p, g in zip(params, grads):

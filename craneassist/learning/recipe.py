@@ -45,9 +45,10 @@ import logging
 import os
 import shutil
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
+from craneassist.errors import InvalidInput
 from craneassist.learning.config import TrainConfig, env_config, n_workers
 from craneassist.learning.pipeline import (
     Run,
@@ -73,13 +74,13 @@ log = logging.getLogger(__name__)
 PPO_PROGRESS = "progress.json"
 
 
+@dataclass
 class Warm:
-    """The warm start's state: the model being fitted, its last checkpoint, the aggregate."""
+    """The warm start's result: its last checkpoint and, where PPO's cloning term needs them,
+    the labelled data it ended with."""
 
-    def __init__(self):
-        self.model = None
-        self.path: Path | None = None
-        self.data: dict | None = None
+    path: Path
+    data: dict | None
 
 
 def warm_start(
@@ -108,17 +109,16 @@ def warm_start(
     ]
     done = [i for i, name in enumerate(names) if stages.get(name) and files[i].exists()]
     first = (max(done) + 1) if done else 0  # the first fit still to do
-    w = Warm()
-    needs_data = first < len(names) or cfg.ppo_bc_weight > 0
     env = DummyVecEnv([lambda: make_env(ecfg)])
 
     def load_data(i: int) -> dict:
-        """The labelled data the fit ``i`` ended with (or the demonstrations, before bc)."""
-        if i <= 0:
+        """The labelled data fit ``i`` ended with (the demonstrations for bc, -1)."""
+        if i < 0:
             data = load_demonstrations(demos)[0]
         else:
-            data = load_demonstrations(aggregate)[0]
-            n = int(stages.get(names[i])["states"])
+            data = load_demonstrations(aggregate if i > 0 else demos)[0]
+            row = stages.get(names[i]) or {}
+            n = int(row.get("states", len(data["action"])))
             data = {k: v[:n] for k, v in data.items()}  # a later round's states are dropped
         label_data(data, cfg, ecfg.tip_speed)
         return data
@@ -126,38 +126,36 @@ def warm_start(
     if not (stages.get("demos") and demos.exists()):
         start = mark(run)
         demos.parent.mkdir(parents=True, exist_ok=True)
-        data = teacher_demonstrations(cfg, demo_seeds, demos, run, workers)
+        got = teacher_demonstrations(cfg, demo_seeds, demos, run, workers)
         finish(
             stages,
             run,
             "demos",
             start,
             success=run.teacher_success,
-            states=len(data["action"]),
+            states=len(got["action"]),
             file="demos/demonstrations.npz",
         )
-    if needs_data:
-        w.data = load_data(first - 1 if first > 0 else 0)
-    if first > 0:
-        w.path = files[first - 1]
-        if first < len(names):
-            w.model = PPO.load(w.path, env=env, device="cpu")
+    if first == len(names):  # the warm start is done: PPO's cloning term may need its data
+        data = load_data(first - 1) if cfg.ppo_bc_weight > 0 else None
+        env.close()
+        return Warm(files[-1], data)
+    data = load_data(first - 1)
+    path = files[first - 1] if first > 0 else files[0]
+    model = PPO.load(path, env=env, device="cpu") if first > 0 else build_model(cfg, env)
     for i in range(first, len(names)):
         start = mark(run)
         if i == 0:
-            w.model = build_model(cfg, env)
-            clone_with(w.model, w.data, cfg, cfg.seed, cfg.bc_epochs, run.log)
+            clone_with(model, data, cfg, cfg.seed, cfg.bc_epochs, run.log)
         else:
             aggregate.parent.mkdir(parents=True, exist_ok=True)
-            w.data = dagger_round(
-                w.model, cfg, i - 1, rounds[i - 1], w.path, w.data, aggregate, run, workers
+            data = dagger_round(
+                model, cfg, i - 1, rounds[i - 1], path, data, aggregate, run, workers
             )
         files[i].parent.mkdir(parents=True, exist_ok=True)
-        w.path = save_checkpoint(
-            w.model, files[i], cfg, {**taught, "stage": f"{names[i]} ({where})"}
-        )
+        path = save_checkpoint(model, files[i], cfg, {**taught, "stage": f"{names[i]} ({where})"})
         folder = files[i].parent / ("eval" if i == 0 else f"eval_{i}")
-        summary, eval_s = evaluate(names[i], w.path, folder)
+        summary, eval_s = evaluate(names[i], path, folder)
         extra = {} if i == 0 else {"episodes_success": run.round_success}
         finish(
             stages,
@@ -166,13 +164,12 @@ def warm_start(
             start,
             success=summary["success_rate"],
             eval_s=eval_s,
-            states=len(w.data["action"]),
-            checkpoint=str(w.path.relative_to(out)),
+            states=len(data["action"]),
+            checkpoint=str(path.relative_to(out)),
             **extra,
         )
-    w.model = None
     env.close()
-    return w
+    return Warm(path, data if cfg.ppo_bc_weight > 0 else None)
 
 
 def critic_stage(
@@ -394,7 +391,7 @@ def run_staged(cfg: TrainConfig, out: Path, taught: dict, command: str = "") -> 
     recorded in the final checkpoint. Returns the final checkpoint."""
     from craneassist.learning.callbacks import evaluate_success
     from craneassist.learning.report import write_reports
-    from craneassist.policies.ppo import read_layout, replace_layout
+    from craneassist.policies.ppo import replace_layout, require_layout
 
     out = Path(out)
     check_same_run(cfg, out)
@@ -439,17 +436,21 @@ def run_staged(cfg: TrainConfig, out: Path, taught: dict, command: str = "") -> 
             start_from = critic_stage(work, out, run, stages, warm.path, taught, workers)
         data = None if warm is None else warm.data
         source = ppo_stage(work, out, run, stages, start_from, data, workers, evaluate)
-    else:
+    elif warm is not None:
         source = warm.path
+    else:
+        raise InvalidInput(
+            "nothing to train: a staged run needs bc_demos (or bc_data) or ppo_steps"
+        )
     copy_of = str(source.relative_to(out))
-    if not final.exists() or read_layout(final).get("copy_of") != copy_of:
+    if not final.exists() or require_layout(final).get("copy_of") != copy_of:
         tmp = final.with_name(final.name + ".part")
         shutil.copyfile(source, tmp)
-        replace_layout(tmp, {**read_layout(source), **taught, "copy_of": copy_of})
+        replace_layout(tmp, {**require_layout(source), **taught, "copy_of": copy_of})
         os.replace(tmp, final)
     row = final_eval(cfg, out, run, stages, final, copy_of, workers)
     record = {
-        **read_layout(final),
+        **require_layout(final),
         **taught,
         "stage": f"{'ppo' if cfg.ppo_steps else 'clone'} ({out.name})",
         "stages": stages.rows,
