@@ -48,7 +48,8 @@ class Diag:
 
 
 def test_first_fence_limited_command_is_answered_within_a_tick(tmp_path):
-    from craneassist.benchmarks.bridge import ZONES
+    from craneassist.benchmarks.bridge import BESIDE_CAB, ZONES
+    from craneassist.kinematics.crane_model import CraneModel
 
     zones = tmp_path / "zones.toml"
     zones.write_text(ZONES)
@@ -60,8 +61,10 @@ def test_first_fence_limited_command_is_answered_within_a_tick(tmp_path):
             lis.wait_for("cmd/out", lambda m: m.source == "none", timeout=20)
             state = session.declare_publisher(PREFIX + "state")
             op = session.declare_publisher(PREFIX + "cmd/operator", express=True)
-            # the tip beside the cab, the operator pushing into it: the QP must cut in
-            st_ = schema.StateMsg(time.time(), np.zeros(4), np.zeros(4), np.array([1.3, 0.0, 1.5]))
+            # the crane beside the cab, the operator pushing into it: the QP must cut in
+            q = np.array(BESIDE_CAB)
+            tip = CraneModel.default().tip_position(q)
+            st_ = schema.StateMsg(time.time(), q, np.zeros(4), tip)
             state.put(st_.to_json())
             time.sleep(0.3)
             t0 = time.monotonic()

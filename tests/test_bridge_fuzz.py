@@ -19,6 +19,7 @@ DECODERS = {
     "mode": schema.decode_mode,
     "estop": schema.decode_estop,
     "camera": schema.decode_camera,
+    "terrain": schema.decode_terrain,
 }
 FIELDS = {
     "command": ["v_tip", "rotate", "grip", "stamp", "deadman", "source", "limited", "ref"],
@@ -34,6 +35,8 @@ FIELDS = {
         "estop",
         "obs",
         "info",
+        "grapple",
+        "grapple_vel",
     ],
     "info": list(schema.INFO_FIELDS),
     "estop": ["reset"],
@@ -60,6 +63,8 @@ GOOD = {
         "mode": "auto",
         "estop": False,
         "obs": [0.0] * 16,
+        "grapple": [1, 2, 2.3],
+        "grapple_vel": [0.0, 0.1, 0.0],
         "info": {
             "target": [0, 0, 0, 0],
             "n_grasped": 0,
@@ -207,3 +212,4 @@ def test_good_messages_still_decode():
     assert schema.decode_command(dumps(GOOD["command"])).source == "agent"
     st_ = schema.decode_state(dumps(GOOD["state"]))
     assert st_.info["episode"] == 1 and st_.tip.tolist() == [1, 2, 3]
+    assert st_.grapple.tolist() == [1, 2, 2.3] and st_.grapple_vel.tolist() == [0.0, 0.1, 0.0]

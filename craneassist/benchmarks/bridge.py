@@ -2,15 +2,17 @@
 command.
 
 Round trip: this process publishes ``cmd/operator`` (deadman held), a mixer node in a
-separate process (Arbiter + GeoFence) passes it on, and this process receives the
+separate process (Arbiter + the whole-crane fence) passes it on, and this process receives the
 ``cmd/out`` that carries the command's stamp (``ref``). Loopback, peer mode, multicast
 scouting off. Measured paced (``--hz``, like a real teleop) and back to back.
 
 Baseline, same run: a bare echo node in place of the mixer (zenoh and JSON only), paced the
 same way: what the transport and the host's wake-ups cost without the mixer.
 
-Mixer cost: Arbiter + GeoFence per command, in-process, in microseconds, with the tip far
-from every zone (the fence is the identity) and pressed against the cab (the QP runs).
+Mixer cost: Arbiter + fence per command, in-process, in microseconds, with the crane far
+from every zone (the fence is the identity) and pressed against the cab (the QP runs), for
+the tip fence and the whole-crane fence (the mixer node's), and the whole-crane fence's
+cost per state (its rows, computed at the state rate).
 
 With --view, the paced round trip under a 20 Hz state and camera feed, without and with a
 view node drawing it into an .rrd file, and how many of the states it drew; with --tls, the
@@ -49,9 +51,8 @@ max = 8.0
 clearance = 0.3
 [[keepout]]
 name = "cab"
-kind = "box"
-min = [-1.5, -1.2, 0.0]
-max = [1.0, 1.2, 3.2]
+kind = "urdf_box"
+box = 2
 [[keepout]]
 name = "tree"
 kind = "cylinder"
@@ -272,18 +273,33 @@ def round_trip(
     return RoundTrip(rtt, n - len(rtt), frames, states)
 
 
+#: Joint positions of the crane with its tip beside the cab's +x face, (4.62, 0, 2.16) m.
+BESIDE_CAB = (0.0, 0.4, -1.55, 0.0)
+
+
 def mixer_cost(n: int, zones: Path) -> dict[str, float]:
-    """Median Arbiter + GeoFence time per command [us] for a tip far away and one at the cab."""
-    from craneassist.bridge import Arbiter, GeoFence, Mixer
+    """Median Arbiter + fence time per command [us], the tip fence and the whole-crane fence
+    (the mixer node's), far from every zone and pushing the cab; and the whole-crane
+    fence's time per state (its rows, at the state rate)."""
+    from craneassist.bridge import Arbiter, GeoFence, Mixer, schema
+    from craneassist.bridge.crane_fence import CraneFence
+    from craneassist.kinematics.crane_model import CraneModel
     from craneassist.kinematics.types import TipCommand
 
+    crane = CraneModel.default()
+    beside = np.array(BESIDE_CAB)
+    far = np.array([-2.0, 0.5, -0.9, 0.8])
+    tip_fence, crane_fence = GeoFence.from_file(zones), CraneFence.from_file(zones).for_mixer()
     out = {}
-    for label, tip, v in (
-        ("identity (far from zones)", (5.0, -2.0, 2.5), (0.3, 0.1, 0.0)),
-        ("QP active (pushing the cab)", (1.3, 0.0, 1.5), (-0.8, 0.2, 0.0)),
+    for label, fence, q, v in (
+        ("tip fence, identity", tip_fence, far, (0.3, 0.1, 0.0)),
+        ("tip fence, QP active", tip_fence, beside, (-2.5, 0.5, 0.0)),
+        ("crane fence, identity", crane_fence, far, (0.3, 0.1, 0.0)),
+        ("crane fence, QP active", crane_fence, beside, (-2.5, 0.5, 0.0)),
     ):
-        m = Mixer(Arbiter(), GeoFence.from_file(zones))
-        m.update_tip(tip)
+        m = Mixer(Arbiter(), fence)
+        st = schema.StateMsg(0.0, q, np.zeros(4), crane.tip_position(q))
+        m.update_state(st)
         cmd = TipCommand(v_tip=v)
         times = []
         for i in range(n):
@@ -291,8 +307,14 @@ def mixer_cost(n: int, zones: Path) -> dict[str, float]:
             m.arbiter.submit("operator", cmd, i * 1e-3, deadman=True)
             o = m.output(i * 1e-3)
             times.append(time.perf_counter() - t0)
-        assert o.limited == label.startswith("QP")
+        assert o.limited == label.endswith("QP active"), label
         out[label] = float(np.median(times) * 1e6)
+    times = []
+    for _ in range(max(20, n // 50)):
+        t0 = time.perf_counter()
+        crane_fence.at_state(beside, np.zeros(4))
+        times.append(time.perf_counter() - t0)
+    out["crane fence, per state (rows)"] = float(np.median(times) * 1e6)
     return out
 
 
@@ -339,9 +361,9 @@ def run(args: argparse.Namespace) -> int:
             "separate processes over loopback, express=True)"
         )
         cost = mixer_cost(5000, zones)
-        print("mixer per-command cost, Arbiter + GeoFence, in-process (median):")
+        print("mixer cost, Arbiter + fence, in-process (median):")
         for k, v in cost.items():
-            print(f"  {k:<30} {v:8.1f} us")
+            print(f"  {k:<32} {v:8.1f} us")
         print(
             f"round trip operator publish -> mixer -> cmd/out received, n = {args.n} "
             "(target p50 <= 1 ms, p99 <= 3 ms):"

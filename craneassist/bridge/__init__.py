@@ -1,6 +1,7 @@
-"""craneassist.bridge: shared control. Pure in-process filters (Arbiter, GeoFence), the
-actuator side's guard (ActuatorGuard), the wire schema, and Zenoh nodes
-(``craneassist bridge sim|agent|operator|mixer|all|keys``); see docs/bridge.md.
+"""craneassist.bridge: shared control. Pure in-process filters (Arbiter; GeoFence for the tip,
+CraneFence for the whole crane), the actuator side's guard (ActuatorGuard), the wire schema,
+and Zenoh nodes (``craneassist bridge sim|agent|operator|mixer|all|view|keys``); see
+docs/bridge.md.
 
 Importing this package does not import Zenoh; the nodes import it when they run.
 """
@@ -16,7 +17,9 @@ from craneassist.bridge.config import (
     TransportConfig,
     WireLimits,
 )
+from craneassist.bridge.crane_fence import CraneFence
 from craneassist.bridge.geofence import Box, Cylinder, FenceAt, FenceResult, GeoFence
+from craneassist.bridge.heightmap import HeightMap
 from craneassist.bridge.mixer import Mixer, MixerOutput
 
 __all__ = [
@@ -26,12 +29,14 @@ __all__ = [
     "ArbiterConfig",
     "Arbitration",
     "Box",
+    "CraneFence",
     "Cylinder",
     "FenceAt",
     "FenceConfig",
     "FenceResult",
     "GeoFence",
     "GuardConfig",
+    "HeightMap",
     "Mixer",
     "MixerOutput",
     "SourceConfig",

@@ -18,7 +18,10 @@ crane applies:
 - **One slot.** Only the newest command is kept (:meth:`~ActuatorGuard.offer`): after a stall
   nothing queued is released, and the freshness check refuses the newest one too if it is old.
 - **Fence on the freshest state.** With a :class:`~craneassist.bridge.geofence.GeoFence` the
-  command is filtered again at the crane's current tip, just before the resolver.
+  command is filtered again at the crane's current tip, just before the resolver; with a
+  :class:`~craneassist.bridge.crane_fence.CraneFence` at the crane's current state (the
+  whole crane), and :attr:`ActuatorGuard.limit` gives the crane's resolver the fence's
+  joint-space rows at that state (see :func:`~craneassist.bridge.crane_fence.with_limit`).
 
 Every refused command is counted by reason in the guard's
 :class:`~craneassist.bridge.schema.DropCounter` (key ``cmd/out``; e-stop requests under
@@ -32,6 +35,7 @@ import threading
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from craneassist.bridge.crane_fence import CraneFence
 from craneassist.bridge.schema import CommandMsg, DropCounter
 from craneassist.errors import InvalidInput
 from craneassist.kinematics.types import TipCommand
@@ -107,6 +111,8 @@ class ActuatorGuard:
     ) -> None:
         self.config = config or GuardConfig()
         self.fence = fence
+        #: the whole-crane fence's resolver limit (None with a tip fence or none)
+        self.limit = fence.limit() if isinstance(fence, CraneFence) else None
         self.counters = counters if counters is not None else DropCounter()
         self._lock = threading.Lock()
         self._latched = bool(latched)
@@ -185,9 +191,34 @@ class ActuatorGuard:
             return "before reset", "issued before the e-stop reset"
         return None
 
-    def command(self, now: float, tip=None) -> Applied:
+    def set_fence(self, fence: GeoFence | CraneFence | None) -> None:
+        """Filter with ``fence`` from now on (a whole-crane fence on new ground, say); the
+        resolver limit follows it."""
+        with self._lock:
+            self.fence = fence
+            if isinstance(fence, CraneFence):
+                if self.limit is None:
+                    self.limit = fence.limit()
+                self.limit.fence = fence
+                self.limit.at = None
+
+    def command(self, now: float, tip=None, state=None) -> Applied:
         """The command to apply at wall-clock time ``now`` [s]; ``tip`` is the crane's tip
-        position [m] now (needed with a fence: without it nothing moves)."""
+        position [m] now (needed with a tip fence: without it nothing moves), ``state`` the
+        crane's state now (needed with a whole-crane fence: joint positions and speeds
+        ``q``, ``qdot``, ``load``, and where known the grapple point, ``grapple`` or
+        ``grapple_pos``, and ``grapple_vel``)."""
+        fence = self.fence
+        at = None
+        if isinstance(fence, CraneFence) and state is not None:
+            grapple = getattr(state, "grapple", None)
+            if grapple is None:
+                grapple = getattr(state, "grapple_pos", None)
+            at = fence.at_state(
+                state.q, state.qdot, getattr(state, "load", 0.0), grapple,
+                getattr(state, "grapple_vel", None),
+            )  # fmt: skip
+            self.limit.use(at)  # the resolver keeps these rows at this state
         with self._lock:
             if self._latched:
                 return Applied(TipCommand.zero(), "estop")
@@ -202,6 +233,16 @@ class ActuatorGuard:
         source = m.source or "none"
         if source == "none" or fence is None:
             return Applied(m.cmd, source, m.stamp, m.ref)
+        if isinstance(fence, CraneFence):
+            if at is None:
+                self.counters.drop(self.KEY, "no state", "the fence needs the crane's state")
+                return Applied(
+                    TipCommand(rotate=m.cmd.rotate, grip=m.cmd.grip), source, m.stamp, m.ref, True
+                )
+            res = at.filter(m.cmd)
+            if res.limited:
+                self.counters.count("fence limited")
+            return Applied(res.cmd, source, m.stamp, m.ref, res.limited)
         if tip is None:
             self.counters.drop(self.KEY, "no state", "the fence needs the tip position")
             return Applied(

@@ -104,6 +104,50 @@ class FenceConfig:
             raise InvalidInput(f"margin must be >= 0 m, got {self.margin!r}")
 
 
+@dataclass(frozen=True)
+class CraneFenceConfig:
+    """The whole-crane fence (:class:`~craneassist.bridge.crane_fence.CraneFence`): the
+    timing its barrier must hold under and what it reckons of the crane's drives.
+
+    The state a fence acts on is ``delay`` old when its command starts to act, and the
+    command then holds for ``tick``: on the crane itself ``delay`` is 0 (it filters at its
+    newest state, right before the resolver); at the mixer it is one tick (the sim's state
+    period) plus ``transport``. docs/bridge.md derives the barrier's reserve from these.
+    """
+
+    tick: float = 1.0 / CONTROL_HZ  # command period [s]
+    transport: float = 0.005  # a state's and a command's network latency together, at most [s]
+    spacing: float = 0.25  # largest gap between the balls covering a boom [m]
+    # how far a joint may run past where its commands integrate to [rad or m]: the band of
+    # the drives' position reference (the simulated crane's is 0.05)
+    tracking: float = 0.05
+    max_joint_speed: float = 1.0  # the resolver's joint speed bound [rad/s or m/s]
+    hanging_mass: float = 249.0  # mass below the swing hinges, the load cell's tare [kg]
+    # the most the grapple lifts [kg] (5 logs of 112 kg): the load cell also reads contact
+    # forces, so its reading counts as a load up to this
+    rated_load: float = 600.0
+    # near a zone, the largest change of each tip velocity component the fence passes on
+    # [m/s^2]: it bounds how hard the crane can swing the grapple there
+    acceleration: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in (
+            "tick",
+            "spacing",
+            "max_joint_speed",
+            "hanging_mass",
+            "rated_load",
+            "acceleration",
+        ):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise InvalidInput(f"{name} must be a finite number > 0, got {v!r}")
+        for name in ("transport", "tracking"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise InvalidInput(f"{name} must be a finite number >= 0, got {v!r}")
+
+
 #: zenoh link protocols an endpoint may name
 PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
 #: those that authenticate both ends with certificates

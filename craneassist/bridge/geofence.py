@@ -24,6 +24,7 @@ with :math:`\gamma \Delta t < 1` a point tip that starts outside never enters. T
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -32,8 +33,11 @@ from pathlib import Path
 import numpy as np
 
 from craneassist.bridge.config import FenceConfig
+from craneassist.bridge.zones import Box, Cylinder, KeepOut, urdf_box
 from craneassist.errors import InvalidInput, UnknownName
 from craneassist.kinematics.types import TipCommand, as_vector
+
+__all__ = ["Box", "Cylinder", "FenceAt", "FenceResult", "GeoFence", "KeepOut", "urdf_box"]
 
 Terrain = Callable[[float, float], float]
 
@@ -43,135 +47,8 @@ def flat_terrain(x: float, y: float) -> float:
     return 0.0
 
 
-# -- keep-out volumes ----------------------------------------------------------------------
-@dataclass(frozen=True)
-class Box:
-    """Axis-aligned box keep-out volume, world frame [m]."""
-
-    name: str
-    min: np.ndarray
-    max: np.ndarray
-
-    def __post_init__(self) -> None:
-        lo = as_vector(self.min, 3, f"keepout {self.name!r} min")
-        hi = as_vector(self.max, 3, f"keepout {self.name!r} max")
-        if np.any(hi <= lo):
-            raise InvalidInput(
-                f"keepout {self.name!r}: max {hi.tolist()} must exceed min {lo.tolist()}"
-            )
-        object.__setattr__(self, "min", lo)
-        object.__setattr__(self, "max", hi)
-
-    def signed_distance(self, p: np.ndarray) -> tuple[float, np.ndarray]:
-        """Signed distance [m] (negative inside) and its unit gradient (3,)."""
-        c = 0.5 * (self.min + self.max)
-        half = 0.5 * (self.max - self.min)
-        d = p - c
-        qv = np.abs(d) - half
-        outside = np.maximum(qv, 0.0)
-        n = float(np.linalg.norm(outside))
-        if n > 0.0:
-            return n, np.sign(d) * outside / n
-        i = int(np.argmax(qv))
-        g = np.zeros(3)
-        g[i] = 1.0 if d[i] >= 0.0 else -1.0
-        return float(qv[i]), g
-
-
-def urdf_box(
-    name: str, link: str = "forwarder", index: int = 1, urdf: str | Path | None = None
-) -> Box:
-    """The ``index``-th (1-based) ``<collision>`` box of the URDF's root ``link`` as a keep-out
-    :class:`Box`, world frame [m] (the root link is fixed at the world origin, as PyBullet
-    loads it). ``urdf`` None: the bundled crane, so a zone like the cab is never written twice.
-    """
-    import xml.etree.ElementTree as ET
-
-    if urdf is None:
-        from craneassist.kinematics.crane_model import CraneModel
-
-        urdf = CraneModel.default().urdf_path
-    if isinstance(index, bool) or not isinstance(index, int) or index < 1:
-        raise InvalidInput(f"box must be a 1-based index, got {index!r}")
-    try:
-        root = ET.parse(str(urdf)).getroot()
-    except (OSError, ET.ParseError) as exc:
-        raise InvalidInput(f"cannot read URDF {urdf}: {exc}") from None
-    children = {j.find("child").get("link") for j in root.iter("joint")}
-    links = {ln.get("name"): ln for ln in root.iter("link")}
-    if link not in links:
-        raise InvalidInput(f"URDF {urdf} has no link {link!r}; links: {sorted(links)}")
-    if link in children:
-        raise InvalidInput(
-            f"link {link!r} moves with a joint: only the fixed root link gives a keep-out box"
-        )
-    boxes = []
-    for col in links[link].iter("collision"):
-        geom = col.find("geometry/box")
-        if geom is None:
-            continue
-        origin = col.find("origin")
-        xyz = np.array(
-            [
-                float(v)
-                for v in (origin.get("xyz", "0 0 0") if origin is not None else "0 0 0").split()
-            ]
-        )
-        rpy = (origin.get("rpy", "0 0 0") if origin is not None else "0 0 0").split()
-        if any(float(v) != 0.0 for v in rpy):
-            continue  # a rotated box is no axis-aligned keep-out volume
-        size = np.array([float(v) for v in geom.get("size").split()])
-        boxes.append((xyz - size / 2, xyz + size / 2))
-    if not (index <= len(boxes)):
-        raise InvalidInput(
-            f"link {link!r} has {len(boxes)} axis-aligned collision boxes, asked for #{index}"
-        )
-    lo, hi = boxes[index - 1]
-    return Box(name, lo, hi)
-
-
-@dataclass(frozen=True)
-class Cylinder:
-    """Vertical cylinder keep-out volume: centre (x, y) [m], radius [m], z range [m]."""
-
-    name: str
-    center: np.ndarray
-    radius: float
-    z: np.ndarray
-
-    def __post_init__(self) -> None:
-        c = as_vector(self.center, 2, f"keepout {self.name!r} center")
-        z = as_vector(self.z, 2, f"keepout {self.name!r} z")
-        r = float(self.radius)
-        if not (math.isfinite(r) and r > 0.0):
-            raise InvalidInput(f"keepout {self.name!r}: radius must be > 0 m, got {self.radius!r}")
-        if z[1] <= z[0]:
-            raise InvalidInput(
-                f"keepout {self.name!r}: z must be [low, high] with low < high, got {z.tolist()}"
-            )
-        object.__setattr__(self, "center", c)
-        object.__setattr__(self, "z", z)
-        object.__setattr__(self, "radius", r)
-
-    def signed_distance(self, p: np.ndarray) -> tuple[float, np.ndarray]:
-        """Signed distance [m] (negative inside) and its unit gradient (3,)."""
-        dxy = p[:2] - self.center
-        rho = float(np.hypot(dxy[0], dxy[1]))
-        radial = rho - self.radius
-        zc = 0.5 * (self.z[0] + self.z[1])
-        vert = abs(p[2] - zc) - 0.5 * (self.z[1] - self.z[0])
-        er = dxy / rho if rho > 1e-12 else np.array([1.0, 0.0])
-        ez = 1.0 if p[2] >= zc else -1.0
-        if radial > 0.0 or vert > 0.0:
-            a, b = max(radial, 0.0), max(vert, 0.0)
-            n = math.hypot(a, b)
-            return n, np.array([er[0] * a / n, er[1] * a / n, ez * b / n])
-        if radial >= vert:
-            return radial, np.array([er[0], er[1], 0.0])
-        return vert, np.array([0.0, 0.0, ez])
-
-
-KeepOut = Box | Cylinder
+def _level(height: float, x: float, y: float) -> float:
+    return height
 
 
 @dataclass(frozen=True)
@@ -202,6 +79,12 @@ class GeoFence:
         terrain: terrain height z(x, y) [m]; flat at 0 m by default.
         axis: (x, y) of the slew axis [m].
         config: barrier rate, margin and solver.
+        ground_height: height of level ground [m] where no terrain is known (the whole-crane
+            fence's default ground).
+        wire_terrain: the zone file asks for the crane's own terrain (``[ground] terrain =
+            "wire"``): a mixer's whole-crane fence waits for it on the ``terrain`` key.
+        crane: the zone file's ``[crane]`` table (the whole-crane fence's settings,
+            :class:`~craneassist.bridge.config.CraneFenceConfig` fields).
     """
 
     keepouts: Sequence[KeepOut] = ()
@@ -210,6 +93,9 @@ class GeoFence:
     terrain: Terrain = flat_terrain
     axis: tuple[float, float] = (0.0, 0.0)
     config: FenceConfig = field(default_factory=FenceConfig)
+    ground_height: float = 0.0
+    wire_terrain: bool = False
+    crane: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.keepouts = tuple(self.keepouts)
@@ -276,10 +162,11 @@ class GeoFence:
         """Build from the parsed zone-file table; errors name the file and the entry."""
         if not isinstance(data, dict):
             raise InvalidInput(f"{where}: the zone file must be a table, got {type(data).__name__}")
-        unknown = set(data) - {"reach", "ground", "keepout", "fence"}
+        unknown = set(data) - {"reach", "ground", "keepout", "fence", "crane"}
         if unknown:
             raise InvalidInput(
-                f"{where}: unknown sections {sorted(unknown)}; known: reach, ground, keepout, fence"
+                f"{where}: unknown sections {sorted(unknown)}; "
+                "known: reach, ground, keepout, fence, crane"
             )
 
         def table(key: str) -> dict:
@@ -300,6 +187,25 @@ class GeoFence:
         max_reach = num(reach, "max", "reach") if reach else None
         axis = tuple(reach.get("axis", (0.0, 0.0)))
         clearance = num(ground, "clearance", "ground") if ground else None
+        height = num(ground, "height", "ground") if "height" in ground else 0.0
+        source = ground.get("terrain", "flat")
+        if source not in ("flat", "wire"):
+            raise InvalidInput(
+                f"{where}: [ground] terrain must be 'flat' or 'wire', got {source!r}"
+            )
+        if terrain is flat_terrain and height != 0.0:
+            terrain = functools.partial(_level, height)
+        crane = table("crane")
+        from craneassist.bridge.config import CraneFenceConfig
+
+        known = set(CraneFenceConfig.__dataclass_fields__) - {"tick"}
+        if set(crane) - known:
+            raise InvalidInput(
+                f"{where}: unknown [crane] settings {sorted(set(crane) - known)}; "
+                f"known: {', '.join(sorted(known))}"
+            )
+        for key in crane:
+            num(crane, key, "crane")
         cfg = config or FenceConfig()
         if fence:
             kw = {k: num(fence, k, "fence") for k in ("gamma", "margin") if k in fence}
@@ -340,7 +246,17 @@ class GeoFence:
             except InvalidInput as exc:
                 raise InvalidInput(f"{where}: keepout {name!r}: {exc}") from None
         try:
-            return cls(keepouts, max_reach, clearance, terrain, axis, cfg)
+            return cls(
+                keepouts,
+                max_reach,
+                clearance,
+                terrain,
+                axis,
+                cfg,
+                ground_height=height,
+                wire_terrain=source == "wire",
+                crane=dict(crane),
+            )
         except InvalidInput as exc:
             raise InvalidInput(f"{where}: {exc}") from None
 

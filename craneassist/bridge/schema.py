@@ -193,6 +193,10 @@ def decode_command(payload: bytes, limits: WireLimits = DEFAULT_LIMITS) -> Comma
 class StateMsg:
     """A decoded ``state`` message (units: s, rad or m, rad/s or m/s, m, rad, -, kg).
 
+    ``grapple`` (the point between the jaws [m], world frame) and ``grapple_vel`` (its
+    velocity [m/s]) are optional: with them a whole-crane fence bounds the grapple's swing
+    from the measured swing, without them by the pendulum's length alone.
+
     Two optional fields extend the minimum a crane must send:
 
     - ``obs``: the policy's state vector, so an agent node on another machine sees what the
@@ -216,6 +220,8 @@ class StateMsg:
     obs: np.ndarray | None = None
     info: dict | None = None
     extra: dict = field(default_factory=dict)
+    grapple: np.ndarray | None = None
+    grapple_vel: np.ndarray | None = None
 
     def to_json(self) -> bytes:
         d: dict[str, Any] = {
@@ -229,6 +235,10 @@ class StateMsg:
             "mode": self.mode,
             "estop": bool(self.estop),
         }
+        if self.grapple is not None:
+            d["grapple"] = [float(x) for x in self.grapple]
+        if self.grapple_vel is not None:
+            d["grapple_vel"] = [float(x) for x in self.grapple_vel]
         if self.obs is not None:
             d["obs"] = [float(x) for x in self.obs]
         if self.info is not None:
@@ -257,6 +267,10 @@ def decode_state(payload: bytes, limits: WireLimits = DEFAULT_LIMITS) -> StateMs
         estop=bool(_bool(d, "estop", False)),
         obs=obs,
         info=decode_info(d["info"], limits) if d.get("info") is not None else None,
+        grapple=_vector(d, "grapple", 3, big) if d.get("grapple") is not None else None,
+        grapple_vel=(
+            _vector(d, "grapple_vel", 3, big) if d.get("grapple_vel") is not None else None
+        ),
     )
 
 
@@ -319,6 +333,24 @@ def decode_info(d: Any, limits: WireLimits = DEFAULT_LIMITS) -> dict:
         except InvalidInput as exc:
             raise InvalidInput(f"info: {exc}") from None
     return out
+
+
+# -- terrain ----------------------------------------------------------------------------------
+def encode_terrain(terrain, stamp: float) -> bytes:
+    """The ``terrain`` message of a :class:`~craneassist.bridge.heightmap.HeightMap`."""
+    if not math.isfinite(stamp):
+        raise InvalidInput(f"stamp must be finite, got {stamp!r}")
+    return _dumps({"stamp": float(stamp), **terrain.to_dict()})
+
+
+def decode_terrain(payload: bytes, limits: WireLimits = DEFAULT_LIMITS):
+    """(stamp [s], :class:`~craneassist.bridge.heightmap.HeightMap`) of a ``terrain``
+    message; :class:`InvalidInput` says what was wrong."""
+    from craneassist.bridge.heightmap import HeightMap
+
+    d = _object(payload, limits)
+    stamp = _number(d, "stamp", -limits.max_stamp, limits.max_stamp)
+    return stamp, HeightMap.from_dict(d)
 
 
 # -- camera, mode, estop --------------------------------------------------------------------

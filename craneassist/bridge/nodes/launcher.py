@@ -56,7 +56,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="operator profile (TOML or JSON; default: a built-in take-over)",
     )
     parser.add_argument(
-        "--zones", type=existing_file, default=None, help="geo-fence zone file for the mixer"
+        "--zones",
+        type=existing_file,
+        default=None,
+        help="geo-fence zone file for the mixer and the sim",
     )
     parser.add_argument(
         "--hub",
@@ -222,7 +225,7 @@ def launch_all(
     base = [sys.executable, "-m", "craneassist.bridge.nodes"]
     cmds = [
         base + ["mixer", "--listen", hub] + (["--zones", zones] if zones else []) + args,
-        base + ["sim", "--connect", hub] + args,
+        base + ["sim", "--connect", hub] + (["--zones", zones] if zones else []) + args,
         base + ["agent", "--connect", hub, "--policy", policy] + args,
     ]
     if view is not None:

@@ -21,6 +21,7 @@ from craneassist.bridge.nodes.transport import DEFAULT_HUB, add_transport_option
 
 if TYPE_CHECKING:
     from craneassist.bridge.config import ArbiterConfig, TransportConfig
+    from craneassist.bridge.crane_fence import CraneFence
     from craneassist.bridge.geofence import GeoFence
 
 log = logging.getLogger(__name__)
@@ -32,7 +33,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--zones",
         type=existing_file,
         default=None,
-        help="geo-fence zone file (TOML, or YAML with PyYAML); none: no fence",
+        help="geo-fence zone file (TOML, or YAML with PyYAML): the whole crane kept out, on "
+        "states one tick plus transport old; none: no fence",
     )
     parser.add_argument(
         "--mode",
@@ -62,12 +64,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from craneassist.bridge.config import ArbiterConfig
-    from craneassist.bridge.geofence import GeoFence
+    from craneassist.bridge.crane_fence import CraneFence
     from craneassist.bridge.nodes.transport import setup_logging, transport_from_args
 
     setup_logging()
     tc = transport_from_args(args, "mixer")
-    fence = GeoFence.from_file(args.zones) if args.zones else None
+    fence = CraneFence.from_file(args.zones).for_mixer() if args.zones else None
     res = run_mixer(
         tc,
         ArbiterConfig(mode=args.mode, alpha=args.alpha),
@@ -82,12 +84,13 @@ def run(args: argparse.Namespace) -> int:
 def run_mixer(
     tc: TransportConfig,
     arbiter_config: ArbiterConfig | None = None,
-    fence: GeoFence | None = None,
+    fence: GeoFence | CraneFence | None = None,
     stop: threading.Event | None = None,
     duration: float | None = None,
     clock_tolerance: float = 0.05,
 ) -> dict:
-    """Arbiter + GeoFence between ``cmd/operator``, ``cmd/agent`` and ``cmd/out``.
+    """Arbiter + fence between ``cmd/operator``, ``cmd/agent`` and ``cmd/out``; a
+    whole-crane fence gets the crane's ``state`` and ``terrain``.
 
     Publishes ``cmd/out`` on every accepted command and at every tick (stale -> explicit
     zero, source "none"), and its counters on ``diag/mixer``. Returns the final counters
@@ -117,7 +120,7 @@ def run_mixer(
         open_session,
         session_config,
     )
-    from craneassist.errors import require
+    from craneassist.errors import InvalidInput, require
 
     zenoh = require("zenoh", "bridge")
     stop = stop or StopSignal().event
@@ -193,7 +196,16 @@ def run_mixer(
             st = drops.decode("state", schema.decode_state, sample.payload.to_bytes())
             if st is not None:
                 with lock:
-                    mixer.update_tip(st.tip)
+                    try:
+                        mixer.update_state(st)
+                    except InvalidInput as exc:  # e.g. not the four joints the fence knows
+                        drops.drop("state", "unusable state", str(exc))
+
+        def on_terrain(sample) -> None:
+            got = drops.decode("terrain", schema.decode_terrain, sample.payload.to_bytes())
+            if got is not None:
+                with lock:
+                    mixer.update_terrain(got[1])
 
         def on_mode(sample) -> None:
             m = drops.decode("mode", schema.decode_mode, sample.payload.to_bytes())
@@ -221,6 +233,7 @@ def run_mixer(
             session.declare_subscriber(tc.key(k), cb)
             for k, cb in (
                 ("state", on_state),
+                ("terrain", on_terrain),
                 ("mode", on_mode),
                 ("estop", on_estop("estop")),
                 (RESET_KEY, on_estop(RESET_KEY)),

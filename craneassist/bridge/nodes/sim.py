@@ -4,7 +4,10 @@ every tick and publishes state and camera.
 The node owns the crane's safety: it keeps the e-stop latch itself, applies only commands
 fresh by their sender's stamp and issued after the last e-stop reset, and filters them with
 its own geo-fence (``--zones``) at the freshest state; anything else means a zero command and
-the crane holds still.
+the crane holds still. With a fence it guards the whole crane: the grapple, its swing
+and the boom links (docs/bridge.md), and its resolver keeps the fence's rows. It also
+publishes its terrain (the pile's heightfield) on ``terrain`` at every episode and once a
+second, for a mixer's fence and any other client.
 """
 
 from __future__ import annotations
@@ -22,7 +25,9 @@ from craneassist.errors import InvalidInput
 if TYPE_CHECKING:
     from craneassist.bridge.actuator import GuardConfig
     from craneassist.bridge.config import TransportConfig
+    from craneassist.bridge.crane_fence import CraneFence
     from craneassist.bridge.geofence import GeoFence
+    from craneassist.bridge.heightmap import HeightMap
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +66,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--zones",
         type=existing_file,
         default=None,
-        help="geo-fence zone file applied again at the crane's current tip (as the mixer's)",
+        help="geo-fence zone file: the whole crane kept out at its current state (as the mixer)",
     )
     parser.add_argument(
         "--cmd-timeout",
@@ -100,9 +105,9 @@ def run(args: argparse.Namespace) -> int:
     guard = GuardConfig(args.cmd_timeout, args.source_timeout, args.clock_tolerance)
     fence = None
     if args.zones:
-        from craneassist.bridge.geofence import GeoFence
+        from craneassist.bridge.crane_fence import CraneFence
 
-        fence = GeoFence.from_file(args.zones)
+        fence = CraneFence.from_file(args.zones)
     run_sim(
         tc,
         seed=args.seed,
@@ -115,6 +120,18 @@ def run(args: argparse.Namespace) -> int:
         fence=fence,
     )
     return 0
+
+
+def world_terrain(world, pile) -> HeightMap:
+    """The ground of a world with ``pile`` spawned in it (its heightfield where the world
+    placed it, flat at its rim around), or level ground at 0 m without a pile."""
+    from craneassist.bridge.heightmap import HeightMap
+
+    spawned = getattr(world, "pile", None)
+    if spawned is None or pile is None:
+        return HeightMap.flat(0.0)
+    t = pile.terrain
+    return HeightMap(t.heights, t.size, spawned.origin, spawned.yaw)
 
 
 def library_size() -> int:
@@ -142,13 +159,14 @@ def run_sim(
     on_done: str = "reset",
     episode_seconds: float = 60.0,
     guard: GuardConfig | None = None,
-    fence: GeoFence | None = None,
+    fence: GeoFence | CraneFence | None = None,
 ) -> int:
     """The simulated crane: the PyBullet grasping env stepped at the tick.
 
     Each tick it applies what an :class:`~craneassist.bridge.actuator.ActuatorGuard` allows
     of the newest ``cmd/out`` (``guard``: its timeouts; ``fence``: the geo-fence applied at
-    the current tip) through ``env.step`` (the Cartesian resolver and the world's joint
+    the current state; a whole-crane fence gets each episode's terrain, and the world's
+    resolver keeps its rows) through ``env.step`` (the Cartesian resolver and the world's joint
     drives): zero while the e-stop is latched, when no command is fresh by its stamp, or
     when it was issued before the last e-stop reset. Then it publishes ``camera`` and
     ``state`` (with the policy's ``obs``, the privileged ``info`` and, under ``"applied"``,
@@ -171,6 +189,8 @@ def run_sim(
 
     from craneassist.bridge import schema
     from craneassist.bridge.actuator import ActuatorGuard
+    from craneassist.bridge.crane_fence import CraneFence, with_limit
+    from craneassist.bridge.heightmap import HeightMap
     from craneassist.bridge.nodes.diag import DiagReporter
     from craneassist.bridge.nodes.transport import (
         RESET_KEY,
@@ -183,6 +203,7 @@ def run_sim(
     from craneassist.errors import require
     from craneassist.sim.config import EnvConfig, SimConfig
     from craneassist.sim.env import make_env
+    from craneassist.sim.library import load_library
 
     zenoh = require("zenoh", "bridge")
     if on_done not in ("reset", "hold"):
@@ -205,10 +226,19 @@ def run_sim(
     )
     env = make_env(cfg) if difficulty is None else make_env(cfg, difficulty=float(difficulty))
 
+    library = load_library(LIBRARY)
+    if isinstance(fence, CraneFence):
+        env.world.resolver = with_limit(env.world.resolver, actuator.limit)
+    terrain = HeightMap.flat(0.0)
+
     def reset(ep: int):
-        return env.reset(
-            seed=seed + ep, options={"pile": (pile if pile is not None else ep) % n_piles}
-        )
+        nonlocal terrain
+        index = (pile if pile is not None else ep) % n_piles
+        out = env.reset(seed=seed + ep, options={"pile": index})
+        terrain = world_terrain(env.world, library[index])
+        if isinstance(fence, CraneFence):
+            actuator.set_fence(fence.with_terrain(terrain))
+        return out
 
     episode = 0
     obs, info = reset(episode)
@@ -256,6 +286,8 @@ def run_sim(
             ]
             st_pub = session.declare_publisher(tc.key("state"), express=True)
             cam_pub = session.declare_publisher(tc.key("camera"), express=True)
+            ground_pub = session.declare_publisher(tc.key("terrain"))
+            sent_terrain = (None, -math.inf)  # (the terrain, when) last published
             diag = DiagReporter(
                 session,
                 tc.key("diag/sim"),
@@ -274,7 +306,10 @@ def run_sim(
             next_tick = time.monotonic()
             while not stop.is_set() and (end is None or time.monotonic() < end):
                 diag.tick()
-                applied = actuator.command(time.time(), w.tip)
+                if sent_terrain[0] is not terrain or time.monotonic() - sent_terrain[1] > 1.0:
+                    ground_pub.put(schema.encode_terrain(terrain, time.time()))
+                    sent_terrain = (terrain, time.monotonic())
+                applied = actuator.command(time.time(), w.tip, w)
                 use = applied.cmd
                 obs, _, done, trunc, info = env.step(env.action_from_command(use))
                 steps += 1
@@ -286,6 +321,8 @@ def run_sim(
                     q=w.q,
                     qdot=w.qdot,
                     tip=w.tip,
+                    grapple=w.grapple_pos,
+                    grapple_vel=w.grapple_vel,
                     grapple_yaw=w.grapple_yaw,
                     grip_opening=info["jaw_open_fraction"],
                     load=w.load,
