@@ -28,6 +28,7 @@ _LAZY = {
     "CraneModel": "craneassist.kinematics.crane_model",
     "JointRoles": "craneassist.kinematics.crane_model",
     "CartesianResolver": "craneassist.kinematics.resolver",
+    "HydraulicModel": "craneassist.kinematics.hydraulics",
     "Resolution": "craneassist.kinematics.resolver",
     "ResolverConfig": "craneassist.kinematics.resolver",
 }
@@ -36,6 +37,7 @@ __all__ = [
     "CartesianResolver",
     "CraneAssistError",
     "CraneModel",
+    "HydraulicModel",
     "InvalidInput",
     "JointRoles",
     "MissingExtra",

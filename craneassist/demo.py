@@ -115,11 +115,15 @@ def run_demo(
     frames_every: int = 4,
     on_pile: Callable[[dict], None] | None = None,
     recorder=None,
+    hydraulics: str | None = None,
 ) -> list[dict]:
     """``policy_name`` on the evaluation library's piles 0 .. ``piles`` - 1; pile 0's grasp is
     written as frames to ``out``; a :class:`craneassist.view.EpisodeRecorder` as ``recorder``
-    also records every pile in Rerun. Returns one row per pile (``on_pile`` gets each as it ends):
+    also records every pile in Rerun; ``hydraulics`` runs the crane under a hydraulic model
+    (:class:`craneassist.sim.config.CraneConfig`). Returns one row per pile (``on_pile`` gets each as it ends):
     pile, logs, success, grasped, steps, return, wall_s [s]."""
+    from dataclasses import replace
+
     from craneassist.policies import load
     from craneassist.rollout import EpisodeSpec, run_episode
     from craneassist.sim.config import EnvConfig
@@ -127,7 +131,11 @@ def run_demo(
 
     out.mkdir(parents=True, exist_ok=True)
     policy = load(policy_name)
-    env = make_env(EnvConfig(pile_library="eval", difficulty=difficulty))
+    cfg = EnvConfig(pile_library="eval", difficulty=difficulty)
+    if hydraulics is not None:
+        crane = replace(cfg.sim.crane, hydraulics=hydraulics)
+        cfg = replace(cfg, sim=replace(cfg.sim, crane=crane))
+    env = make_env(cfg)
     ep_env = recorder.wrap(env) if recorder is not None else env
     rows = []
     try:
@@ -193,6 +201,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="--bridge: authenticate every node with the certificates in DIR "
         "(craneassist bridge keys --out DIR); the hub becomes tls/",
     )
+    parser.add_argument(
+        "--hydraulics",
+        default=None,
+        metavar="MODEL",
+        help="run the crane under a hydraulic model: 'default' (the bundled crane's cylinders "
+        "and pump) or a TOML file (docs/hydraulics.md)",
+    )
     from craneassist.view.sink import view_target
 
     parser.add_argument(
@@ -242,7 +257,13 @@ def run(args: argparse.Namespace) -> int:
             print(f"craneassist demo: Rerun viewer at {recorder.url}", flush=True)
     try:
         rows = run_demo(
-            name, args.piles, args.out, args.difficulty, on_pile=show, recorder=recorder
+            name,
+            args.piles,
+            args.out,
+            args.difficulty,
+            on_pile=show,
+            recorder=recorder,
+            hydraulics=args.hydraulics,
         )
         k = sum(r["success"] for r in rows)
         print()

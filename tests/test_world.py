@@ -189,3 +189,23 @@ def test_a_frozen_pile_stays_put_until_the_grapple_comes_near():
 def test_shortcut_settings_are_checked():
     with pytest.raises(InvalidInput):
         World(SimConfig(shortcuts=ShortcutConfig(freeze_logs=True, freeze_clearance=-1.0)))
+
+
+def test_the_crane_can_run_under_its_hydraulic_model():
+    from dataclasses import replace
+
+    from craneassist.kinematics.hydraulics import HydraulicModel
+    from craneassist.sim.config import CraneConfig, SimConfig
+    from craneassist.sim.world import make_crane
+
+    plain = SimConfig()
+    _, resolver = make_crane(plain)
+    assert resolver.hydraulics is None
+    _, resolver = make_crane(replace(plain, crane=CraneConfig(hydraulics="default")))
+    assert isinstance(resolver.hydraulics, HydraulicModel)
+    crane = resolver.crane
+    q = crane.neutral()
+    res = resolver.solve(q, np.array([4.0, -3.0, 2.0]))  # far more than the pump gives
+    assert res.flow <= resolver.hydraulics.pump_max_flow + 1e-9
+    with pytest.raises(InvalidInput, match="bundled crane"):
+        make_crane(replace(plain, crane=CraneConfig(urdf=crane.urdf_path, hydraulics="default")))

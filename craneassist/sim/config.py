@@ -88,12 +88,18 @@ class CraneConfig:
     ``resolver`` None is ``ResolverConfig(dt=1 / control_hz, max_joint_speed=max_joint_speed)``
     of the :class:`MachineConfig`; a given one must have that control period and joint speed
     bound (the world relies on its ``|qdot| <= max_joint_speed`` guarantee).
+
+    ``hydraulics`` runs the crane under a hydraulic model (cylinder speeds through their lever
+    arms and the pump's shared flow, :class:`craneassist.kinematics.HydraulicModel`):
+    ``"default"`` for the bundled crane's, or the path of a TOML file (docs/hydraulics.md);
+    None: joint speed limits only.
     """
 
     urdf: str | None = None  # crane URDF path; None: the bundled crane (kinematics.bundled_urdf)
     roles: JointRoles = field(default_factory=JointRoles)  # which URDF joints play (a)-(h)
     solver: str = DEFAULT_SOLVER  # resolver backend: "analytic" or a qpsolvers name
     resolver: ResolverConfig | None = None  # weights, damping, tolerances (see above)
+    hydraulics: str | None = None  # "default", a TOML path, or None (see above)
 
 
 @dataclass(frozen=True)

@@ -59,7 +59,20 @@ def make_crane(config: SimConfig) -> tuple[CraneModel, CartesianResolver]:
             f"{m.max_joint_speed} (the machine's), got dt = {rc.dt}, "
             f"max_joint_speed = {rc.max_joint_speed}"
         )
-    return crane, CartesianResolver(crane, cc.solver, rc)
+    hydraulics = None
+    if cc.hydraulics is not None:
+        from craneassist.kinematics.hydraulics import HydraulicModel
+
+        if cc.hydraulics == "default":
+            if cc.urdf is not None:
+                raise InvalidInput(
+                    "crane.hydraulics 'default' describes the bundled crane; give the TOML "
+                    f"file of the crane in {cc.urdf}"
+                )
+            hydraulics = HydraulicModel.default()
+        else:
+            hydraulics = HydraulicModel.from_file(cc.hydraulics, crane)
+    return crane, CartesianResolver(crane, cc.solver, rc, hydraulics=hydraulics)
 
 
 class World:
