@@ -132,6 +132,23 @@ def test_library_episodes_run_pile_i_and_match_across_policies(tmp_path):
         evaluate("zero", len(lib) + 1, 0, tmp_path / "big", progress=False, library="eval")
 
 
+def test_library_placements_come_from_the_seed_and_the_library(tmp_path):
+    from craneassist.sim.library import load_library
+
+    lib = load_library("eval")
+    kw = {"difficulty": 1.0, "progress": False, "library": "eval"}  # d = 1: placements vary
+    evaluate("zero", 2, 0, tmp_path / "seed", **kw)
+    evaluate("zero", 2, 0, tmp_path / "lib", library_placements=True, **kw)
+    plain = read_records(tmp_path / "seed" / "episodes.jsonl")
+    mixed = read_records(tmp_path / "lib" / "episodes.jsonl")
+    assert [r["pile_seed"] for r in mixed] == [lib[i].seed for i in range(2)]  # the same piles
+    assert all(a["target_xy"] != b["target_xy"] for a, b in zip(plain, mixed))  # placed anew
+    run = json.loads((tmp_path / "lib" / "run.json").read_text())
+    assert run["library_placements"] is True
+    with pytest.raises(ValueError, match="needs --library"):
+        evaluate("zero", 1, 0, tmp_path / "x", progress=False, library_placements=True)
+
+
 @pytest.mark.parametrize(
     ("option", "value"),
     [

@@ -38,12 +38,16 @@ def evaluate(
     progress: bool = True,
     env_kwargs: dict | None = None,
     library: str | None = None,
+    library_placements: bool = False,
 ) -> dict:
     """Run (or finish) an evaluation and write episodes.jsonl, summary.json and figures.
 
     With ``library`` (a pile library path or name), episode ``i`` runs on the library's pile
     ``i`` (so two policies can be compared on exactly the same piles); otherwise each episode
-    gets a fresh pile drawn from ``seed``. Returns the summary.
+    gets a fresh pile drawn from ``seed``. A library episode's placement (target position and
+    yaw) comes from ``seed`` alone, or with ``library_placements`` from ``seed`` and the
+    library's pile seeds, so that two libraries evaluated with one seed share no placements.
+    Returns the summary.
     """
     from dataclasses import replace
 
@@ -51,7 +55,11 @@ def evaluate(
     from craneassist.rollout.summary import plot_summary, read_records, summarize
 
     check_policy(policy)
-    specs = episode_specs(episodes, seed, logs, difficulty)
+    if library_placements and library is None:
+        raise InvalidInput("--library-placements needs --library")
+    specs = episode_specs(
+        episodes, seed, logs, difficulty, library=library if library_placements else None
+    )
     out = Path(out)
     path = out / "episodes.jsonl"
     meta_path = out / "run.json"
@@ -64,6 +72,8 @@ def evaluate(
         "library": library,
         "env_kwargs": {k: repr(v) for k, v in (env_kwargs or {}).items()},
     }
+    if library_placements:
+        meta["library_placements"] = True
     if library is not None:
         from craneassist.sim.config import EnvConfig
         from craneassist.sim.library import load_library
@@ -146,6 +156,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="run episode i on pile i of this library (path, or train/eval) instead of fresh piles",
     )
     parser.add_argument(
+        "--library-placements",
+        action="store_true",
+        help="--library: draw each episode's placement from --seed and the library's pile seeds, "
+        "so that no two libraries share target positions (without it: from --seed alone, as the "
+        "evaluation of record in docs/results.md)",
+    )
+    parser.add_argument(
         "--workers", type=positive_int, default=os.cpu_count() or 1, help="worker processes"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -177,6 +194,7 @@ def run(args: argparse.Namespace) -> int:
         args.workers,
         not args.no_progress,
         library=args.library,
+        library_placements=args.library_placements,
     )
     print(format_summary(summary))
     print(f"wrote {out}/episodes.jsonl, summary.json, success.png, targets.png")
