@@ -20,7 +20,13 @@ import time
 from pathlib import Path
 from urllib.parse import quote
 
-from craneassist.argtypes import existing_file, nonnegative_int, positive_float
+from craneassist.argtypes import (
+    HelpFormatter,
+    description,
+    existing_file,
+    nonnegative_int,
+    positive_float,
+)
 from craneassist.errors import InvalidInput
 
 log = logging.getLogger(__name__)
@@ -42,8 +48,9 @@ def record_demo(
 ) -> dict:
     """One episode of ``policy`` on evaluation pile ``pile`` recorded to ``path`` (.rrd),
     its layout looping playback over the last :data:`LOOP_TICKS` ticks (the grasp);
-    returns the last info."""
+    returns the episode's record (:func:`craneassist.rollout.run_episode`)."""
     from craneassist.policies import load
+    from craneassist.rollout import EpisodeSpec, run_episode
     from craneassist.sim.config import EnvConfig
     from craneassist.sim.env import make_env
     from craneassist.view.recorder import EpisodeRecorder
@@ -51,24 +58,17 @@ def record_demo(
 
     pol = load(policy)
     env = make_env(EnvConfig(pile_library="eval", difficulty=difficulty))
+    spec = EpisodeSpec(episode=pile, pile_seed=pile, n_logs=None, difficulty=difficulty, pile=pile)
     try:
         with EpisodeRecorder(path, zones=zones, recording_name=f"{policy} on pile {pile}") as view:
-            obs, info = env.reset(seed=pile, options={"pile": pile, "difficulty": difficulty})
-            pol.reset()
-            view.log_reset(env, obs, info)
-            done = False
-            while not done:
-                cmd = pol.act(obs, info)
-                obs, _, term, trunc, info = env.step(env.action_from_command(cmd))
-                view.log_step(env, obs, info, cmd)
-                done = term or trunc
+            record = run_episode(view.wrap(env), pol, spec)
             last = view.tick - 1
             view.rec.send_blueprint(
                 blueprint(*view.eye, time_selection=(max(0, last - LOOP_TICKS), last))
             )
     finally:
         env.close()
-    return info
+    return record
 
 
 class _CorsFiles(http.server.SimpleHTTPRequestHandler):
@@ -163,8 +163,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         rrd = args.rrd or Path(tmp) / "demo.rrd"
-        info = record_demo(rrd, args.policy, args.pile, zones=args.zones)
-        print(f"recorded {info['steps']} steps of {args.policy!r} on pile {args.pile} to {rrd}")
+        record = record_demo(rrd, args.policy, args.pile, zones=args.zones)
+        print(f"recorded {record['steps']} steps of {args.policy!r} on pile {args.pile} to {rrd}")
         screenshot(rrd, args.out, wait=args.wait)
     print(f"screenshot: {args.out}")
     return 0
@@ -172,7 +172,9 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m craneassist.view.screenshot", description=__doc__.split("\n\n")[0]
+        prog="python -m craneassist.view.screenshot",
+        description=description(__doc__),
+        formatter_class=HelpFormatter,
     )
     configure(p)
     return run(p.parse_args(argv))
