@@ -241,9 +241,20 @@ def _fail(cmd: Command, exc: BaseException) -> int:
     return 2
 
 
+_LOUDER = {"-v": 1, "--verbose": 1, "-vv": 2, "-vvv": 3}
+_QUIETER = {"-q": 1, "--quiet": 1, "-qq": 2}
+
+
 def _main(argv: list[str]) -> int:
+    louder = quieter = 0
+    while argv and argv[0] in _LOUDER.keys() | _QUIETER.keys():  # `craneassist -v eval ...`
+        louder += _LOUDER.get(argv[0], 0)
+        quieter += _QUIETER.get(argv[0], 0)
+        argv = argv[1:]
     parser = build_parser(argv)
     args = parser.parse_args(argv)
+    args.verbose += louder
+    args.quiet += quieter
     command: Command | None = getattr(args, "_command", None)
     if command is None:  # the root or a group without its sub-command
         args._parser.print_help(sys.stderr)

@@ -149,3 +149,9 @@ def test_the_pybullet_banner_is_silenced(tmp_path):
     assert "pybullet build time" not in out.stdout + out.stderr
     summary = json.loads((tmp_path / "e" / "summary.json").read_text())
     assert summary["episodes"] == 1
+
+
+def test_verbosity_may_come_before_the_command():
+    out = _run("-q", "piles", "info", "eval")
+    assert out.returncode == 0, out.stderr
+    assert "piles" in out.stdout and "40" in out.stdout

@@ -273,8 +273,8 @@ def test_library_evaluations_draw_placements_from_the_seed_and_the_library():
     assert fresh == episode_specs(4, 1, (2, 5), 1.0) and all(s.pile is None for s in fresh)
     targets = {}
     for lib in ("train", "eval"):
-        specs = episode_specs(3, 1, (2, 5), 1.0, library=lib)
-        assert specs == episode_specs(3, 1, (2, 5), 1.0, library=lib)
+        specs = episode_specs(3, 1, (2, 5), 1.0, library=lib, library_placements=True)
+        assert specs == episode_specs(3, 1, (2, 5), 1.0, library=lib, library_placements=True)
         assert [s.pile for s in specs] == [0, 1, 2]
         env = make_env(EnvConfig(pile_library=lib))
         targets[lib] = []
@@ -284,8 +284,12 @@ def test_library_evaluations_draw_placements_from_the_seed_and_the_library():
             targets[lib].append(tuple(np.round(info["target"][:2], 6)))
         env.close()
     assert not set(targets["train"]) & set(targets["eval"])
-    assert {s.pile_seed for s in episode_specs(3, 1, (2, 5), 1.0, library="train")}.isdisjoint(
-        s.pile_seed for s in episode_specs(3, 1, (2, 5), 1.0, library="eval")
+    assert {
+        s.pile_seed
+        for s in episode_specs(3, 1, (2, 5), 1.0, library="train", library_placements=True)
+    }.isdisjoint(
+        s.pile_seed
+        for s in episode_specs(3, 1, (2, 5), 1.0, library="eval", library_placements=True)
     )
     with pytest.raises(InvalidInput, match="exceeds the 40 piles"):
         episode_specs(41, 1, (2, 5), 1.0, library="eval")

@@ -87,16 +87,20 @@ def episode_specs(
     logs: tuple[int, int],
     difficulty: float,
     library: str | Path | None = None,
+    *,
+    library_placements: bool = False,
 ) -> list[EpisodeSpec]:
     """Episode ``i``'s pile seed and size, from ``seed`` alone (independent of workers).
 
     With ``library`` (a pile library path, or ``"train"`` / ``"eval"``), episode ``i`` runs on
-    the library's pile ``i`` (``pile=i``; ``n_logs`` is that pile's size) and its reset seed,
-    which draws where the pile lies (the target position and yaw, see
-    :func:`craneassist.sim.placement.pile_pose`), comes from ``seed`` combined with the
-    library's pile seeds: two libraries evaluated with the same ``seed`` share no placements,
-    and one library evaluated twice with it gets the same ones. Raises InvalidInput for
-    ``n`` < 1, a difficulty outside [0, 1], or more episodes than the library has piles.
+    the library's pile ``i`` (``pile=i``; ``n_logs`` is that pile's size); its reset seed
+    draws where the pile lies (the target position and yaw, see
+    :func:`craneassist.sim.placement.pile_pose`). That seed comes from ``seed`` alone, or,
+    with ``library_placements``, from ``seed`` combined with the library's pile seeds: then two
+    libraries evaluated with the same ``seed`` share no placements, and one library evaluated
+    twice with it gets the same ones. Raises InvalidInput for ``n`` < 1, a difficulty outside
+    [0, 1], more episodes than the library has piles, or ``library_placements`` without a
+    library.
     """
     if n < 1:
         raise InvalidInput(f"--episodes must be >= 1, got {n}")
@@ -109,7 +113,7 @@ def episode_specs(
         if n > len(lib):
             raise InvalidInput(f"--episodes {n} exceeds the {len(lib)} piles of library {library}")
         entropy = [int(seed), LIBRARY_STREAM, *(int(p.seed) for p in lib)]
-        ss = np.random.SeedSequence(entropy)
+        ss = np.random.SeedSequence(entropy if library_placements else seed)
         return [
             EpisodeSpec(
                 i,
@@ -120,6 +124,8 @@ def episode_specs(
             )
             for i, child in enumerate(ss.spawn(n))
         ]
+    if library_placements:
+        raise InvalidInput("--library-placements needs --library")
     ss = np.random.SeedSequence(seed)
     out = []
     for i, child in enumerate(ss.spawn(n)):

@@ -55,10 +55,8 @@ def evaluate(
     from craneassist.rollout.summary import plot_summary, read_records, summarize
 
     check_policy(policy)
-    if library_placements and library is None:
-        raise InvalidInput("--library-placements needs --library")
     specs = episode_specs(
-        episodes, seed, logs, difficulty, library=library if library_placements else None
+        episodes, seed, logs, difficulty, library, library_placements=library_placements
     )
     out = Path(out)
     path = out / "episodes.jsonl"
@@ -76,14 +74,7 @@ def evaluate(
         meta["library_placements"] = True
     if library is not None:
         from craneassist.sim.config import EnvConfig
-        from craneassist.sim.library import load_library
 
-        size = len(load_library(library))
-        if episodes > size:
-            raise InvalidInput(
-                f"--episodes {episodes} exceeds the {size} piles of library {library}"
-            )
-        specs = [replace(s, pile=s.episode) for s in specs]
         env_kwargs = {**(env_kwargs or {})}
         cfg = env_kwargs.get("config") or EnvConfig()
         env_kwargs["config"] = replace(cfg, pile_library=str(library))
