@@ -60,12 +60,6 @@ class ResolverQP:
     damped: bool
     limit_rows: int = 0
 
-    def to_problem(self) -> Any:
-        """The same problem as a ``qpsolvers.Problem``."""
-        import qpsolvers
-
-        return qpsolvers.Problem(self.P, self.q, self.G, self.h, self.A, self.b, self.lb, self.ub)
-
 
 class TipConstraints:
     """Tip-velocity constraints ``A v_tip <= b`` on the target v: with J q̇ = s v they are

@@ -67,18 +67,6 @@ class TipCommand:
         object.__setattr__(self, "grip", _unit_scalar(self.grip, "TipCommand.grip"))
 
     @classmethod
-    def _checked(cls, v_tip: np.ndarray, rotate: float, grip: float) -> TipCommand:
-        """A command from values its caller has validated already (a wire decoder: ``v_tip`` a
-        new float64 array of 3 finite numbers, ``rotate`` and ``grip`` floats in [-1, 1]),
-        without checking them twice on a command's round trip."""
-        cmd = object.__new__(cls)
-        v_tip.setflags(write=False)
-        object.__setattr__(cmd, "v_tip", v_tip)
-        object.__setattr__(cmd, "rotate", rotate)
-        object.__setattr__(cmd, "grip", grip)
-        return cmd
-
-    @classmethod
     def zero(cls) -> TipCommand:
         """The command that stops everything."""
         return cls()

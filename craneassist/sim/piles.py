@@ -20,7 +20,6 @@ The target log is chosen by :func:`craneassist.sim.pile_geometry.select_target`.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -105,11 +104,6 @@ class Pile:
         object.__setattr__(self, "n_logs", n)
         object.__setattr__(self, "seed", int(self.seed))
         object.__setattr__(self, "target_index", int(self.target_index))
-
-    @property
-    def centre_of_mass(self) -> np.ndarray:
-        """(3,) combined centre of mass of the logs in the pile frame [m]."""
-        return self.log_poses[:, :3].mean(axis=0)
 
 
 @dataclass(frozen=True)
@@ -428,20 +422,3 @@ def remove_pile(p, client: int, spawned: SpawnedPile) -> None:
     """Remove every body of a spawned pile from ``client``."""
     for b in spawned.body_ids:
         p.removeBody(b, physicsClientId=client)
-
-
-def spawn_time_ms(pile: Pile, repeats: int = 20) -> float:
-    """Median wall time of :func:`spawn_pile` + :func:`remove_pile` in a fresh client [ms]."""
-    p = import_pybullet()
-
-    client = p.connect(p.DIRECT)
-    try:
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            sp = spawn_pile(p, client, pile)
-            remove_pile(p, client, sp)
-            times.append((time.perf_counter() - t0) * 1e3)
-        return float(np.median(times))
-    finally:
-        p.disconnect(physicsClientId=client)

@@ -137,16 +137,6 @@ class VirtualCamera:
         """Image side [m] at camera height ``z`` [m] (see :class:`VcamConfig`)."""
         return self.config.side(z)
 
-    def pixel_points(self, r_rel, yaw_rel: float) -> np.ndarray:
-        """Pile-frame (x, y) [m] each pixel looks at, shape (N, N, 2), row 0 the image top."""
-        x, y, z, yaw = _pose(r_rel, yaw_rel)
-        s = self.config.side(z)
-        c, sn = math.cos(yaw), math.sin(yaw)
-        u = self._grid[1].astype(np.float64) * s
-        v = self._grid[2].astype(np.float64) * s
-        pts = np.stack([x + c * u - sn * v, y + sn * u + c * v], axis=-1)
-        return pts.reshape(self._n, self._n, 2)
-
     def render(self, recon: Reconstruction, r_rel, yaw_rel: float) -> np.ndarray:
         """Render one frame.
 

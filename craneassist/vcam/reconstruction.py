@@ -62,13 +62,6 @@ class Reconstruction:
         return self.height.shape  # type: ignore[return-value]
 
     @property
-    def pixel_size(self) -> tuple[float, float]:
-        """(dx, dy): side of one map pixel along x and y [m]."""
-        x_min, x_max, y_min, y_max = self.extent
-        h, w = self.height.shape
-        return ((x_max - x_min) / w, (y_max - y_min) / h)
-
-    @property
     def background_grey(self) -> float:
         """Grey seen outside the map: the median grey of the map's outer ring of pixels.
 

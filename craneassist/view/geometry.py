@@ -54,11 +54,6 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
-def yaw_quat(yaw: float) -> np.ndarray:
-    """Quaternion xyzw of a turn by ``yaw`` [rad] about the world z axis."""
-    return np.array([0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)])
-
-
 def _urdf(urdf: str | Path | None) -> Path:
     if urdf is None:
         from craneassist.kinematics.crane_model import bundled_urdf
