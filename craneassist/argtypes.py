@@ -82,6 +82,35 @@ def existing_file(text: str) -> Path:
     return path
 
 
+#: the URL schemes of a running Rerun viewer or proxy (``--view rerun+http://...``)
+VIEW_URL_SCHEMES = ("rerun+http://", "rerun+https://", "rerun://")
+
+
+def view_target(text: str) -> str:
+    """Where a ``--view`` goes: ``web`` (a viewer served on loopback), a ``rerun+http://``
+    URL of a running viewer, or an ``.rrd`` recording path."""
+    if text == "web" or text.startswith(VIEW_URL_SCHEMES) or Path(text).suffix == ".rrd":
+        return text
+    raise argparse.ArgumentTypeError(
+        f"must be 'web', a rerun+http:// URL or a .rrd path, got {text!r}"
+    )
+
+
+def hydraulics_model(text: str) -> str:
+    """A hydraulic model: ``default`` (the bundled crane's) or an existing TOML file."""
+    if text == "default" or Path(text).is_file():
+        return text
+    raise argparse.ArgumentTypeError(f"must be 'default' or a TOML file, got {text!r}")
+
+
+def existing_dir(text: str) -> Path:
+    """A path to a folder that exists."""
+    path = Path(text)
+    if not path.is_dir():
+        raise argparse.ArgumentTypeError(f"no such folder: {text!r}")
+    return path
+
+
 class HelpFormatter(argparse.HelpFormatter):
     """Shows an option's default after its help, unless the help already says it or there is
     none to show (``None``, ``False``, an empty list)."""

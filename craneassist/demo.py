@@ -18,10 +18,14 @@ import numpy as np
 from craneassist.argtypes import (
     HelpFormatter,
     description,
+    existing_dir,
+    hydraulics_model,
     nonnegative_float,
     positive_int,
     unit_interval,
+    view_target,
 )
+from craneassist.errors import InvalidInput
 
 #: success of the scripted expert at d=1 on 2-5-log piles in the evaluation of record
 #: (README, "Results"); the shipped agent is the demo's default only if it does better.
@@ -170,16 +174,25 @@ def _result(row: dict) -> str:
     return "success" if row["success"] else "failure"
 
 
+#: the options that shape the in-process demo (``--bridge`` runs the nodes instead)
+DEFAULTS = {"piles": 5, "difficulty": 1.0, "out": Path("runs/demo")}
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     """The options of ``craneassist demo``."""
     parser.add_argument(
         "--policy", default=None, help="policy name or checkpoint (default: the best shipped)"
     )
-    parser.add_argument("--piles", type=positive_int, default=5, help="evaluation piles to run")
     parser.add_argument(
-        "--difficulty", type=unit_interval, default=1.0, help="pile difficulty d in [0, 1]"
+        "--piles", type=positive_int, default=DEFAULTS["piles"], help="evaluation piles to run"
     )
-    parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="frames folder")
+    parser.add_argument(
+        "--difficulty",
+        type=unit_interval,
+        default=DEFAULTS["difficulty"],
+        help="pile difficulty d in [0, 1]",
+    )
+    parser.add_argument("--out", type=Path, default=DEFAULTS["out"], help="frames folder")
     parser.add_argument(
         "--bridge",
         action="store_true",
@@ -192,10 +205,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="--bridge: seconds to run once the agent drives (0: until Ctrl-C)",
     )
     parser.add_argument(
-        "--hub", default="tcp/127.0.0.1:7447", help="--bridge: the mixer's endpoint"
+        "--hub",
+        default=None,
+        help="--bridge: the mixer's endpoint (default: the bridge's, tls/ with --tls)",
     )
     parser.add_argument(
         "--tls",
+        type=existing_dir,
         default=None,
         metavar="DIR",
         help="--bridge: authenticate every node with the certificates in DIR "
@@ -203,13 +219,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--hydraulics",
+        type=hydraulics_model,
         default=None,
         metavar="MODEL",
         help="run the crane under a hydraulic model: 'default' (the bundled crane's cylinders "
         "and pump) or a TOML file (docs/hydraulics.md)",
     )
-    from craneassist.view.sink import view_target
-
     parser.add_argument(
         "--view",
         type=view_target,
@@ -226,13 +241,16 @@ def run(args: argparse.Namespace) -> int:
     if args.bridge:
         from craneassist.cli import main as cli_main
 
-        hub = args.hub
-        if args.tls and hub.startswith("tcp/"):  # under --tls every endpoint is tls/
-            hub = "tls/" + hub[len("tcp/") :]
+        ignored = [f"--{k}" for k, v in DEFAULTS.items() if getattr(args, k) != v]
+        if args.hydraulics is not None:
+            ignored.append("--hydraulics")
+        if ignored:
+            raise InvalidInput(f"not used with --bridge: {', '.join(ignored)}")
         return cli_main(
-            ["bridge", "all", "--policy", name, "--duration", str(args.duration), "--hub", hub]
+            ["bridge", "all", "--policy", name, "--duration", str(args.duration)]
+            + (["--hub", args.hub] if args.hub else [])
             + (["--view", args.view] if args.view else [])
-            + (["--tls", args.tls] if args.tls else [])
+            + (["--tls", str(args.tls)] if args.tls else [])
         )
     from craneassist.rollout import check_policy
 

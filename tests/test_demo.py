@@ -78,3 +78,9 @@ def test_demo_view_writes_a_recording_of_every_tick(tmp_path, capsys):
     rec = read_recording(rrd)
     assert rec.ticks["/scene/crane/grapple_head"] == list(range(steps + 1))
     assert any(e.startswith("/camera") for e in rec.entities)
+
+
+def test_in_process_options_are_refused_with_bridge(tmp_path, capsys):
+    assert exit_code(["demo", "--bridge", "--piles", "3", "--out", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err
+    assert "--piles" in err and "--out" in err and "--bridge" in err

@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 from urllib.parse import quote
 
+from craneassist.argtypes import VIEW_URL_SCHEMES, view_target
 from craneassist.errors import InvalidInput, require
 
 log = logging.getLogger(__name__)
@@ -33,7 +34,6 @@ GRPC_PORT = 9876
 SERVER_MEMORY_LIMIT = "512MiB"
 
 #: URL schemes of a running viewer or gRPC proxy
-URL_SCHEMES = ("rerun+http://", "rerun+https://", "rerun://")
 
 _analytics_done = False
 
@@ -192,21 +192,11 @@ class WebViewer:
 
 def check_target(target: str | Path) -> str:
     """``target`` if it names a place a view can go: ``"web"``, a ``rerun+http(s)://`` URL or
-    an ``.rrd`` path; else :class:`InvalidInput`."""
-    text = str(target)
-    if text == "web" or text.startswith(URL_SCHEMES) or Path(text).suffix == ".rrd":
-        return text
-    raise InvalidInput(
-        f"view target must be 'web', a rerun+http:// URL or a .rrd path, got {text!r}"
-    )
-
-
-def view_target(text: str) -> str:
-    """argparse type of a ``--view`` option (see :func:`check_target`)."""
+    an ``.rrd`` path (:func:`craneassist.argtypes.view_target`); else :class:`InvalidInput`."""
     try:
-        return check_target(text)
-    except InvalidInput as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+        return view_target(str(target))
+    except argparse.ArgumentTypeError as exc:
+        raise InvalidInput(f"view target {exc}") from None
 
 
 def open_stream(
@@ -237,7 +227,7 @@ def open_stream(
     if target == "web":
         viewer = WebViewer(web_port, grpc_port)
         rec.connect_grpc(viewer.grpc_url, default_blueprint=blueprint)
-    elif target.startswith(URL_SCHEMES):
+    elif target.startswith(VIEW_URL_SCHEMES):
         rec.connect_grpc(target, default_blueprint=blueprint)
     else:
         path = Path(target)
