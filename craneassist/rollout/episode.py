@@ -2,8 +2,8 @@
 
 An evaluation's episode ``i`` is fixed by the run seed and ``i`` alone, on a pile library
 by the library too (:func:`episode_specs`), so its record does not depend on how many worker
-processes run the episodes. :func:`run_episode` is the only episode loop of the package:
-``craneassist eval``, training's stage evaluations, the studies and the demo all call it.
+processes run the episodes. :func:`run_episode` is the episode loop of ``craneassist eval``,
+training, its stage evaluations, the studies, the demo and its recordings.
 """
 
 from __future__ import annotations
