@@ -4,10 +4,12 @@ scripted operator takes over mid-grasp, pushes the crane against the geo-fence a
 forwarder's cab (it holds), releases, and the agent resumes and finishes its grasp. Prints a
 timeline and writes a PNG (tip path, zones, who was in control).
 
-The same objects as the Zenoh mixer node (``craneassist.bridge.Mixer``: Arbiter + GeoFence)
-sit between the command sources and the crane; the crane is the grasping env's PyBullet
-world (``env.step`` resolves the filtered tip velocity into joint drives). The cab zone is
-read from the bundled URDF (``examples/zones.toml``, kind ``urdf_box``).
+The Zenoh mixer node's ``craneassist.bridge.Mixer`` (Arbiter + fence) sits between the
+command sources and the crane, here with the tip fence (``GeoFence``) of
+``examples/zones.toml``, which shows the tip held at the cab's margin (the nodes keep the
+whole crane out, docs/bridge.md); the crane is the grasping env's PyBullet world
+(``env.step`` resolves the filtered tip velocity into joint drives). The cab zone is read
+from the bundled URDF (kind ``urdf_box``).
 Over Zenoh instead: ``craneassist bridge all --zones examples/zones.toml``.
 
 With ``--tls DIR`` (certificates of ``craneassist bridge keys --out DIR``) the same run goes

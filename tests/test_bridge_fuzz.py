@@ -213,3 +213,31 @@ def test_good_messages_still_decode():
     st_ = schema.decode_state(dumps(GOOD["state"]))
     assert st_.info["episode"] == 1 and st_.tip.tolist() == [1, 2, 3]
     assert st_.grapple.tolist() == [1, 2, 2.3] and st_.grapple_vel.tolist() == [0.0, 0.1, 0.0]
+
+
+def test_the_fuzzers_payloads_raise_nothing_but_invalid_input_and_some_are_good():
+    """The payloads ``craneassist bench bridge --fuzz`` sends: the decoders refuse most, accept
+    some (good messages, some with extra fields), and raise nothing but InvalidInput."""
+    from craneassist.bridge.fuzz import DECODERS, Fuzzer, refused
+
+    fz = Fuzzer(7)
+    for key in DECODERS:
+        bad = sum(refused(key, fz.payload(key)) for _ in range(2000))
+        assert 300 < bad < 1990, key  # both kinds, for every key
+
+
+def test_live_nodes_survive_fuzzed_payloads_and_count_every_refused_one(tmp_path):
+    """A mixer (whole-crane fence), a sim, an agent and an operator over loopback get fuzzed
+    payloads on every key they decode: each counts exactly the ones its decoder refuses, and
+    all of them stay alive and keep working."""
+    pytest.importorskip("zenoh")
+    pytest.importorskip("pybullet")
+    from craneassist.benchmarks.bridge import ZONES
+    from craneassist.bridge.fuzz import run_fuzz
+
+    zones = tmp_path / "zones.toml"
+    zones.write_text(ZONES)
+    rep = run_fuzz(1800, seed=3, zones=zones, timeout=60)
+    assert rep.every_drop_counted, "\n".join(rep.table())
+    assert all(rep.alive.values()) and all(rep.working.values()), (rep.alive, rep.working)
+    assert sum(rep.sent.values()) == 1800 and all(v == 200 for v in rep.sent.values())

@@ -77,23 +77,49 @@ def test_barrier_gradients_match_finite_differences(fence):
 
 
 def test_reserve_is_the_drives_stopping_reserve(fence):
-    """At rest each row's reserve is sum_j |G_j| (a_j T^2 + tracking) plus the second-order
-    term of a tick's acceleration; moving towards a zone adds the speed's travel and stopping
-    distance; the mixer's fence, on older states, keeps more."""
+    """At rest each row's reserve is sum_j |G_j| (D_j(0) + tracking) plus the second-order term
+    of its path, D_j the joint's travel when it speeds up towards the boundary for a horizon and
+    then brakes; moving towards a zone adds its speed's travel and stopping distance; the
+    mixer's fence, on older states, keeps more."""
+    from craneassist.bridge.crane_fence import approach_reserve
+
     q = fence.crane.neutral()
     r = fence.rows(q)
     a = fence.decelerations(q)
     T = fence.horizon
-    base = np.sum(np.abs(r.G) * (a * T * T + fence.config.tracking), axis=1)
+    rest = approach_reserve(np.zeros(4), a, fence.max_speed, T)
+    base = np.sum(np.abs(r.G) * (rest + fence.config.tracking), axis=1)
     assert np.all(r.reserve >= base - 1e-12) and np.all(r.reserve - base < 0.03)
     i = int(np.argmax(np.abs(r.G[:, 0])))  # the row the slew moves most
     qd = np.zeros(4)
     qd[0] = -np.sign(r.G[i, 0]) * 0.8  # slewing towards it at 0.8 rad/s
     moving = fence.rows(q, qd)
     u, aj = 0.8, a[0]
-    extra = abs(r.G[i, 0]) * (u * T + (u + aj * T) ** 2 / (2 * aj) - aj * T * T)
+    travel = u * T + 0.5 * aj * T * T
+    extra = abs(r.G[i, 0]) * (travel + (u + aj * T) ** 2 / (2 * aj) - rest[0])
     assert moving.reserve[i] - r.reserve[i] == pytest.approx(extra, rel=0.05)
     assert np.all(fence.for_mixer().rows(q).reserve > r.reserve)
+
+
+def test_approach_reserve_is_the_farthest_a_drive_gets():
+    """Against a brute-force integration: speeding up towards the boundary up to the speed
+    limit for T, then braking to a stop."""
+    from craneassist.bridge.crane_fence import approach_reserve
+
+    rng = np.random.default_rng(9)
+    for _ in range(300):
+        u, a, vm, T = (
+            rng.uniform(-1.5, 1.5),
+            rng.uniform(0.5, 30),
+            rng.uniform(0.5, 1.2),
+            rng.uniform(0, 0.2),
+        )
+        t = np.linspace(0.0, T, 4001)
+        v = np.minimum(u + a * t, max(vm, u))
+        x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
+        worst = max(x.max(), 0.0) + max(v[-1], 0.0) ** 2 / (2 * a)
+        got = float(approach_reserve(u, a, vm, T))
+        assert worst - 1e-6 <= got <= worst + 1e-3 + 0.02 * worst
 
 
 def test_slew_stopping_distance_matches_the_simulated_drive():

@@ -14,6 +14,10 @@ from every zone (the fence is the identity) and pressed against the cab (the QP 
 the tip fence and the whole-crane fence (the mixer node's), and the whole-crane fence's
 cost per state (its rows, computed at the state rate).
 
+With --fuzz N, instead: N fuzzed payloads spread over every key of every node (a mixer, a
+sim, an agent and an operator, all alive), and each node's count of those its decoder
+refuses (docs/bridge.md, Wire format).
+
 With --view, the paced round trip under a 20 Hz state and camera feed, without and with a
 view node drawing it into an .rrd file, and how many of the states it drew; with --tls, the
 paced round trip with every link mutual TLS (certificates made in a temporary directory).
@@ -342,6 +346,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "temporary directory)",
     )
     parser.add_argument(
+        "--fuzz",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="instead: N fuzzed payloads over every key of every node (mixer, sim, agent, "
+        "operator alive), and each node's count of those its decoder refuses",
+    )
+    parser.add_argument(
         "--echo-node", metavar="ENDPOINT", help=argparse.SUPPRESS
     )  # the baseline's node
     parser.add_argument("--lowlatency", action="store_true", help=argparse.SUPPRESS)
@@ -356,6 +368,8 @@ def run(args: argparse.Namespace) -> int:
         if zones is None:
             zones = Path(d) / "zones.toml"
             zones.write_text(ZONES)
+        if args.fuzz is not None:
+            return _fuzz(args.fuzz, zones)
         print(
             f"craneassist bench bridge  (python {sys.version.split()[0]}, {os.cpu_count()} CPUs; "
             "separate processes over loopback, express=True)"
@@ -380,7 +394,7 @@ def run(args: argparse.Namespace) -> int:
             p50s.append(_row(label, res, target=not echo)[0])
         print(f"  paced p50, --lowlatency / standard transport: {p50s[2] / p50s[0]:.2f}")
         print(
-            f"  paced p50, mixer / bare echo (the same transport, no Arbiter, GeoFence or "
+            f"  paced p50, mixer / bare echo (the same transport, no Arbiter, fence or "
             f"validation): {p50s[0] / p50s[3]:.2f} (+{p50s[0] - p50s[3]:.3f} ms)"
         )
         if args.view:
@@ -388,6 +402,29 @@ def run(args: argparse.Namespace) -> int:
         if args.tls:
             _tls_runs(args, zones, Path(d), p50s[0])
     return 0
+
+
+def _fuzz(n: int, zones: Path) -> int:
+    """``--fuzz N``: the nodes under fuzzed payloads, every refused one counted."""
+    from craneassist.bridge.fuzz import run_fuzz
+
+    print(
+        f"craneassist bench bridge --fuzz {n}: fuzzed payloads over every key, to a mixer "
+        "(whole-crane fence), a sim, an agent and an operator over loopback"
+    )
+    rep = run_fuzz(n, zones=zones, progress=lambda k: print(f"  {k} sent", flush=True))
+    print("payloads per key: sent, refused by the decoder, counted malformed by each node:")
+    print("\n".join("  " + ln for ln in rep.table()))
+    print(
+        f"every refused payload counted by every node that decodes its key: "
+        f"{'yes' if rep.every_drop_counted else 'NO'}; nodes alive: "
+        + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in rep.alive.items())
+        + "; still working after: "
+        + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in rep.working.items())
+        + f"; {rep.seconds:.0f} s"
+    )
+    ok = rep.every_drop_counted and all(rep.alive.values()) and all(rep.working.values())
+    return 0 if ok else 1
 
 
 def _row(label: str, res: RoundTrip, target: bool = True) -> tuple[float, float]:

@@ -21,9 +21,10 @@ towards the boundary (measured, positive approaching), :math:`a_j` the decelerat
 drive can give (effort less gravity, over the joint's inertia with the measured load, from
 the URDF by Pinocchio) and :math:`\delta_j` its tracking band (how far a drive may run past
 its integrated commands), the worst it can still travel towards the boundary, accelerating
-towards it for T and then braking, is
+towards it for T (up to its speed limit :math:`\bar v_j`) and then braking, is
 
-.. math::  D_j = \big(u_j T + \tfrac12 a_j T^2\big)_+ + \frac{(u_j + a_j T)_+^2}{2 a_j} + \delta_j
+.. math::  D_j = \Big(\int_0^T v_j\,dt\Big)_+ + \frac{v_j(T)_+^2}{2 a_j} + \delta_j,
+           \quad v_j(t) = \min(u_j + a_j t,\ \max(\bar v_j, u_j))
 
 and the row's reserve is :math:`S = \sum_j |G_j| D_j + e`, with e the second-order term
 of the ball's curved path over T. The barrier works on h' = h − S:
@@ -268,10 +269,8 @@ class CraneFence:
         ball = np.tile(np.arange(len(P)), len(hs))
         G = np.einsum("mi,mij->mj", np.concatenate(grads), J[ball])
         # the reserve: per joint, the worst travel towards the boundary (module docstring)
-        u = -np.sign(G) * qd[None, :]  # approach speed of each joint, per row
-        travel = np.maximum(u * T + 0.5 * a * T * T, 0.0)
-        brake = np.maximum(u + a * T, 0.0) ** 2 / (2.0 * a)
-        D = travel + brake + self.config.tracking
+        D = approach_reserve(-np.sign(G) * qd[None, :], a, self.max_speed, T)
+        D = D + self.config.tracking
         # the second-order term of each ball's path over T: centripetal and Coriolis, with
         # the revolute joints' speeds summed and R the ball's distance from their axes
         vT = np.minimum(np.abs(qd) + a * T, self.max_speed + np.abs(qd))
@@ -391,6 +390,22 @@ class CraneFence:
         return FenceLimit(self)
 
 
+def approach_reserve(u, a, vmax, T: float) -> np.ndarray:
+    """The farthest a joint can still travel towards a boundary [rad or m]: moving towards it
+    at ``u`` now (negative: away) [rad/s or m/s], it may speed up towards it at its drive's
+    ``a`` [rad/s² or m/s²] up to ``vmax`` for ``T`` [s], then brakes at ``a`` to a stop
+    (arrays broadcast)."""
+    u = np.asarray(u, dtype=float)
+    a = np.broadcast_to(np.asarray(a, dtype=float), u.shape)
+    vmax = np.broadcast_to(np.asarray(vmax, dtype=float), u.shape)
+    top = np.maximum(vmax, u)  # a joint already past its bound does not speed up further
+    t1 = np.clip((top - u) / a, 0.0, T)  # time to reach the bound
+    travel = u * t1 + 0.5 * a * t1 * t1 + top * (T - t1)
+    # moving away first, the worst is the later end (position is convex in t): clip at 0
+    end_speed = u + a * t1
+    return np.maximum(travel, 0.0) + np.maximum(end_speed, 0.0) ** 2 / (2.0 * a)
+
+
 def distances(k: KeepOut, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Signed distances (m,) [m] of points ``P`` (m, 3) to keep-out ``k`` (negative inside)
     and their unit gradients (m, 3): ``k.signed_distance`` for many points at once."""
@@ -452,6 +467,7 @@ __all__ = [
     "CraneFenceAt",
     "FenceLimit",
     "FenceRows",
+    "approach_reserve",
     "distances",
     "with_limit",
 ]

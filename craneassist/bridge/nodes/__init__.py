@@ -16,7 +16,7 @@ from craneassist.argtypes import HelpFormatter, description
 COMMANDS: dict[str, tuple[str, str]] = {
     "mixer": (
         "craneassist.bridge.nodes.mixer",
-        "arbiter + geo-fence: cmd/operator, cmd/agent -> cmd/out",
+        "arbiter + whole-crane fence: cmd/operator, cmd/agent -> cmd/out",
     ),
     "operator": (
         "craneassist.bridge.nodes.operator",
@@ -28,7 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     ),
     "sim": (
         "craneassist.bridge.nodes.sim",
-        "simulated crane: apply cmd/out, publish state + camera",
+        "simulated crane: apply cmd/out, publish state, camera and terrain",
     ),
     "view": (
         "craneassist.view.bridge",

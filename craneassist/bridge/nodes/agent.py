@@ -96,12 +96,19 @@ def run_agent(
     policy.reset()
     drops = schema.DropCounter()
     news = threading.Event()
-    latest: dict[str, tuple[bytes, float] | None] = {"state": None, "camera": None}
+    latest: dict[str, tuple[object, float] | None] = {"state": None, "camera": None}
+    decoders = {"state": schema.decode_state, "camera": schema.decode_camera}
 
     def keep(key: str):
-        # zenoh's thread: copy the bytes, note the time, wake the loop; nothing else
+        # zenoh's thread: decode (every message is checked and counted, even one a newer
+        # one replaces before the loop acts), keep the newest with its time, wake the loop
+        decoder = decoders[key]
+
         def cb(sample) -> None:
-            latest[key] = (sample.payload.to_bytes(), time.monotonic())
+            msg = drops.decode(key, decoder, sample.payload.to_bytes())
+            if msg is None:
+                return
+            latest[key] = (msg, time.monotonic())
             if key == "state":
                 news.set()
 
@@ -126,11 +133,9 @@ def run_agent(
             news.clear()
             got_state, got_cam = latest["state"], latest["camera"]
             if got_cam is not None and got_cam[1] > t_seen:
-                t_seen = got_cam[1]  # each image is decoded (and counted) once
-                img = drops.decode("camera", schema.decode_camera, got_cam[0])
-                if img is not None:
-                    cam, t_cam = img, got_cam[1]
-            state = drops.decode("state", schema.decode_state, got_state[0]) if got_state else None
+                t_seen = got_cam[1]
+                cam, t_cam = got_cam
+            state = got_state[0] if got_state else None
             now = time.monotonic()
             if state is None:
                 continue
@@ -145,7 +150,13 @@ def run_agent(
                 if episode is not None:
                     policy.reset()
                 episode = info.get("episode")
-            cmd = policy.act({"state": state.obs.astype(np.float32), "camera": cam}, info)
+            try:
+                cmd = policy.act({"state": state.obs.astype(np.float32), "camera": cam}, info)
+            except (KeyError, IndexError, TypeError, ValueError) as exc:
+                # a well-formed state this policy cannot use (an observation of another
+                # length, info without the fields a privileged policy reads): refused, counted
+                drops.drop("state", "unusable state", f"{type(exc).__name__}: {exc}")
+                continue
             pub.put(schema.encode_command(cmd, time.time()))
             drops.count("published")
             n += 1
