@@ -29,7 +29,7 @@ from craneassist.errors import InvalidInput
 
 #: success of the scripted expert at d=1 on 2-5-log piles in the evaluation of record
 #: (README, "Results"); the shipped agent is the demo's default only if it does better.
-SCRIPTED_SUCCESS = 0.942
+SCRIPTED_SUCCESS = 0.933
 
 
 def best_policy_name() -> str:
