@@ -97,10 +97,12 @@ def run_adversary(
     episode: int = 500,
     mixer: bool = False,
     progress=None,
+    fenced: bool = True,
 ) -> Report:
     """``commands`` adversarial commands in closed loop (see the module docstring); a new
-    pile, pile pose and start every ``episode`` commands. ``progress(done)`` is called now
-    and then. Returns the :class:`Report`."""
+    pile, pile pose and start every ``episode`` commands (``fenced`` False: the commands go
+    to the crane unfiltered, for comparison). ``progress(done)`` is called now and then.
+    Returns the :class:`Report`."""
     from craneassist.bridge.clearance import ClosestApproach, crane_clearances
     from craneassist.bridge.crane_fence import CraneFence, with_limit
     from craneassist.bridge.heightmap import HeightMap
@@ -126,7 +128,7 @@ def run_adversary(
             ground = HeightMap(pile.terrain.heights, pile.terrain.size, pose[:3], pose[3])
             fence = base.with_terrain(ground)
             check = fence if not mixer else fence.for_mixer()
-            world.resolver = plain if mixer else with_limit(plain, limit)
+            world.resolver = plain if mixer or not fenced else with_limit(plain, limit)
             limit.fence = fence
             st = world.reset(pile=pile, pile_pose=pose, q0=_safe_start(fence, rng))
             report.episodes += 1
@@ -149,7 +151,7 @@ def run_adversary(
                     limit.use(at)
                 res = at.filter(cmd)
                 report.limited += res.limited
-                world.apply(res.cmd)
+                world.apply(res.cmd if fenced else cmd)
                 old, st = st, world.step()
                 segs = fence.bodies.segments(st.q)
                 report.approach.add(
@@ -182,12 +184,22 @@ def configure(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="the mixer's fence alone, on states one tick old (no fence on the crane)",
     )
+    parser.add_argument(
+        "--unfenced",
+        action="store_true",
+        help="for comparison: the same operator with no fence at all",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
+    which = "the crane fence"
+    if args.mixer:
+        which = "the mixer fence on one-tick-old states"
+    if args.unfenced:
+        which = "no fence"
     print(
-        f"craneassist bench fence: {args.commands} adversarial commands, closed loop in PyBullet, "
-        f"{'the mixer fence on one-tick-old states' if args.mixer else 'the crane fence'}"
+        f"craneassist bench fence: {args.commands} adversarial commands, closed loop in "
+        f"PyBullet, {which}"
     )
     rep = run_adversary(
         args.commands,
@@ -196,11 +208,12 @@ def run(args: argparse.Namespace) -> int:
         args.episode,
         args.mixer,
         progress=lambda n: print(f"  {n} commands", flush=True),
+        fenced=not args.unfenced,
     )
     ca = rep.approach
     print(
         f"{rep.commands} commands in {rep.episodes} episodes, {rep.seconds:.1f} s; the fence "
-        f"limited {rep.limited}; command kinds (holds): "
+        f"{'would have ' if args.unfenced else ''}limited {rep.limited}; command kinds (holds): "
         + ", ".join(f"{k} {n}" for k, n in rep.kinds.items())
     )
     print("closest approach of each body to each zone [m] (negative: inside):")
@@ -210,4 +223,4 @@ def run(args: argparse.Namespace) -> int:
         f"{ca.violating} of {ca.states}"
         + (f" (worst {ca.worst[0]:.3f} m: {ca.worst[1]} at {ca.worst[2]})" if ca.violating else "")
     )
-    return 0 if ca.violating == 0 else 1
+    return 0 if ca.violating == 0 or args.unfenced else 1
