@@ -2,7 +2,9 @@ r"""The fence around the whole crane: the grapple (with its swing) and the boom 
 out of every keep-out volume, inside the reach and clear of the terrain under them.
 
 The crane's parts are balls (:mod:`craneassist.bridge.bodies`): the grapple's ball of
-radius L around the tip, and balls covering each boom link's capsule. For ball k with
+radius L around the tip (near a keep-out or the reach, with the grapple measured, its swing
+bound, :meth:`CraneFence.grapple_ball`, and the tip's acceleration capped), and balls
+covering each boom link's capsule. For ball k with
 centre :math:`c_k(q)`, radius :math:`\rho_k` and Jacobian :math:`J_k`, and each zone, the
 barrier value h [m] (positive where allowed) is
 
@@ -235,9 +237,10 @@ class CraneFence:
         return np.maximum((self.effort - grav) / diag, MIN_DECELERATION)
 
     # -- the rows ---------------------------------------------------------------------------------
-    def _barriers(self, P, J, rad, labels, qd, a) -> FenceRows:
+    def _barriers(self, P, J, rad, labels, qd, a, pivots) -> FenceRows:
         """The rows of balls (centres P (m, 3), Jacobians J (m, 3, 4), radii, labels) at
-        joint speeds ``qd`` with drive decelerations ``a``."""
+        joint speeds ``qd`` with drive decelerations ``a`` and the revolute joints at
+        ``pivots`` (r, 3) [m]."""
         z = self.zones
         names: list[str] = []
         hs: list[np.ndarray] = []
@@ -276,7 +279,7 @@ class CraneFence:
         vT = np.minimum(np.abs(qd) + a * T, self.max_speed + np.abs(qd))
         omega = float(np.sum(vT[self._revolute]))
         ext = float(np.sum(vT[~self._revolute]))
-        R = np.max(np.linalg.norm(P[:, None, :] - self._pivots_now[None], axis=2), axis=1)
+        R = np.max(np.linalg.norm(P[:, None, :] - pivots[None], axis=2), axis=1)
         curve = 0.5 * T * T * (omega * omega * R + 2.0 * omega * ext)
         reserve = np.sum(np.abs(G) * D, axis=1) + curve[ball]
         return FenceRows(tuple(names), h, reserve, G)
@@ -295,8 +298,8 @@ class CraneFence:
             raise InvalidInput("qdot must be 4 finite numbers")
         P, J = self.bodies.points(q)
         a = self.decelerations(q, load)
-        self._pivots_now = self._pivots(q)
-        rows = self._barriers(P, J, self.bodies.radius, self.bodies.names, qd, a)
+        pivots = self._pivots(q)
+        rows = self._barriers(P, J, self.bodies.radius, self.bodies.names, qd, a, pivots)
         if grapple is None or grapple_vel is None:
             return rows
         # near a keep-out or the reach, the grapple's ball from its swing and a capped tip
@@ -312,7 +315,7 @@ class CraneFence:
         if not np.any(h_full <= tick_travel):
             return rows
         c, r = self.grapple_ball(J[0], P[0], qd, a, grapple, grapple_vel)
-        tight = self._barriers(c[None, :], J[:1], np.array([r]), (GRAPPLE,), qd, a)
+        tight = self._barriers(c[None, :], J[:1], np.array([r]), (GRAPPLE,), qd, a, pivots)
         mine = np.array([not n.endswith(":ground") for n in tight.names])
         tight = FenceRows(
             tuple(n for n, k in zip(tight.names, mine) if k),
