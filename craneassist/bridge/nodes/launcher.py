@@ -16,7 +16,7 @@ import threading
 import time
 from pathlib import Path
 
-from craneassist.argtypes import existing_file, nonnegative_float
+from craneassist.argtypes import existing_file, nonnegative_float, view_target
 from craneassist.bridge.nodes.transport import (
     DEFAULT_HUB,
     add_tls_options,
@@ -73,8 +73,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=20.0,
         help="seconds to run once the agent drives; 0: until Ctrl-C",
     )
-    from craneassist.view.sink import view_target
-
     parser.add_argument(
         "--view",
         type=view_target,
