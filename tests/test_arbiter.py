@@ -181,3 +181,40 @@ def test_stale_sources_never_drive_and_estop_is_never_overridden(stream):
             can_op = "operator" in fresh and fresh["operator"][2]
             can_ag = "agent" in fresh and a.mode != "manual"
             assert not can_op and not can_ag, "a fresh source was ignored"
+
+
+@pytest.mark.parametrize("mode", ["auto", "shared"])
+def test_operator_loss_unsupervised_the_agent_drives_on(mode):
+    """Without supervision an operator that goes silent leaves the agent driving."""
+    a = Arbiter(ArbiterConfig(mode=mode))
+    a.submit("operator", OP, 0.0, deadman=False)
+    for k in range(1, 40):  # 2 s, the operator silent after t = 0
+        a.submit("agent", AG, k * TICK)
+        assert a.output(k * TICK).source == "agent"
+
+
+@pytest.mark.parametrize("mode", ["auto", "shared"])
+def test_operator_loss_supervised_stops_the_agent_within_the_supervision_time(mode):
+    cfg = ArbiterConfig(mode=mode, supervision=0.5)
+    a = Arbiter(cfg)
+    a.submit("agent", AG, 0.0)
+    assert a.output(0.0).source == "none"  # no operator heard yet: no autonomy
+    last_heartbeat = 1.0
+    for k in range(1, 60):
+        t = k * TICK
+        if t <= last_heartbeat:  # the operator's node publishes, deadman released
+            a.submit("operator", OP, t, deadman=False)
+        a.submit("agent", AG, t)
+        out = a.output(t)
+        if t - last_heartbeat <= cfg.supervision:
+            assert out.source == "agent" and out.cmd == AG, t
+        else:  # the operator node died: the crane stops, however fresh the agent is
+            assert out.source == "none" and not out.cmd.v_tip.any(), t
+    a.submit("operator", OP, 60 * TICK, deadman=True)  # a supervisor is back and drives
+    assert a.output(60 * TICK).source == ("operator" if mode == "auto" else "blend")
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf")])
+def test_supervision_must_be_a_positive_time(bad):
+    with pytest.raises(InvalidInput, match="supervision"):
+        ArbiterConfig(supervision=bad)

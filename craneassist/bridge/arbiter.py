@@ -13,6 +13,9 @@ Modes:
         ``a = alpha + (1 - alpha) * min(1, |v_op| / full_input)``: the operator dominates as
         its input grows. Without a deadman-held operator the agent drives alone.
 
+With ``ArbiterConfig.supervision`` set, autonomy is supervised: machine sources drive only
+while some human source has sent a message (deadman held or not) within that many seconds.
+
 An e-stop latches zero output until :meth:`Arbiter.reset_estop`; commands received before
 the reset are discarded, so only a new command after the reset can move the crane.
 """
@@ -131,6 +134,17 @@ class Arbiter:
         s = self._latest.get(source)
         return s is not None and 0.0 <= t - s.t <= self._sources[source].timeout
 
+    def supervised(self, t: float) -> bool:
+        """Whether a machine source may drive at ``t``: always without ``supervision``, else
+        only while a human source's latest message (deadman or not) is that recent."""
+        limit = self.config.supervision
+        if limit is None:
+            return True
+        return any(
+            cfg.human and name in self._latest and 0.0 <= t - self._latest[name].t <= limit
+            for name, cfg in self._sources.items()
+        )
+
     def _active(self, t: float, human: bool) -> tuple[str, _Latest] | None:
         best: tuple[int, str, _Latest] | None = None
         for name, cfg in self._sources.items():
@@ -150,6 +164,8 @@ class Arbiter:
             return Arbitration(TipCommand.zero(), "none", estop=True)
         human = self._active(t, human=True)
         machine = None if self._mode == "manual" else self._active(t, human=False)
+        if machine is not None and not self.supervised(t):
+            machine = None  # supervised autonomy without a supervisor: the agent may not drive
         if self._mode == "shared" and human is not None and machine is not None:
             (_, h), (_, m) = human, machine
             speed = float(np.linalg.norm(h.cmd.v_tip))

@@ -60,6 +60,12 @@ class ArbiterConfig:
     ``alpha`` is the operator's authority in ``shared`` mode at zero operator input; it grows
     linearly to 1 as the operator's tip speed reaches ``full_input`` (the operator dominates
     as its input grows).
+
+    ``supervision`` [s], when set, makes autonomy supervised: in ``auto`` and ``shared`` mode a
+    machine source (the agent) drives only while a human source has sent a message, deadman
+    held or not, within the last ``supervision`` seconds; the operator node's messages are its
+    heartbeat. When the operator is lost the crane stops. ``None``: the agent drives alone once
+    the operator is stale (the fence and the crane's own checks still hold).
     """
 
     sources: tuple[SourceConfig, ...] = field(default_factory=_default_sources)
@@ -67,8 +73,15 @@ class ArbiterConfig:
     alpha: float = 0.5  # operator authority in shared mode at zero operator input, in [0, 1]
     full_input: float = 0.5  # operator tip speed at which it has full authority [m/s]
     tick: float = 1.0 / CONTROL_HZ  # control tick [s]
+    supervision: float | None = None  # operator heartbeat the agent needs [s]; None: none
 
     def __post_init__(self) -> None:
+        if self.supervision is not None and not (
+            math.isfinite(self.supervision) and self.supervision > 0.0
+        ):
+            raise InvalidInput(
+                f"supervision must be a positive number of seconds or None, got {self.supervision!r}"
+            )
         if self.mode not in MODES:
             raise InvalidInput(f"mode must be one of {MODES}, got {self.mode!r}")
         if not (0.0 <= self.alpha <= 1.0):

@@ -49,6 +49,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="operator authority in shared mode at zero operator input",
     )
     parser.add_argument(
+        "--supervision",
+        type=positive_float,
+        default=None,
+        metavar="SECONDS",
+        help="supervised autonomy: the agent drives only while the operator's messages (its "
+        "heartbeat, deadman or not) are this recent; default: the agent drives alone",
+    )
+    parser.add_argument(
         "--duration",
         type=positive_float,
         default=None,
@@ -72,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     fence = CraneFence.from_file(args.zones).for_mixer() if args.zones else None
     res = run_mixer(
         tc,
-        ArbiterConfig(mode=args.mode, alpha=args.alpha),
+        ArbiterConfig(mode=args.mode, alpha=args.alpha, supervision=args.supervision),
         fence,
         duration=args.duration,
         clock_tolerance=args.clock_tolerance,
