@@ -191,3 +191,48 @@ def test_after_sigstop_and_sigcont_of_the_mixer_nothing_older_than_the_timeout_i
     finally:
         stop(sim)
         stop(mixer)
+
+
+def test_after_kill_9_of_the_mixer_the_crane_is_at_rest_within_its_timeout_and_a_tick():
+    """The operator drives through the mixer; the mixer is killed (SIGKILL, nothing flushed).
+    The crane applies zero within the sim's command timeout plus a tick, and stays at rest."""
+    port = free_port()
+    hub = f"tcp/127.0.0.1:{port}"
+    sim_port = free_port()
+    # the sim listens itself, so that it keeps its link to this test when the mixer dies
+    sim = spawn("sim", "--listen", f"tcp/127.0.0.1:{sim_port}", "--connect", hub, "--pile", "0",
+                "--on-done", "hold")  # fmt: skip
+    mixer = spawn("mixer", "--listen", hub)
+    try:
+        with zenoh.open(session_conf(sim_port)) as session:
+            states = States(session)
+            op = Publisher(
+                session,
+                "cmd/operator",
+                lambda: schema.encode_command(MOVE, time.time(), deadman=True),
+            )
+            op.start()
+            try:
+                states.wait_for(lambda r: r[2]["source"] == "operator", timeout=60)
+                time.sleep(0.5)
+                t_kill = time.monotonic()
+                mixer.send_signal(signal.SIGKILL)
+                time.sleep(1.5)
+            finally:
+                op.stop()
+            rows = states.get()
+            before = [r for r in rows if t_kill - 0.5 < r[0] < t_kill]
+            assert ptp(before) > 0.05  # the operator was moving the crane through the mixer
+            after = [r for r in rows if r[0] > t_kill]
+            assert len(after) > 10
+            moving = [r[0] - t_kill for r in after if np.any(r[2]["v_tip"])]
+            assert not moving or max(moving) <= GUARD.cmd_timeout + 2 * TICK + 0.1, moving
+            late = [r for r in after if r[0] > t_kill + GUARD.cmd_timeout + 2 * TICK + 0.1]
+            assert len(late) > 10 and ptp(late) < 0.01
+            for _, m, a in rows:  # nothing applied older than the timeout by its stamps
+                if a["source"] == "operator":
+                    assert m.stamp - a["stamp"] <= GUARD.cmd_timeout + TICK, (m.stamp, a)
+            del states
+    finally:
+        stop(sim)
+        stop(mixer)
