@@ -152,3 +152,27 @@ def stop(proc: subprocess.Popen) -> None:
     if proc.poll() is None:
         proc.kill()
     proc.wait(timeout=5)
+
+
+class Diag:
+    """The newest diag/<node> report per node."""
+
+    def __init__(self, session, prefix: str = "craneassist/crane1/") -> None:
+        self.lock = threading.Lock()
+        self.latest: dict[str, dict] = {}
+        self.sub = session.declare_subscriber(prefix + "diag/*", self._cb)
+
+    def _cb(self, sample) -> None:
+        rep = json.loads(sample.payload.to_bytes())
+        with self.lock:
+            self.latest[str(sample.key_expr).rsplit("/", 1)[1]] = rep
+
+    def wait_for(self, node: str, pred, timeout: float = 20.0) -> dict:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self.lock:
+                rep = self.latest.get(node)
+            if rep is not None and pred(rep):
+                return rep
+            time.sleep(0.05)
+        raise AssertionError(f"no diag/{node} report matching within {timeout} s: {rep}")

@@ -4,14 +4,12 @@ processes over Zenoh on 127.0.0.1 (multicast scouting off)."""
 
 from __future__ import annotations
 
-import json
 import signal
-import threading
 import time
 
 import numpy as np
 import pytest
-from bridge_helpers import Listener, free_port, session_conf, spawn, stop
+from bridge_helpers import Diag, Listener, free_port, session_conf, spawn, stop
 
 from craneassist.bridge import schema
 from craneassist.bridge.config import ArbiterConfig
@@ -21,30 +19,6 @@ zenoh = pytest.importorskip("zenoh")
 
 TICK = ArbiterConfig().tick
 PREFIX = "craneassist/crane1/"
-
-
-class Diag:
-    """The newest diag/<node> report per node."""
-
-    def __init__(self, session) -> None:
-        self.lock = threading.Lock()
-        self.latest: dict[str, dict] = {}
-        self.sub = session.declare_subscriber(PREFIX + "diag/*", self._cb)
-
-    def _cb(self, sample) -> None:
-        rep = json.loads(sample.payload.to_bytes())
-        with self.lock:
-            self.latest[str(sample.key_expr).rsplit("/", 1)[1]] = rep
-
-    def wait_for(self, node: str, pred, timeout: float = 20.0) -> dict:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            with self.lock:
-                rep = self.latest.get(node)
-            if rep is not None and pred(rep):
-                return rep
-            time.sleep(0.05)
-        raise AssertionError(f"no diag/{node} report matching within {timeout} s: {rep}")
 
 
 def test_first_fence_limited_command_is_answered_within_a_tick(tmp_path):

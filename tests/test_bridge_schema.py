@@ -209,3 +209,48 @@ def test_malformed_state_info_is_rejected_with_the_field_named(bad, why):
     d["info"] = {"grapple_vel": [0.0, float("nan"), 0.0]}
     with pytest.raises(InvalidInput):
         schema.decode_state(json.dumps(d).encode())
+
+
+def test_seq_is_optional_and_bounded():
+    cmd = TipCommand(v_tip=(0.1, 0.0, 0.0))
+    assert schema.decode_command(schema.encode_command(cmd, 1.0)).seq is None  # as before
+    assert b"seq" not in schema.encode_command(cmd, 1.0)
+    assert schema.decode_command(schema.encode_command(cmd, 1.0, seq=7)).seq == 7
+    assert schema.decode_command(json.dumps({**GOOD, "seq": None}).encode()).seq is None
+    assert schema.decode_command(json.dumps({**GOOD, "seq": 2**53 - 1}).encode()).seq == 2**53 - 1
+    st_ = schema.StateMsg(1.0, np.zeros(4), np.zeros(4), np.zeros(3))
+    assert schema.decode_state(st_.to_json()).seq is None
+    st_ = schema.StateMsg(1.0, np.zeros(4), np.zeros(4), np.zeros(3), seq=0)
+    assert schema.decode_state(st_.to_json()).seq == 0
+    good_state = json.loads(st_.to_json())
+    for bad in (-1, 2**53, 2**300, 1.0, 0.5, True, "3", [1]):
+        with pytest.raises(InvalidInput, match="'seq'"):
+            schema.decode_command(json.dumps({**GOOD, "seq": bad}).encode())
+        with pytest.raises(InvalidInput, match="'seq'"):
+            schema.decode_state(json.dumps({**good_state, "seq": bad}).encode())
+    for bad in (-1, 2**53, 1.5, True):
+        with pytest.raises(InvalidInput, match="seq"):
+            schema.encode_command(cmd, 1.0, seq=bad)
+
+
+def test_seq_tracker_counts_gaps_duplicates_and_restarts():
+    from craneassist.bridge.sequence import SeqTracker
+
+    t = SeqTracker()
+    assert [t.see("a", s) for s in (5, 6, 9, 10, 10, 20)] == [0, 0, 2, 0, 0, 9]
+    assert t.lost["a"] == 11 and t.duplicates["a"] == 1 and t.restarts["a"] == 0
+    assert t.see("a", 0) == 0 and t.restarts["a"] == 1  # a restarted publisher
+    assert t.see("a", 3) == 2 and t.lost["a"] == 13  # tracked afresh from 0
+    assert t.see("b", 100) == 0 and t.lost["b"] == 0  # keys are tracked apart
+
+
+def test_drop_counter_reports_lost_messages_per_key():
+    dc = schema.DropCounter()
+    for s in (0, 1, 4, 5, 2, 3):  # 2, 3 lost; then a restart at 2
+        dc.decode("cmd/operator", schema.decode_command, json.dumps({**GOOD, "seq": s}).encode())
+    dc.decode("cmd/operator", schema.decode_command, json.dumps(GOOD).encode())  # untracked
+    dc.decode("cmd/agent", schema.decode_command, json.dumps({**GOOD, "seq": -1}).encode())
+    snap = dc.snapshot()
+    assert snap["accepted"] == {"cmd/operator": 7} and snap["dropped"] == {"cmd/agent": 1}
+    assert snap["lost"] == {"cmd/operator": 2} and snap["restarts"] == {"cmd/operator": 1}
+    assert snap["events"] == {"restarts": 1}

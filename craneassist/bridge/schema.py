@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from craneassist.bridge.config import MODES, SOURCE_NAMES, WireLimits
+from craneassist.bridge.sequence import SeqTracker, check_seq
 from craneassist.errors import InvalidInput
 from craneassist.kinematics.types import TipCommand
 
@@ -107,6 +108,11 @@ def _bool(d: dict, key: str, default: bool | None = None) -> bool | None:
     return v
 
 
+def _seq(d: dict) -> int | None:
+    """The optional message number ``seq``, None where absent."""
+    return None if d.get("seq") is None else check_seq(d["seq"])
+
+
 def _object(payload: bytes, limits: WireLimits) -> dict:
     d = _loads(payload, limits)
     if not isinstance(d, dict):
@@ -126,6 +132,7 @@ class CommandMsg:
         source: ``cmd/out`` only: "operator", "agent", "blend" or "none".
         limited: ``cmd/out`` only: whether a filter changed the command.
         ref: ``cmd/out`` only: stamp of the source command that produced it, or None.
+        seq: the publisher's message number (0, 1, 2, ...), or None where absent.
     """
 
     cmd: TipCommand
@@ -134,6 +141,7 @@ class CommandMsg:
     source: str | None = None
     limited: bool | None = None
     ref: float | None = None
+    seq: int | None = None
 
 
 def encode_command(
@@ -144,8 +152,10 @@ def encode_command(
     source: str | None = None,
     limited: bool | None = None,
     ref: float | None = None,
+    seq: int | None = None,
 ) -> bytes:
-    """JSON bytes ``{"v_tip": [x, y, z], "rotate": r, "grip": g, "stamp": t, ...}``."""
+    """JSON bytes ``{"v_tip": [x, y, z], "rotate": r, "grip": g, "stamp": t, ...}``;
+    ``seq`` is the publisher's message number (added where given)."""
     if not isinstance(cmd, TipCommand):
         raise InvalidInput(f"cmd must be a TipCommand, got {type(cmd).__name__}")
     if not math.isfinite(stamp):
@@ -162,6 +172,8 @@ def encode_command(
         d["limited"] = bool(limited)
     if ref is not None:
         d["ref"] = float(ref)
+    if seq is not None:
+        d["seq"] = check_seq(seq)
     return _dumps(d)
 
 
@@ -185,6 +197,7 @@ def decode_command(payload: bytes, limits: WireLimits = DEFAULT_LIMITS) -> Comma
         source=source,
         limited=_bool(d, "limited"),
         ref=ref,
+        seq=_seq(d),
     )
 
 
@@ -206,6 +219,8 @@ class StateMsg:
       velocity, tip, episode and step counters), which a privileged policy (the scripted
       expert) reads as ``policy.act(obs, info)``; learned policies ignore it. A real crane
       sends none.
+
+    ``seq`` is the publisher's message number (0, 1, 2, ...), None where absent.
     """
 
     stamp: float
@@ -222,6 +237,7 @@ class StateMsg:
     extra: dict = field(default_factory=dict)
     grapple: np.ndarray | None = None
     grapple_vel: np.ndarray | None = None
+    seq: int | None = None
 
     def to_json(self) -> bytes:
         d: dict[str, Any] = {
@@ -243,6 +259,8 @@ class StateMsg:
             d["obs"] = [float(x) for x in self.obs]
         if self.info is not None:
             d["info"] = encode_info(self.info)
+        if self.seq is not None:
+            d["seq"] = check_seq(self.seq)
         d.update(self.extra)
         return _dumps(d)
 
@@ -271,6 +289,7 @@ def decode_state(payload: bytes, limits: WireLimits = DEFAULT_LIMITS) -> StateMs
         grapple_vel=(
             _vector(d, "grapple_vel", 3, big) if d.get("grapple_vel") is not None else None
         ),
+        seq=_seq(d),
     )
 
 
@@ -415,7 +434,10 @@ class DropCounter:
     (key, reason) to its share of them (:data:`MALFORMED` for a decoder's refusal, a node's
     own reasons such as ``"stale"`` for a well-formed message it refused), ``last_reason``
     keeps the newest reason text per key for logs, ``events`` counts what else a node
-    reports (commands published, fence interventions).
+    reports (commands published, fence interventions). A decoded message with a ``seq``
+    goes to a :class:`~craneassist.bridge.sequence.SeqTracker`: ``lost`` {key: n} counts the
+    message numbers skipped (lost in transport), ``restarts`` {key: n} the numberings that went
+    backwards (a restarted publisher; also the event ``"restarts"``).
     """
 
     def __init__(self) -> None:
@@ -425,6 +447,7 @@ class DropCounter:
         self.last_reason: dict[str, str] = {}
         self.accepted: Counter[str] = Counter()
         self.events: Counter[str] = Counter()
+        self.seqs = SeqTracker()
 
     def decode(self, key: str, decoder: Callable[[bytes], Any], payload: bytes) -> Any | None:
         """``decoder(payload)``, or None (counted) when the message is malformed."""
@@ -433,8 +456,14 @@ class DropCounter:
         except InvalidInput as exc:
             self.drop(key, MALFORMED, str(exc))
             return None
+        seq = getattr(msg, "seq", None)
         with self._lock:
             self.accepted[key] += 1
+            if seq is not None:
+                restarts = self.seqs.restarts[key]
+                self.seqs.see(key, seq)
+                if self.seqs.restarts[key] != restarts:
+                    self.events["restarts"] += 1
         return msg
 
     def drop(self, key: str, reason: str, detail: str = "") -> None:
@@ -459,7 +488,8 @@ class DropCounter:
 
     def snapshot(self) -> dict[str, Any]:
         """The counters as JSON-ready dicts: ``dropped`` {key: n}, ``reasons`` {key: {reason:
-        n}}, ``accepted`` {key: n}, ``events`` {name: n}, ``last_reason`` {key: text}."""
+        n}}, ``accepted`` {key: n}, ``lost`` {key: n}, ``restarts`` {key: n}, ``events``
+        {name: n}, ``last_reason`` {key: text}."""
         with self._lock:
             reasons: dict[str, dict[str, int]] = {}
             for (key, why), n in self.reasons.items():
@@ -468,6 +498,8 @@ class DropCounter:
                 "dropped": dict(self.counts),
                 "reasons": reasons,
                 "accepted": dict(self.accepted),
+                "lost": dict(self.seqs.lost),
+                "restarts": dict(self.seqs.restarts),
                 "events": dict(self.events),
                 "last_reason": dict(self.last_reason),
             }

@@ -157,7 +157,7 @@ def run_agent(
                 # length, info without the fields a privileged policy reads): refused, counted
                 drops.drop("state", "unusable state", f"{type(exc).__name__}: {exc}")
                 continue
-            pub.put(schema.encode_command(cmd, time.time()))
+            pub.put(schema.encode_command(cmd, time.time(), seq=n))
             drops.count("published")
             n += 1
         for sub in subs:

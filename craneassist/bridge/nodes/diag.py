@@ -2,10 +2,12 @@
 
 Twice a second (:data:`DIAG_PERIOD`) a node publishes ``craneassist/<id>/diag/<node>``: JSON
 ``{"node", "stamp", "dropped": {key: n}, "reasons": {key: {reason: n}}, "accepted": {key:
-n}, "events": {name: n}, "last_reason": {key: text}}`` plus the node's own status fields.
-The first drop of each (key, reason) is logged as a warning at once, a summary at most every
-:data:`LOG_PERIOD` seconds while the message counters change, and the final counters when the
-node stops.
+n}, "lost": {key: n}, "restarts": {key: n}, "events": {name: n}, "last_reason": {key: text}}``
+plus the node's own status fields (``lost``: messages the transport lost, from the gaps in
+their ``seq`` numbers; ``restarts``: numberings that went backwards). The first drop of each
+(key, reason) and the first loss on each key are logged as a warning at once, a summary
+(dropped, accepted, lost) at most every :data:`LOG_PERIOD` seconds while those counters
+change, and the final counters when the node stops.
 """
 
 from __future__ import annotations
@@ -79,12 +81,16 @@ class DiagReporter:
                         why,
                         rep["last_reason"].get(key, ""),
                     )
+        for key, n in rep["lost"].items():
+            if (key, "lost") not in self._logged:
+                self._logged.add((key, "lost"))
+                log.warning("%s: %d %s messages lost in transport (gaps in seq)", self.node, n, key)
         if now >= self._next_log:
             self._next_log = now + LOG_PERIOD
             self._log_summary(rep)
 
     def _log_summary(self, rep: dict[str, Any]) -> None:
-        summary = {k: rep[k] for k in ("dropped", "accepted")}
+        summary = {k: rep[k] for k in ("dropped", "accepted", "lost")}
         if summary != self._last_summary and any(summary.values()):
             self._last_summary = summary
             log.info(
@@ -100,7 +106,11 @@ class DiagReporter:
             "%s stopped: %s",
             self.node,
             json.dumps(
-                {k: rep[k] for k in ("dropped", "reasons", "accepted", "events")}, sort_keys=True
+                {
+                    k: rep[k]
+                    for k in ("dropped", "reasons", "accepted", "lost", "restarts", "events")
+                },
+                sort_keys=True,
             ),
         )
         return rep

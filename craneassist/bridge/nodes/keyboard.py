@@ -86,6 +86,7 @@ def run_operator_keyboard(tc: TransportConfig, speed: float = 0.5, hold: float =
             counters = schema.DropCounter()
             diag = DiagReporter(session, tc.key("diag/operator"), "operator", counters)
             axes, held_until, mode_i = np.zeros(5), 0.0, 1
+            seq = 0  # the number of the next cmd/operator message
             while not stop.is_set():
                 diag.tick()
                 r, _, _ = select.select([fd], [], [], POLL)
@@ -120,8 +121,9 @@ def run_operator_keyboard(tc: TransportConfig, speed: float = 0.5, hold: float =
                     if deadman
                     else TipCommand()
                 )
-                pub.put(schema.encode_command(cmd, time.time(), deadman=deadman))
+                pub.put(schema.encode_command(cmd, time.time(), deadman=deadman, seq=seq))
                 counters.count("published")
+                seq += 1
             diag.close()
     finally:
         termios.tcsetattr(fd, termios.TCSADRAIN, old)

@@ -168,7 +168,12 @@ def run_mixer(
                 drops.count("limited")
             out.put(
                 schema.encode_command(
-                    o.cmd, time.time(), source=source, limited=o.limited, ref=o.arbitration.stamp
+                    o.cmd,
+                    time.time(),
+                    source=source,
+                    limited=o.limited,
+                    ref=o.arbitration.stamp,
+                    seq=published,
                 )
             )
             published += 1

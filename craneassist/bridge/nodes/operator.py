@@ -117,7 +117,7 @@ def run_operator_profile(
                     counters.count("estop latch" if seg.estop else "estop reset")
                 last = seg
             if seg is not None:
-                pub.put(schema.encode_command(seg.cmd, time.time(), deadman=seg.deadman))
+                pub.put(schema.encode_command(seg.cmd, time.time(), deadman=seg.deadman, seq=n))
                 counters.count("published")
                 n += 1
             pause = (

@@ -328,6 +328,7 @@ def run_sim(
                     load=w.load,
                     mode=status["mode"],
                     estop=actuator.latched,
+                    seq=steps - 1,
                     obs=obs["state"],
                     info={**info, "tip_vel": w.tip_vel, "episode": episode},
                     extra={
