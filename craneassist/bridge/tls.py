@@ -36,6 +36,21 @@ __all__ = [
 DAYS = 3650
 
 
+def _key_usage(x509, ca: bool):
+    """A certificate's key usage: signing, and for the CA signing certificates and CRLs."""
+    return x509.KeyUsage(
+        digital_signature=True,
+        key_cert_sign=ca,
+        crl_sign=ca,
+        content_commitment=False,
+        key_encipherment=False,
+        data_encipherment=False,
+        key_agreement=False,
+        encipher_only=False,
+        decipher_only=False,
+    )
+
+
 def data_file(name: str) -> Path:
     """A data file shipped with the bridge (``tls.json5``, ``acl.json5``)."""
     return Path(str(files("craneassist.bridge").joinpath("data").joinpath(name)))
@@ -111,17 +126,7 @@ def make_keys(
         .not_valid_after(end)
         .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
         .add_extension(
-            x509.KeyUsage(
-                digital_signature=True,
-                key_cert_sign=True,
-                crl_sign=True,
-                content_commitment=False,
-                key_encipherment=False,
-                data_encipherment=False,
-                key_agreement=False,
-                encipher_only=False,
-                decipher_only=False,
-            ),
+            _key_usage(x509, ca=True),
             critical=True,
         )
         .add_extension(
@@ -143,17 +148,7 @@ def make_keys(
             .not_valid_after(end)
             .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
             .add_extension(
-                x509.KeyUsage(
-                    digital_signature=True,
-                    key_cert_sign=False,
-                    crl_sign=False,
-                    content_commitment=False,
-                    key_encipherment=False,
-                    data_encipherment=False,
-                    key_agreement=False,
-                    encipher_only=False,
-                    decipher_only=False,
-                ),
+                _key_usage(x509, ca=False),
                 critical=True,
             )
             .add_extension(

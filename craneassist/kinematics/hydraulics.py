@@ -199,6 +199,8 @@ def _vec3(x: Any, name: str) -> tuple[float, float, float]:
         a, b, c = (float(v) for v in x)
     except (TypeError, ValueError) as exc:
         raise InvalidInput(f"{name} must be 3 numbers [m], got {x!r}") from exc
+    if not all(map(math.isfinite, (a, b, c))):
+        raise InvalidInput(f"{name} must be 3 finite numbers [m], got {x!r}")
     return a, b, c
 
 

@@ -115,12 +115,15 @@ class ObservationLayout:
     def from_record(cls, record: dict, resolution: int = CAMERA_RESOLUTION) -> ObservationLayout:
         """The layout a checkpoint's record ``{"channels": [...], "state": n}`` describes."""
         n = record.get("state")
-        target_angle = n in (17, 21)  # +target_angle comes before +joint_angles
-        joint_angles = isinstance(n, int) and n >= 20
-        obs = ObservationConfig(target_angle=target_angle, joint_angles=joint_angles)
-        layout = cls.from_config(obs, resolution)
-        if n != layout.n_state:
-            raise InvalidInput(f"no observation layout has {n!r} scalars (16, 17, 20 or 21)")
+        variants = [
+            cls.from_config(ObservationConfig(target_angle=t, joint_angles=j), resolution)
+            for t in (False, True)
+            for j in (False, True)
+        ]
+        layout = next((v for v in variants if v.n_state == n), None)
+        if layout is None:
+            sizes = ", ".join(str(k) for k in sorted(v.n_state for v in variants))
+            raise InvalidInput(f"no observation layout has {n!r} scalars ({sizes})")
         return cls(layout.scalars, layout.scales, tuple(record.get("channels", ())), resolution)
 
     @property

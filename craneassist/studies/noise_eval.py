@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from craneassist.argtypes import HelpFormatter, description, positive_int
+from craneassist.argtypes import positive_int
 from craneassist.errors import InvalidInput
 from craneassist.studies.runner import add_common_args, add_episode_args, check_settings, run_logged
 
@@ -352,14 +352,3 @@ def run(args: argparse.Namespace) -> int:
         print(f"{g:>13} | " + " | ".join(f"{v:.2f}" for v in row))
     print(f"wrote {out}/results.jsonl, noise_eval.json, noise_eval.md, noise_eval.png, sigma.json")
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``craneassist study noise-eval ARGS`` as a function."""
-    parser = argparse.ArgumentParser(
-        prog="craneassist study noise-eval",
-        description=description(__doc__),
-        formatter_class=HelpFormatter,
-    )
-    configure(parser)
-    return run(parser.parse_args(argv))

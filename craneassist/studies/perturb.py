@@ -21,8 +21,6 @@ from pathlib import Path
 import numpy as np
 
 from craneassist.argtypes import (
-    HelpFormatter,
-    description,
     nonnegative_int,
     positive_float,
     positive_int,
@@ -338,14 +336,3 @@ def run(args: argparse.Namespace) -> int:
         )
     print(f"wrote {out}/attempts.jsonl, perturb.json, perturb.png")
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``craneassist study perturb ARGS`` as a function."""
-    parser = argparse.ArgumentParser(
-        prog="craneassist study perturb",
-        description=description(__doc__),
-        formatter_class=HelpFormatter,
-    )
-    configure(parser)
-    return run(parser.parse_args(argv))

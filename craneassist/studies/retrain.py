@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from craneassist.argtypes import HelpFormatter, description, nonnegative_int, positive_int
+from craneassist.argtypes import nonnegative_int, positive_int
 from craneassist.errors import InvalidInput
 from craneassist.studies.runner import ResultLog, check_settings, map_tasks
 
@@ -433,14 +433,3 @@ def run(args: argparse.Namespace) -> int:
     print(markdown(s["rows"], s["settings"]["steps"], args.method, s["difficulty"]))
     print(f"wrote {args.out}/runs.jsonl, retrain.json, retrain.md, retrain.png")
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``craneassist study retrain ARGS`` as a function."""
-    parser = argparse.ArgumentParser(
-        prog="craneassist study retrain",
-        description=description(__doc__),
-        formatter_class=HelpFormatter,
-    )
-    configure(parser)
-    return run(parser.parse_args(argv))

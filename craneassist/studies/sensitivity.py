@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from craneassist.argtypes import HelpFormatter, description, nonnegative_float, positive_int
+from craneassist.argtypes import nonnegative_float, positive_int
 from craneassist.errors import InvalidInput
 from craneassist.studies.runner import add_common_args, add_episode_args, check_settings, run_logged
 
@@ -340,14 +340,3 @@ def run(args: argparse.Namespace) -> int:
         f"wrote {out}/recording/, changes.jsonl, sensitivity.json, sensitivity.md, sensitivity.png"
     )
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``craneassist study sensitivity ARGS`` as a function."""
-    parser = argparse.ArgumentParser(
-        prog="craneassist study sensitivity",
-        description=description(__doc__),
-        formatter_class=HelpFormatter,
-    )
-    configure(parser)
-    return run(parser.parse_args(argv))
