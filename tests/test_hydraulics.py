@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import base64
 import math
 from dataclasses import replace
 
@@ -10,12 +11,15 @@ import pytest
 
 import craneassist as ca
 from craneassist.errors import InvalidInput
+from craneassist.kinematics import qp as _qp
 from craneassist.kinematics.crane_model import LIMIT_TOLERANCE
 from craneassist.kinematics.hydraulics import (
     LITRES_PER_MINUTE,
     HydraulicModel,
     Linkage,
+    PumpFlowLimit,
 )
+from craneassist.kinematics.limits import Limit
 from craneassist.kinematics.resolver import ResolverConfig
 
 CRANE = ca.CraneModel.default()
@@ -273,3 +277,307 @@ def test_the_example_loop_under_the_hydraulics():
     assert np.linalg.norm(tip - goal) < 1e-3 and np.linalg.norm(tip_h - goal) < 1e-3
     assert max(flows) == pytest.approx(HYD.pump_max_flow)  # the pump is the limit for a while
     assert max(flows) <= HYD.pump_max_flow + 1e-9 and slow > fast
+
+
+# -- the resolver without the model: as it was -------------------------------------------
+def plain_cases():
+    """64 cases over every branch: joints at and past their limits, speeds from 0 to 20 m/s,
+    tip constraints on every third."""
+    rng = np.random.default_rng(20240)
+    for k in range(64):
+        q = rng.uniform(LO - LIMIT_TOLERANCE, UP + LIMIT_TOLERANCE)
+        at = rng.random(4) < 0.25
+        q = np.where(at, np.where(rng.random(4) < 0.5, LO, UP), q)
+        d = rng.normal(size=3)
+        v = d / np.linalg.norm(d) * [0.0, 1e-9, 0.05, 0.4, 1.0, 2.0, 5.0, 20.0][k % 8]
+        tips = {"A": [[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]], "b": [0.1, 0.3]} if k % 3 == 2 else {}
+        yield q, v, tips
+
+
+#: The plain resolver's answers to plain_cases() as recorded: status (initial), damped and
+#: saturated joints per case; q̇ (4) and s per case, float64, base64.
+PLAIN_META = "t00000 t01000 b01110 t00010 t00000 t00100 b00111 s00011 t00101 t00110 t00000 s00000 s01001 t00000 s00000 s00101 t01000 t00000 t00000 b01000 b01010 t00000 s01100 s00010 t00100 t00010 b01110 t00000 b01001 s00010 s01000 s00011 t01100 t00001 t00001 s00010 t00010 b01101 b01011 s00110 t00000 t00010 t00000 t00000 s00100 s01000 s01000 s00000 t00000 t00110 t00000 t00001 b01000 s00000 b01111 s00011 t00000 t00110 t00000 t00000 b01001 s00101 s00011 s00101"
+PLAIN_ANSWERS = (
+    "AAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAADwP7AvE/9EtOC9v2ymeDs/3z3nkN2hG1fkvQ3T"
+    "GNBNhda9AAAAAAAA8D8ghq7ngRZePGZ6T/qZX4w8pIey3CIJWDxgAOIvoE5VvAAAAAAAAAAAQLfcbXexj7+1rZQP"
+    "jKSlvwAAAAAAAAAAdK1FUPhczL8AAAAAAADwP5UaL1al5eg/j+SeJBFPtr82lqZNQOGlPzvBc+4X47U/AAAAAAAA"
+    "8D+FQNmvOxHfvwAAAAAAAAAAyHRM4CTWnb/16BkOH27kvwAAAAAAAPA/AAAAAAAAAIAAAAAAAAAAAAAAAAAAAAAA"
+    "AAAAAAAAAAAAAAAAAAAAAFvchWaqONo/RD/j23100L8AAAAAAACQPAAAAAAAAPA/kVTdVYuBsz8AAAAAAAAAAAAA"
+    "AAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAPA/QZ4Le6TvLz4vaUj53XsIPgAAAAAAAAAAkGex5ecDGD4AAAAA"
+    "AADwP0WflQCFZzW/oswt+RbecL95BGw1BMOPPyaEYNykeWs/AAAAAAAA8D/wpM8vVkWov8K7XrlnAY2/ieF+1po4"
+    "mj9s0xy/gtaJPzZSwZeJ5Og/AAAAAAAA8L/tb6fBoIO3v5LSR2Mas0o/AAAAAAAAAAAG32ltSTDRP07NNnDUpMe/"
+    "OF549bo+1T9aYT0d/SHjv5WpnUOTPpS/AAAAAAAA8D8RUa3IrtWFP0GzNtsAjbi/jOW19vVCzj+rj9oBy11wP+/h"
+    "TDXJKr8/0IvKZFls3j8AAAAAAACAPOKEddXuS7S/AAAAAAAA8D9mwsnBhpGxPwAAAAAAAAAAAAAAAAAAAAAAAAAA"
+    "AAAAAAAAAAAAAAAAAAAAAAAA8D/IvdvCn7flPaMiO2ce39Q96+Sv0+1d7z1FBZ2vKnWOPQAAAAAAAPA/0mWK4wbF"
+    "oT/T2nhmzjyHP1Z01PVo1Gg/3Dh5E0jbg78AAAAAAADwPxYyKshIS9o8ytE/YoaDnDxufA08nfibvGaaqRNlxnK8"
+    "AAAAAAAAAADWpxtBpNrmuK5HfjAHUYC8AAAAAAAAAACUbF0HBd2FvAAAAAAAAAAAES8joZVf4j93tvksUfG9vxGg"
+    "NlM87cm/znbfMeu9pz8AAAAAAADwP////////+8/AAAAAAAAAACmHSz/+9K8P3qX0OB49Mq/61sMwuXLvD/8W+zU"
+    "bZezPymRrksdjbA/AAAAAAAAAAAs1knjM+jBP9Yu1gjibn4/AAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAA"
+    "AAAAAAAAAADwP2DVtgKZIui9R4b44rNm8j0AAAAAAAAAAIzeael/yxQ+AAAAAAAA8D8AAAAAAAAAAFelSH0ii2Q8"
+    "AAAAAAAAAACfOBTrOIGHvAAAAAAAAOA86M21aiUL0L9rNWho8H2dv7/ZQvU/rLc/5av70RnXkj8AAAAAAADwPwAA"
+    "AAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAACHOAzNlD6Tv5dmDfgN16y/AAAAAAAAAAAegB8h"
+    "Bb63v8+Os4HrRsk/AAAAAAAA8L+z14dwVcNoP26Dwod5VaE/Vsu4jyROn78AUFN2BxPAP4qdjwf5xMg/9mOAQp7V"
+    "2j8AAAAAAADwvwAAAAAAAPC/4Od4sN2Yuj8AAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAPA/"
+    "o4wMsyTkqD1Mr13i8CzzPWeLf0YOnvu9yor5b9PGu70AAAAAAADwPxLXEUH0WW2/2mxLHTlmcj+Y38/A1B6UvwAA"
+    "AAAAAAAAAAAAAAAA8D+7JMTaGMiPv2eWXDhKRrO/AAAAAAAAAAAm9yKykgi2vwBF7542BbA/aixVNULrwL9j+5Zm"
+    "2Y/APwAAAAAAAAAAh0dqzJzQsj8AAAAAAADwP2Nmc9JdGeu4yuzpce5okzyGE8dM9PiivAAAAAAAAAAAAAAAAAAA"
+    "AABOTcCkhst/uWnGHREEYtc8I24r51dr7rwAAAAAAAAAAAAAAAAAAAAA0eI+q8Fv178AAAAAAADwPwAAAAAAAPA/"
+    "+yEBhQlb6T/nyi3JuhvePwAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAA8D9AeyBvD2zhvaBi"
+    "mF7Itq69ZnQlBWHsx71QayIdW6EBPgAAAAAAAPA/jV03OUaqYD/IUPDa+mZ5v/AnROKPvJY/G8FcTgyjkj8AAAAA"
+    "AADwP84E6BC5lZg/oFM2OCMUmb8VNW8nHBfEP7NGXH5IF9A/AAAAAAAA8D+0R25DhkC9vwAAAAAAAAAAoD4bv2hx"
+    "m7/xuJEFRTnTP34oK9mT9dQ/AAAAAAAA8L9Bo85hVB2IvzfGwdVxU9c/9iKxZrqGzr/wtTgq2xbuPwAAAAAAAPC/"
+    "BEJHmQlKuD+ndOq3eHWnP5Ds5Xy+drC/AAgEQjxhtD9NA1KDgI6Tv/d/nIvVFrI/1rmIP4kwwL8VNgs/KVhwv3M+"
+    "g/CHTJY/AAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAADwP953CDlW6v09aC9k7esM2b30oTeV"
+    "jKfzPSow+ZsK9eO9AAAAAAAA8D8ZFNsMrgBuvyTKnsoYjXA/Wn8VI1GMjj+HC7eAX24zPwAAAAAAAPA/lmx+kZcT"
+    "kj9cKIvnesa4P/wa5YJuSMW/AAAAAAAAAAAAAAAAAADwPwpp8015dA25xG0gM5P5sLx91Z2FVNPDPKQ3YwnP7648"
+    "AAAAAAAAAADp8dsREieMP10QZYd0spo/FTFb1ySAob+Ibn/AdQiDv+G4x26p7bA/AAAAAAAAAAAzAvHSaZfovO5x"
+    "Qnt5aeA8AAAAAAAAAAAAAAAAAADgPDPUWxUez+q/7gmnEqWp7L8AAAAAAADwvwAAAAAAAPC/UbvlCS7d1j8AAAAA"
+    "AAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAPA/6LmMRWDEoz2Br9EQp9ngvQAAAAAAAAAAiApd5uaK"
+    "DD4AAAAAAADwP+P3RL5Rw3e/sMd4M66Uaz+VFhCuGnNYv/yXMN0tfZk/AAAAAAAA8D92HtRW9U22v1ZwmGNRIaS/"
+    "sok9f5fFwD8BLuru1A+iPwAAAAAAAPA/tjqRIoBLrbxlmjamO8K5vBGSv5oWbcE8AAAAAAAAAAAAAAAAAAAAAAns"
+    "4WY09dS/jI9QXU9bsD+6qD7bZJvUvwAAAAAAAPC/P/9xH40m7T9MMb5o3Xrmv1jE7ajhjtK/AAAAAAAA8D/+////"
+    "///vv2ksDUs6meQ/WCaubC8G2b8AAAAAAADwP2SN2C3waeK/AAAAAAAA8L8BwPfIA7rJPw=="
+)
+
+
+def test_the_plain_resolver_gives_its_recorded_answers():
+    # The scalar limits and the dual method serve the limits that are not boxes only: the
+    # resolver without them computes what it did (bit for bit on the machine that recorded
+    # this; 1e-12 allows for another CPU's libm and BLAS).
+    r = ca.CartesianResolver(CRANE)
+    want = np.frombuffer(base64.b64decode("".join(PLAIN_ANSWERS))).reshape(64, 5)
+    got, meta = [], []
+    for q, v, tips in plain_cases():
+        res = r.solve(q, v, **tips)
+        got.append([*res.qdot, res.scale])
+        meta.append(
+            f"{res.status[0]}{int(res.damped)}{''.join(str(int(x)) for x in res.saturated)}"
+        )
+    assert " ".join(meta) == PLAIN_META
+    np.testing.assert_allclose(np.array(got), want, rtol=0, atol=1e-12)
+    assert len(set(PLAIN_META.split())) > 15  # the cases reach many branches
+
+
+def test_hydraulics_that_never_bind_leave_the_plain_answers():
+    # A pump and cylinders far beyond any command: the closed form with the scalar pump
+    # check, its rows in the dual method, and the resolver without them agree.
+    big = HydraulicModel(
+        main_boom=replace(HYD.main_boom, max_speed=1e3),
+        outer_boom=replace(HYD.outer_boom, max_speed=1e3),
+        telescope=replace(HYD.telescope, max_speed=1e3),
+        slew=HYD.slew,
+        pump_max_flow=1e9,
+    )
+    r, plain = ca.CartesianResolver(CRANE, hydraulics=big), ca.CartesianResolver(CRANE)
+    assert r.closed_form
+    rng = np.random.default_rng(11)
+    statuses = set()
+    for _ in range(10_000):
+        q = rng.uniform(LO - LIMIT_TOLERANCE, UP + LIMIT_TOLERANCE)
+        q = np.where(rng.random(4) < 0.15, np.where(rng.random(4) < 0.5, LO, UP), q)
+        d = rng.normal(size=3)
+        v = d / np.linalg.norm(d) * rng.choice([0.01, 0.1, 1.0, 3.0, 20.0])
+        a, b = r.solve(q, v), plain.solve(q, v)
+        # (to the enumeration's tolerance, 1e-10 absolute: commands far below it, ~1e-9 m/s,
+        # leave both answers within it of zero but not of each other)
+        np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-10)
+        assert (a.status, a.binding, a.damped) == (b.status, b.binding, b.damped), (q, v)
+        assert a.scale == pytest.approx(b.scale, abs=1e-9)
+        statuses.add(a.status)
+    assert statuses == {"tracked", "scaled", "blocked"}
+
+
+# -- the parts of the fast path ---------------------------------------------------------
+def test_the_lever_function_is_the_geometry():
+    for k, drive in zip((1, 2), HYD._drives):
+        lever = drive.lever_function()
+        for x in np.linspace(LO[k] - LIMIT_TOLERANCE, UP[k] + LIMIT_TOLERANCE, 2001):
+            want = drive.length_and_lever(float(x))[1]
+            assert lever(float(x)) == pytest.approx(want, rel=1e-12, abs=1e-15)
+
+
+def test_the_pump_in_scalar_arithmetic_is_its_rows():
+    # scale, binds and plane_rows of the pump against Limit's defaults, which use its 16 rows
+    pump = PumpFlowLimit(HYD)
+    assert pump.scalar and not Limit.scalar
+    rng = np.random.default_rng(5)
+    Q = HYD.pump_max_flow
+    n_rows = []
+    for _ in range(3000):
+        q = rng.uniform(LO, UP).tolist()
+        qdot = (rng.normal(size=4) * rng.choice([0.01, 0.3, 1.0])).tolist()
+        assert pump.scale(q, qdot, CFG.dt) == pytest.approx(
+            Limit.scale(pump, q, qdot, CFG.dt), rel=1e-12
+        )
+        on = (np.array(qdot) * Q / HYD.flow(q, qdot)).tolist()  # scaled onto the budget
+        assert pump.binds(q, on, CFG.dt) and Limit.binds(pump, q, on, CFG.dt)
+        assert pump.binds(q, qdot, CFG.dt) == Limit.binds(pump, q, qdot, CFG.dt)
+        # in the plane q̇ = u n + s p (s >= 0) the few rows are exactly the flow
+        n, p = rng.normal(size=4), rng.normal(size=4)
+        n[rng.random(4) < 0.1] = 0.0
+        rows = pump.plane_rows(q, n.tolist(), p.tolist(), CFG.dt)
+        n_rows.append(len(rows))
+        assert len(rows) <= 5 and all(d == Q for _, _, d in rows)
+        for u, s in rng.normal(size=(20, 2)) * [3.0, 1.0]:
+            s = abs(s) if rng.random() < 0.9 else 0.0
+            f = HYD.flow(q, (u * n + s * p).tolist())
+            assert max(a * u + c * s for a, c, _ in rows) == pytest.approx(f, rel=1e-9, abs=1e-9)
+    assert max(n_rows) == 5
+
+
+def test_the_dual_method_finds_the_enumerations_optimum():
+    # solve_plane_dual against solve_plane (vertex enumeration) on random 2-variable problems
+    rng = np.random.default_rng(6)
+    infeasible = 0
+    for _ in range(10_000):
+        n = rng.normal(size=4)
+        n /= np.linalg.norm(n)
+        p = rng.normal(size=4) * rng.uniform(0.1, 3.0)
+        w = rng.uniform(0.1, 1.0, size=4)
+        lo, hi = -rng.uniform(0.0, 1.0, size=4), rng.uniform(0.0, 1.0, size=4)
+        lo[rng.random(4) < 0.1] = 0.0
+        rows = [
+            (float(rng.normal()), float(rng.normal()), float(rng.uniform(0.0, 2.0)))
+            for _ in range(rng.integers(0, 9))
+        ]
+        s_lo = 0.0 if rng.random() < 0.9 else float(rng.uniform(0.0, 0.5))
+        s_hi = 1.0 if rng.random() < 0.8 else float(rng.uniform(s_lo, 1.0))
+        beta = float(np.sum(p * p / w)) + 1e-3
+        args = (n.tolist(), p.tolist(), w.tolist(), lo.tolist(), hi.tolist(), rows)
+        a = _qp.solve_plane(*args, s_lo, s_hi, 10.0, beta)
+        b = _qp.solve_plane_dual(*args, s_lo, s_hi, 10.0, beta)
+        assert (a is None) == (b is None)
+        if a is None:
+            infeasible += 1
+            continue
+        assert b == pytest.approx(a, abs=1e-9)
+    assert 100 < infeasible < 3000
+
+
+# -- the largest speed the limits allow: brute force ------------------------------------
+def speed_box(q: np.ndarray, cfg: ResolverConfig) -> tuple[list[float], list[float]]:
+    """Each joint's speed bounds: position within dt (standing still always allowed), the
+    joint speed, the cylinder's speed."""
+    vmax = np.minimum(cfg.max_joint_speed, CRANE.max_velocity)
+    cyl = np.array(HYD.joint_speed_limits(q))
+    lo = np.minimum(0.0, (LO - q + cfg.limit_margin) / cfg.dt)
+    hi = np.maximum(0.0, (UP - q - cfg.limit_margin) / cfg.dt)
+    return (
+        np.maximum.reduce([lo, -vmax, -cyl]).tolist(),
+        np.minimum.reduce([hi, vmax, cyl]).tolist(),
+    )
+
+
+def u_interval(s, x0, n, lo, hi, a, b, Q):
+    """The interval of u for which s x0 + u n lies within the box and the pump, or None.
+
+    The box gives an interval of u; the flow, convex and piecewise linear in u, is linear
+    between its kinks, so its sublevel set within that interval follows exactly from its
+    values there.
+    """
+    L, H = -math.inf, math.inf
+    for xk, nk, lk, hk in zip(x0, n, lo, hi):
+        x = s * xk
+        if abs(nk) < 1e-12:
+            if not lk - 1e-12 <= x <= hk + 1e-12:
+                return None
+            continue
+        u1, u2 = (lk - x) / nk, (hk - x) / nk
+        L, H = max(L, min(u1, u2)), min(H, max(u1, u2))
+    if L > H:
+        return None
+
+    def flow(u):
+        return sum(
+            max(ak * (s * xk + u * nk), -bk * (s * xk + u * nk))
+            for ak, bk, xk, nk in zip(a, b, x0, n)
+        )
+
+    kinks = {-s * xk / nk for xk, nk in zip(x0, n) if abs(nk) >= 1e-12}
+    us = sorted({L, H} | {u for u in kinks if L < u < H})
+    fs = [flow(u) for u in us]
+    ok = [k for k, f in enumerate(fs) if f <= Q * (1.0 + 1e-12)]
+    if not ok:
+        return None
+    i, j = ok[0], ok[-1]
+    uL = (
+        us[i] if i == 0 else us[i - 1] + (us[i] - us[i - 1]) * (fs[i - 1] - Q) / (fs[i - 1] - fs[i])
+    )
+    uH = (
+        us[j]
+        if j == len(us) - 1
+        else us[j] + (us[j + 1] - us[j]) * (Q - fs[j]) / (fs[j + 1] - fs[j])
+    )
+    return min(uL, us[i]), max(uH, us[j])
+
+
+def fastest(q: np.ndarray, target: np.ndarray, cfg: ResolverConfig, qp) -> tuple[float, float]:
+    """(s_max, s_low): the largest s in [0, 1] for which some q̇ with J q̇ = s target meets
+    every limit (bisection on s, each s an exact interval test on the null-space coordinate
+    u), and the least s the resolver's QP can answer given that s_max (see the test)."""
+    J = CRANE.tip_jacobian(q)  # Pinocchio
+    x0 = np.linalg.lstsq(J, target, rcond=None)[0]
+    n = np.linalg.svd(J)[2][-1]
+    lo, hi = speed_box(q, cfg)
+    a, b = HYD.flow_coefficients(q)
+    Q = HYD.pump_max_flow
+    args = (x0.tolist(), n.tolist(), lo, hi, a, b, Q)
+    if u_interval(1.0, *args) is not None:
+        s_max = 1.0
+    else:  # the feasible s are an interval from 0 (standing still meets every limit)
+        s0, s1 = 0.0, 1.0
+        for _ in range(45):
+            m = 0.5 * (s0 + s1)
+            s0, s1 = (m, s1) if u_interval(m, *args) is not None else (s0, m)
+        s_max = s0
+    # the cheapest motion at s_max in the QP's metric ...
+    uL, uH = u_interval(s_max, *args)
+    iw = 1.0 / qp.weights
+    u = min(max(-s_max * float(x0 @ (iw * n)) / float(n @ (iw * n)), uL), uH)
+    qd = s_max * x0 + u * n
+    eps, gamma = qp.P[4, 4], -qp.q[4]
+    cost = float(qd @ (iw * qd)) + eps * s_max**2
+    # ... and the cheapest at any speed per unit speed²: min over J x = target of xᵀ W⁻¹ x
+    beta = float(target @ np.linalg.lstsq(J @ np.diag(qp.weights) @ J.T, target, rcond=None)[0])
+    beta += eps
+    kappa = gamma / beta
+    s_low = kappa - math.sqrt((kappa - s_max) ** 2 + max(cost - beta * s_max**2, 0.0) / beta)
+    return s_max, s_low
+
+
+@pytest.mark.parametrize("kappa, n", [(CFG.scale_reward, 10_000), (1e6, 2000)])
+def test_the_tip_is_as_fast_as_the_limits_allow_against_a_brute_force(kappa, n):
+    # For random (q, v_tip) the fraction s of the (damped) command the resolver achieves,
+    # against s_max, the largest any joint velocity on the task's line J q̇ = s v meets
+    # every limit with (joint position and speed, cylinder speeds, pump flow). s <= s_max
+    # always. The QP maximises κ β s - ½ β s² - ½ q̇ᵀW⁻¹q̇ (β: what the full command costs),
+    # so it trades speed for joint effort: where s_max needs null-space motion that costs
+    # more than the cheapest motion, s may fall short of s_max, by no more than the
+    # optimality of the answer over the fastest motion z_m allows:
+    #   s >= κ - sqrt((κ - s_max)² + (c_m - β s_max²) / β),  c_m = z_mᵀ W⁻¹ z_m + ε s_max².
+    # With κ large (1e6) the bound vanishes: s = s_max. Tolerance 1e-7 on s: the answer
+    # meets the limits to ~1e-9 rad/s (clipped), the brute force is exact to ~1e-12.
+    cfg = ResolverConfig(scale_reward=kappa)
+    r = ca.CartesianResolver(CRANE, config=cfg, hydraulics=HYD)
+    rng = np.random.default_rng(int(kappa))
+    gaps, limited, pump = [], 0, 0
+    for _ in range(n):
+        q = rng.uniform(LO, UP)
+        q = np.where(rng.random(4) < 0.1, np.where(rng.random(4) < 0.5, LO, UP), q)
+        d = rng.normal(size=3)
+        v = d / np.linalg.norm(d) * rng.uniform(0.0, 2.5)
+        res = r.solve(q, v)
+        qp = r.build_qp(q, v)
+        if np.linalg.norm(qp.v_target) < 1e-9:
+            continue
+        s_max, s_low = fastest(q, qp.v_target, cfg, qp)
+        assert res.scale <= s_max + 1e-7, (q, v)
+        assert res.scale >= s_low - 1e-7, (q, v)
+        if kappa >= 1e6:
+            assert res.scale == pytest.approx(s_max, abs=1e-7), (q, v)
+        gaps.append(s_max - res.scale)
+        limited += s_max < 1.0
+        pump += "pump_flow" in res.binding
+    assert limited > n // 4 and pump > n // 10  # the limits, the pump among them, do bind
+    if kappa < 1e6:  # the trade-off is real at the default: see docs/hydraulics.md
+        assert max(gaps) > 1e-3

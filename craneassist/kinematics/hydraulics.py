@@ -15,7 +15,11 @@ gear ratio over 2π). At joint positions q this gives
 :meth:`HydraulicModel.limits` turns these into resolver limits (:mod:`.limits`):
 :class:`CylinderSpeedLimit`, a box, and :class:`PumpFlowLimit`, whose rows are the flow
 budget for every combination of motion directions (the flow is convex and piecewise
-linear in q̇, so these 16 rows are exact).
+linear in q̇, so these 16 rows are exact). The resolver's closed form asks the pump in
+plain floats instead (:attr:`~craneassist.kinematics.limits.Limit.scalar`): the flow of a
+motion, and the few rows a plane of motions crosses. The lever arms, speed limits and flow
+coefficients at a configuration are computed once per configuration, in scalar
+arithmetic (:meth:`_BoomDrive.lever_function`).
 
 Geometry: the points are given in the URDF's link frames [m]. A boom joint turns its link
 about its axis ``a`` (horizontal, the crane's usual layout); everything lies in the plane
@@ -28,10 +32,10 @@ from __future__ import annotations
 
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -193,6 +197,55 @@ class _BoomDrive:
         length = math.hypot(*d)
         return length, _dot(d, dC) / length
 
+    def lever_function(self) -> Callable[[float], float]:
+        """The function q -> lever arm dl/dq [m/rad] of :meth:`length_and_lever`, in scalar
+        arithmetic with the geometry bound (the resolver asks for it at every tick)."""
+        cos, sin, sqrt = math.cos, math.sin, math.sqrt
+        e0, e1 = self.end
+        b0, b1 = self.base
+        if self.linkage is None:
+
+            def lever(q: float) -> float:
+                c, s = cos(q), sin(q)
+                E0, E1 = c * e0 - s * e1, s * e0 + c * e1
+                d0, d1 = E0 - b0, E1 - b1
+                return (b0 * E1 - b1 * E0) / sqrt(d0 * d0 + d1 * d1)  # d·perp(E) / |d|
+
+            return lever
+        (D0, D1), r, L, elbow = self.linkage
+        k, r2 = r * r - L * L, r * r
+        G0, G1 = D0 - b0, D1 - b1  # base to pivot
+        nan = math.nan
+
+        def lever_linkage(q: float) -> float:
+            c, s = cos(q), sin(q)
+            E0, E1 = c * e0 - s * e1, s * e0 + c * e1
+            u0, u1 = E0 - D0, E1 - D1  # pivot to end point, length d
+            inv = 1.0 / (u0 * u0 + u1 * u1)
+            a = 0.5 * (k * inv + 1.0)  # along u to the foot of C, over d
+            h2 = r2 * inv - a * a  # (C's distance from that line over d)²
+            if h2 < 0.0:
+                return nan
+            h = elbow * sqrt(h2)
+            C0, C1 = a * u0 - h * u1, a * u1 + h * u0  # C - pivot; the rocker turns about it
+            # C moves along perp(C - pivot), keeping its distance to E: (C - E)·(Ċ - Ė) = 0
+            w0, w1 = C0 - u0, C1 - u1  # C - E
+            alpha = (w1 * E0 - w0 * E1) / (w1 * C0 - w0 * C1)
+            g0, g1 = G0 + C0, G1 + C1  # C - base
+            return alpha * (g1 * C0 - g0 * C1) / sqrt(g0 * g0 + g1 * g1)
+
+        return lever_linkage
+
+
+class _State(NamedTuple):
+    """The model at one configuration (:meth:`HydraulicModel._state`)."""
+
+    arms: tuple[float, float, float]  # lever arms of the three cylinders [m/rad, m/rad, m/m]
+    lo: list[float]  # joint speed limits, negative [rad/s, m/s]
+    hi: list[float]  # joint speed limits [rad/s, m/s]
+    a: list[float]  # flow per forward joint speed [L/min per rad/s or m/s]
+    b: list[float]  # flow per backward joint speed
+
 
 def _vec3(x: Any, name: str) -> tuple[float, float, float]:
     try:
@@ -266,15 +319,56 @@ class HydraulicModel:
             drives.append(_BoomDrive(cyl, origin, axis / np.linalg.norm(axis), name))
         self._drives = tuple(drives)
         self._check_ranges()
-        # the last configuration's lever arms and flow coefficients (one entry each: the
-        # resolver asks for them several times per tick)
-        self._cache: tuple[tuple[float, ...], Any] = ((), None)
-        self._coef_cache: tuple[tuple[float, ...], Any] = ((), None)
         #: (piston, annulus) area of each cylinder [L/min per m/s]
         self._areas = [
             (c.piston_area * LITRES_PER_MINUTE, c.annulus_area * LITRES_PER_MINUTE)
             for c in (main_boom, outer_boom, telescope)
         ]
+        self._at = self._evaluator()
+        self._qb: Any = math.nan  # (q_b, q_c) of the last _state: none yet
+        self._qc: Any = math.nan
+        self._last: _State = self._at(0.0, 0.0)
+
+    def _evaluator(self) -> Callable[[float, float], _State]:
+        """The function (q_b, q_c) -> :class:`_State`, with the model's figures bound."""
+        lever_b, lever_c = (d.lever_function() for d in self._drives)
+        slew = self.slew.max_speed if self.slew.max_speed is not None else math.inf
+        vb, vc, vd = self.main_boom.max_speed, self.outer_boom.max_speed, self.telescope.max_speed
+        (pb, rb), (pc, rc), (pd, rd) = self._areas
+        disp = self.slew.displacement * LITRES_PER_MINUTE
+        new = tuple.__new__
+
+        def at(qb: float, qc: float) -> _State:
+            Lb, Lc = lever_b(qb), lever_c(qc)
+            # joint k needs max(a_k q̇_k, -b_k q̇_k): q̇ > 0 extends a cylinder of lever > 0
+            if Lb > 0.0:
+                hb, ab, bb = vb / Lb, pb * Lb, rb * Lb
+            else:
+                hb, ab, bb = -vb / Lb, -rb * Lb, -pb * Lb
+            if Lc > 0.0:
+                hc, ac, bc = vc / Lc, pc * Lc, rc * Lc
+            else:
+                hc, ac, bc = -vc / Lc, -rc * Lc, -pc * Lc
+            return new(
+                _State,
+                (
+                    (Lb, Lc, 1.0),
+                    [-slew, -hb, -hc, -vd],
+                    [slew, hb, hc, vd],
+                    [disp, ab, ac, pd],
+                    [disp, bb, bc, rd],
+                ),
+            )
+
+        return at
+
+    def _state(self, q: Sequence[float]) -> _State:
+        """The model at ``q``; the last one is kept (the resolver asks several times per tick)."""
+        qb, qc = q[1], q[2]
+        if qb != self._qb or qc != self._qc:
+            self._last = self._at(float(qb), float(qc))
+            self._qb, self._qc = qb, qc
+        return self._last
 
     def _check_ranges(self) -> None:
         """Over each boom joint's range (and the drift past its limits the resolver
@@ -313,57 +407,35 @@ class HydraulicModel:
 
     def lever_arms(self, q: Sequence[float]) -> tuple[float, float, float]:
         """dl/dq of the main-boom, outer-boom [m/rad] and telescope [m/m] cylinders."""
-        key = (float(q[1]), float(q[2]))
-        if self._cache[0] == key:
-            return self._cache[1]
-        _, Lb = self._drives[0].length_and_lever(key[0])
-        _, Lc = self._drives[1].length_and_lever(key[1])
-        arms = (Lb, Lc, 1.0)
-        self._cache = (key, arms)
-        return arms
+        return self._state(q).arms
 
     def joint_speed_limits(self, q: Sequence[float]) -> list[float]:
         """Each joint's top speed from its actuator [rad/s, rad/s, rad/s, m/s]: the
         cylinder's top speed over its lever arm (the slew's: its motor's, or inf)."""
-        Lb, Lc, Ld = self.lever_arms(q)
-        slew = self.slew.max_speed if self.slew.max_speed is not None else math.inf
-        return [
-            slew,
-            self.main_boom.max_speed / abs(Lb),
-            self.outer_boom.max_speed / abs(Lc),
-            self.telescope.max_speed / abs(Ld),
-        ]
+        return list(self._state(q).hi)
 
     def flow_coefficients(self, q: Sequence[float]) -> tuple[list[float], list[float]]:
         """(a, b) [L/min per rad/s or m/s]: joint k needs max(a_k q̇_k, -b_k q̇_k) L/min."""
-        key = (float(q[1]), float(q[2]))
-        if self._coef_cache[0] == key:
-            return self._coef_cache[1]
-        coef = self._flow_coefficients(q)
-        self._coef_cache = (key, coef)
-        return coef
-
-    def _flow_coefficients(self, q: Sequence[float]) -> tuple[list[float], list[float]]:
-        a = [self.slew.displacement * LITRES_PER_MINUTE]
-        b = [a[0]]
-        for (push, pull), lever in zip(self._areas, self.lever_arms(q)):
-            if lever >= 0.0:  # q̇ > 0 extends the cylinder
-                a.append(push * lever)
-                b.append(pull * lever)
-            else:  # q̇ > 0 retracts it
-                a.append(-pull * lever)
-                b.append(-push * lever)
-        return a, b
+        st = self._state(q)
+        return list(st.a), list(st.b)
 
     def flows(self, q: Sequence[float], qdot: Sequence[float]) -> list[float]:
         """Flow each actuator needs for joint velocities ``qdot`` [L/min]: slew motor,
         main-boom, outer-boom and telescope cylinders."""
-        a, b = self.flow_coefficients(q)
-        return [max(ak * x, -bk * x) for ak, bk, x in zip(a, b, qdot)]
+        st = self._state(q)
+        return [max(ak * x, -bk * x) for ak, bk, x in zip(st.a, st.b, qdot)]
 
     def flow(self, q: Sequence[float], qdot: Sequence[float]) -> float:
         """Total flow the pump must deliver for joint velocities ``qdot`` [L/min]."""
-        return sum(self.flows(q, qdot))
+        st = self._last if q[1] == self._qb and q[2] == self._qc else self._state(q)
+        _, _, _, (a0, a1, a2, a3), (b0, b1, b2, b3) = st
+        x0, x1, x2, x3 = qdot
+        return 0.0 + (  # + 0.0: no -0.0 at rest
+            (a0 * x0 if x0 > 0.0 else -b0 * x0)
+            + (a1 * x1 if x1 > 0.0 else -b1 * x1)
+            + (a2 * x2 if x2 > 0.0 else -b2 * x2)
+            + (a3 * x3 if x3 > 0.0 else -b3 * x3)
+        )
 
     def cylinder_speeds(
         self, q: Sequence[float], qdot: Sequence[float]
@@ -458,18 +530,26 @@ class CylinderSpeedLimit(BoxLimit):
         self.model = model
 
     def box(self, q: list[float], dt: float) -> tuple[list[float], list[float]]:
-        hi = self.model.joint_speed_limits(q)
-        return [-x for x in hi], hi
+        st = self.model._state(q)
+        return st.lo, st.hi
 
 
 class PumpFlowLimit(Limit):
     """The flow all joints need together within the pump's (:meth:`HydraulicModel.flow`):
-    ``Σ_k max(a_k q̇_k, -b_k q̇_k) <= Q``, as one row per sign pattern of q̇ [L/min]."""
+    ``Σ_k max(a_k q̇_k, -b_k q̇_k) <= Q``, as one row per sign pattern of q̇ [L/min].
+
+    The flow is evaluated in scalar arithmetic (:attr:`Limit.scalar`): the resolver checks
+    the tip task's motion against it directly, and its 2-variable problem takes only the
+    rows of the sign patterns the plane of motions crosses (at most 5 of the 16).
+    """
 
     name = "pump_flow"
+    scalar = True
 
     def __init__(self, model: HydraulicModel):
         self.model = model
+        self._flow = model.flow
+        self._Q = model.pump_max_flow
 
     #: Row m, joint k: moving backwards (-b_k) where bit k of m is set, else forwards (a_k).
     _BACK = np.array([[(m >> k) & 1 == 1 for k in range(4)] for m in range(16)])
@@ -478,3 +558,42 @@ class PumpFlowLimit(Limit):
         a, b = self.model.flow_coefficients(q)
         G = np.where(self._BACK, -np.array(b), np.array(a))
         return Constraint(G, np.full(16, self.model.pump_max_flow))
+
+    def scale(self, q: list[float], qdot: list[float], dt: float) -> float:
+        f = self._flow(q, qdot)
+        Q = self._Q
+        return 1.0 if f <= Q else Q / f  # the flow is positively homogeneous in q̇
+
+    def binds(self, q: list[float], qdot: list[float], dt: float) -> bool:
+        Q = self.model.pump_max_flow
+        return self.model.flow(q, qdot) >= Q - 1e-9 * (1.0 + Q)
+
+    def plane_rows(
+        self, q: list[float], n: list[float], p: list[float], dt: float
+    ) -> list[tuple[float, float, float]]:
+        # Over s > 0, q̇ = s (t n + p) with t = u / s: joint k changes direction where
+        # t n_k + p_k = 0. Between those (at most 4) values of t the sign pattern is fixed
+        # and its row is the flow there; the rays s = 0 are the ends t -> ±inf.
+        st = self.model._state(q)
+        a0, a1, a2, a3 = st.a
+        b0, b1, b2, b3 = st.b
+        n0, n1, n2, n3 = n
+        p0, p1, p2, p3 = p
+        cuts = sorted({-pk / nk for nk, pk in zip(n, p) if nk != 0.0})
+        if cuts:
+            ts = [cuts[0] - 1.0 - abs(cuts[0])]
+            ts += [0.5 * (x + y) for x, y in zip(cuts, cuts[1:])]
+            ts.append(cuts[-1] + 1.0 + abs(cuts[-1]))
+        else:
+            ts = [0.0]
+        Q = self.model.pump_max_flow
+        rows = []
+        for t in ts:
+            g0 = a0 if t * n0 + p0 > 0.0 else -b0
+            g1 = a1 if t * n1 + p1 > 0.0 else -b1
+            g2 = a2 if t * n2 + p2 > 0.0 else -b2
+            g3 = a3 if t * n3 + p3 > 0.0 else -b3
+            rows.append(
+                (g0 * n0 + g1 * n1 + g2 * n2 + g3 * n3, g0 * p0 + g1 * p1 + g2 * p2 + g3 * p3, Q)
+            )
+        return rows

@@ -8,7 +8,12 @@ given into its QP (:func:`craneassist.kinematics.resolver.build_qp`).
 
 A limit that bounds each joint on its own is a :class:`BoxLimit`: ``lo <= q̇ <= hi``
 (:meth:`BoxLimit.box`), which the resolver intersects joint by joint instead of adding
-rows. Here:
+rows. Any other limit may be :attr:`Limit.scalar`: it then answers, in plain floats, how far
+a motion may go (:meth:`Limit.scale`), whether a motion is on its boundary
+(:meth:`Limit.binds`) and, for the resolver's 2-variable problem, the half-planes it cuts
+from a plane of motions (:meth:`Limit.plane_rows`); the resolver's closed form then needs no
+rows from it (the hydraulic pump, :class:`~craneassist.kinematics.hydraulics.PumpFlowLimit`,
+is one). Here:
 
 - :class:`VelocityLimit`: ``|q̇_k| <= v_max,k`` [rad/s or m/s].
 - :class:`ConfigurationLimit`: no joint passes a position limit within dt; it also gives
@@ -53,10 +58,38 @@ class Limit:
     """
 
     name: str = "limit"
+    #: True where :meth:`scale`, :meth:`binds` and :meth:`plane_rows` are evaluated in
+    #: scalar arithmetic, not from the rows: the resolver's closed form then checks the tip
+    #: task's motion against the limit without building its rows (the default methods
+    #: build them).
+    scalar: bool = False
 
     def compute_qp_inequalities(self, q: Sequence[float], dt: float) -> Constraint:
         """The rows ``G q̇ <= h`` at joint positions ``q`` [rad, m] for the period ``dt`` [s]."""
         raise NotImplementedError
+
+    def scale(self, q: list[float], qdot: list[float], dt: float) -> float:
+        """The largest t in [0, 1] with t q̇ within the limit: 1.0 where q̇ is (standing
+        still always is, so the allowed t are an interval from 0)."""
+        G, h = self.compute_qp_inequalities(q, dt)
+        over = G @ qdot
+        big = over > h
+        if not big.any():
+            return 1.0
+        return float(np.min(np.maximum(h[big], 0.0) / over[big]))
+
+    def binds(self, q: list[float], qdot: list[float], dt: float) -> bool:
+        """True where q̇ lies on the limit's boundary (a row within 1e-9 of its bound)."""
+        G, h = self.compute_qp_inequalities(q, dt)
+        return bool(np.any(G @ qdot >= h - 1e-9 * (1.0 + np.abs(h))))
+
+    def plane_rows(
+        self, q: list[float], n: list[float], p: list[float], dt: float
+    ) -> list[tuple[float, float, float]]:
+        """The limit on the motions q̇ = u n + s p with s >= 0, as half-planes
+        ``a u + c s <= d`` (:func:`craneassist.kinematics.qp.solve_plane`'s rows)."""
+        G, h = self.compute_qp_inequalities(q, dt)
+        return list(zip((G @ n).tolist(), (G @ p).tolist(), h.tolist()))
 
 
 class BoxLimit(Limit):
@@ -141,13 +174,17 @@ class ConfigurationLimit(BoxLimit):
         # (lower, upper, 1 / weight ramp) per joint
         self._joints = tuple((a, b, 1.0 / (weight_margin * (b - a))) for a, b in zip(lo, up))
         self._evaluators: dict[tuple, Callable] = {}
+        self._boxes: dict[float, Callable] = {}  # the evaluators of box() by dt
 
     def weights(self, q: list[float]) -> list[float]:
         """Articulation weights in [weight_floor, 1] at joint positions ``q`` [rad, m]."""
         return self.bounds(q, 1.0, _NO_BOX)[0]
 
     def box(self, q: list[float], dt: float) -> tuple[list[float], list[float]]:
-        _, lo, hi = self.bounds(q, dt, _NO_BOX)
+        fn = self._boxes.get(dt)
+        if fn is None:
+            fn = self._boxes[dt] = self.evaluator(dt, _NO_BOX)
+        _, lo, hi = fn(q)
         return lo, hi
 
     def bounds(
@@ -253,13 +290,58 @@ class JointBounds:
             lo, hi = within
             self._bounds = lambda q: ([1.0, 1.0, 1.0, 1.0], lo, hi)
         #: The function q -> (weights, lo, hi): :meth:`__call__`, or the configuration
-        #: limit's evaluator itself where nothing else varies with q.
+        #: limit's evaluator itself where nothing else varies with q, or that with one
+        #: other box in one pass.
         self.evaluate = self if self._varying else self._bounds
+        if len(self._varying) == 1:
+            self.evaluate = self._with(self._bounds, self._varying[0].box, dt)
+
+    @staticmethod
+    def _with(
+        bounds: Callable[[list[float]], tuple[list[float], list[float], list[float]]],
+        box: Callable[[list[float], float], tuple[list[float], list[float]]],
+        dt: float,
+    ) -> Callable[[list[float]], tuple[list[float], list[float], list[float]]]:
+        """:meth:`__call__` for one varying box ``box`` besides ``bounds``."""
+
+        def evaluate(q: list[float]) -> tuple[list[float], list[float], list[float]]:
+            w, (l0, l1, l2, l3), (h0, h1, h2, h3) = bounds(q)
+            (m0, m1, m2, m3), (k0, k1, k2, k3) = box(q, dt)
+            return (
+                w,
+                [
+                    l0 if l0 > m0 else m0,
+                    l1 if l1 > m1 else m1,
+                    l2 if l2 > m2 else m2,
+                    l3 if l3 > m3 else m3,
+                ],
+                [
+                    h0 if h0 < k0 else k0,
+                    h1 if h1 < k1 else k1,
+                    h2 if h2 < k2 else k2,
+                    h3 if h3 < k3 else k3,
+                ],
+            )
+
+        return evaluate
 
     def __call__(self, q: list[float]) -> tuple[list[float], list[float], list[float]]:
         """(weights, lo, hi) at joint positions ``q`` [rad, m]; weights in (0, 1], bounds
         [rad/s or m/s]."""
-        w, lo, hi = self._bounds(q)
-        if self._varying:
-            lo, hi = intersect([(lo, hi)] + [lim.box(q, self.dt) for lim in self._varying])
-        return w, lo, hi
+        w, (l0, l1, l2, l3), (h0, h1, h2, h3) = self._bounds(q)
+        dt = self.dt
+        for lim in self._varying:
+            (m0, m1, m2, m3), (k0, k1, k2, k3) = lim.box(q, dt)
+            l0, l1, l2, l3 = (
+                l0 if l0 > m0 else m0,
+                l1 if l1 > m1 else m1,
+                l2 if l2 > m2 else m2,
+                l3 if l3 > m3 else m3,
+            )
+            h0, h1, h2, h3 = (
+                h0 if h0 < k0 else k0,
+                h1 if h1 < k1 else k1,
+                h2 if h2 < k2 else k2,
+                h3 if h3 < k3 else k3,
+            )
+        return w, [l0, l1, l2, l3], [h0, h1, h2, h3]

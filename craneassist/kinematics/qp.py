@@ -271,3 +271,81 @@ def solve_plane(
         if feasible(u, s):
             return u, s
     return None
+
+
+def solve_plane_dual(
+    n: list[float],
+    p: list[float],
+    w: list[float],
+    lo: list[float],
+    hi: list[float],
+    rows: list[Row],
+    s_lo: float,
+    s_hi: float,
+    kappa: float,
+    beta: float,
+) -> tuple[float, float] | None:
+    """The problem of :func:`solve_plane` (same arguments, same optimum) by a dual
+    active-set method, whose work grows linearly with the rows.
+
+    From t* = (0, κ), each step takes the most violated half-plane j and moves to the
+    optimum on j's line within the (at most two) half-planes of the working set: the
+    projection onto the line, clamped to the segment the others leave (a vertex). The
+    objective rises at every step, so no working set repeats; on a crane a few steps
+    suffice. Where the steps do not settle (tolerance on nearly parallel lines) or the
+    segment is empty, :func:`solve_plane` decides.
+    """
+    if any(n):
+        alpha = sum(x * x / wk for x, wk in zip(n, w))
+    else:  # rank(J) < 3 exactly: no null-space freedom
+        alpha = 1.0
+    ia, ib = 1.0 / alpha, 1.0 / beta
+    cons = []
+    for nk, pk, lk, hk in zip(n, p, lo, hi):
+        if abs(nk) + abs(pk) > 1e-14:
+            cons.append((nk, pk, hk))
+            cons.append((-nk, -pk, -lk))
+    cons += rows
+    cons.append((0.0, 1.0, s_hi))
+    cons.append((0.0, -1.0, -s_lo))
+    u, s = 0.0, kappa
+    work: list[Row] = []
+    for _ in range(2 * len(cons) + 4):
+        worst, j = 0.0, None
+        for con in cons:  # the most violated, beyond rounding (relative: t* may be tiny)
+            a, c, d = con
+            x, y = a * u, c * s
+            e = x + y - d
+            if e > worst and e > 1e-11 * (abs(x) + abs(y) + abs(d)):
+                worst, j = e, con
+        if j is None:
+            return u, s
+        a, c, d = j
+        # the optimum on j's line: the projection of t* onto it, at τ = 0 along e = (-c, a) ...
+        lam = (c * kappa - d) / (a * a * ia + c * c * ib)
+        u0, s0 = -lam * a * ia, kappa - lam * c * ib
+        t_lo, t_hi, lo_con, hi_con = -math.inf, math.inf, None, None
+        for con in work:  # ... clamped to the segment the working set leaves
+            a2, c2, d2 = con
+            g = c2 * a - a2 * c  # (a2, c2)·e
+            r = d2 - a2 * u0 - c2 * s0
+            if abs(g) <= 1e-12 * (abs(a2) + abs(c2)) * (abs(a) + abs(c)):
+                if r < -1e-11 * (abs(a2 * u0) + abs(c2 * s0) + abs(d2)):  # parallel, excluded:
+                    # let the enumeration decide
+                    return solve_plane(n, p, w, lo, hi, rows, s_lo, s_hi, kappa, beta)
+            elif g > 0.0:
+                if r / g < t_hi:
+                    t_hi, hi_con = r / g, con
+            elif r / g > t_lo:
+                t_lo, lo_con = r / g, con
+        if t_lo > t_hi:
+            return solve_plane(n, p, w, lo, hi, rows, s_lo, s_hi, kappa, beta)
+        clamp = hi_con if t_hi < 0.0 else (lo_con if t_lo > 0.0 else None)
+        if clamp is None:
+            u, s, work = u0, s0, [j]
+        else:  # the vertex of j and the clamping half-plane
+            a2, c2, d2 = clamp
+            det = a * c2 - c * a2
+            u, s = (d * c2 - d2 * c) / det, (a * d2 - a2 * d) / det
+            work = [j, clamp]
+    return solve_plane(n, p, w, lo, hi, rows, s_lo, s_hi, kappa, beta)

@@ -8,16 +8,20 @@ tip moves along the command or slower along it, never elsewhere, and every limit
 
 1. read q and v_tip (checked; errors name what is wrong);
 2. the limits at q: articulation weights, the box ``lo <= q̇ <= hi`` of the box limits,
-   the rows ``G q̇ <= h`` of the others;
+   the rows ``G q̇ <= h`` of the others (for the closed form, where every other limit is
+   :attr:`~.limits.Limit.scalar`, no rows: each is asked about the motions it meets);
 3. the tip task (:mod:`.tip`): the weighted, damped pseudo-inverse p of v_tip;
 4. the QP: in closed form (``"analytic"``: q̇ = p where that is within the limits, else
-   the 2-variable problem of :func:`.qp.solve_plane`) or by a QP solver
+   the 2-variable problem: :func:`.qp.solve_plane` for the box alone,
+   :func:`.qp.solve_plane_dual` with the other limits' half-planes) or by a QP solver
    (:mod:`.qp_backends`) on :meth:`CartesianResolver.build_qp`'s problem;
 5. the :class:`Resolution`.
 
-The first case of the closed form, q̇ = p within the box, is most ticks; on a crane of the
-usual layout it computes p in closed form (:class:`.tip.ChainTip`, no Pinocchio call).
-Everything else works from Pinocchio's Jacobian (:class:`.tip.PinocchioTip`).
+The first case of the closed form, q̇ = p within the limits, is most ticks; on a crane of
+the usual layout it computes p in closed form (:class:`.tip.ChainTip`, no Pinocchio call),
+and checks p against the scalar limits (the hydraulic model's pump: p's flow, four
+products) in plain floats. Everything else works from Pinocchio's Jacobian
+(:class:`.tip.PinocchioTip`).
 """
 
 from __future__ import annotations
@@ -65,6 +69,7 @@ class _Tick(NamedTuple):
     h: np.ndarray | None
     row_limits: list[str]  # the name of each row's limit
     tips: TipConstraints | None
+    scalars: tuple[Limit, ...]  # the limits that are not boxes where they are not rows
 
 
 class Resolution(NamedTuple):
@@ -159,11 +164,22 @@ class CartesianResolver:
         self._box_limits = [lim for lim in self.limits if isinstance(lim, BoxLimit)]
         self._bounds = JointBounds(self._box_limits, cfg.dt).evaluate
         self._others = [lim for lim in self.limits if not isinstance(lim, BoxLimit)]
+        # The closed form asks limits that are not boxes in scalar arithmetic where each
+        # can answer so (Limit.scalar), instead of building their rows.
+        self._scalars: tuple[Limit, ...] = ()
+        if self._backend is None and self._others and all(lim.scalar for lim in self._others):
+            self._scalars = tuple(self._others)
+        self._flow = None if hydraulics is None else hydraulics.flow
         self._tip = PinocchioTip(crane, cfg.singular_value, cfg.damping)
         self._step = self._tip.step
-        # the closed form of the first case, on the usual crane layout without other rows
+        # the closed form of the first case, on the usual crane layout, where the limits
+        # that are not boxes (if any) are asked in scalar arithmetic
         self._first = None
-        if crane.chain is not None and self._backend is None and not self._others:
+        if (
+            crane.chain is not None
+            and self._backend is None
+            and (not self._others or self._scalars)
+        ):
             self._first = ChainTip(crane.chain, cfg.singular_value, cfg.damping).step
         tol = cfg.limit_tolerance
         self._accept = tuple(
@@ -174,8 +190,9 @@ class CartesianResolver:
 
     @property
     def closed_form(self) -> bool:
-        """True where commands within the box are resolved in closed form (the crane has the
-        usual layout, the backend is ``"analytic"`` and every limit is a box)."""
+        """True where commands within the limits are resolved in closed form (the crane has
+        the usual layout, the backend is ``"analytic"`` and every limit is a box or
+        :attr:`~.limits.Limit.scalar`)."""
         return self._first is not None
 
     # -- one tick ---------------------------------------------------------------------
@@ -270,7 +287,14 @@ class CartesianResolver:
                 )
             else:
                 sat = None
+            if sat is not None and self._scalars:  # and within the other limits
+                dt = self.config.dt
+                for lim in self._scalars:
+                    if lim.scale(ql, p, dt) < 1.0:
+                        sat = None
+                        break
             if sat is not None:
+                flow = self._flow
                 return tuple.__new__(
                     Resolution,
                     (
@@ -282,11 +306,13 @@ class CartesianResolver:
                         "tracked",
                         damped,
                         self.solver,
-                        None,
+                        None if flow is None else flow(ql, p),
                         (),
                     ),
                 )
-        return self._solve(self._tick(ql, w, lo, hi, self._step(ql, w, vl), A, b))
+        return self._solve(
+            self._tick(ql, w, lo, hi, self._step(ql, w, vl), A, b, not self._scalars)
+        )
 
     def _tick(
         self,
@@ -297,11 +323,15 @@ class CartesianResolver:
         step: TipStep,
         A: Any,
         b: Any,
+        rows: bool = True,
     ) -> _Tick:
-        """The tick of the QP proper: the tip task, the limits' rows, the tip constraints."""
+        """The tick of the QP proper: the tip task, the limits' rows (``rows``; else the
+        limits asked in scalar arithmetic), the tip constraints."""
         p, v, damped, _, terms = step
         tips = None if A is None and b is None else TipConstraints(A, b, v)
-        return _Tick(ql, p, v, damped, terms, w, lo, hi, *self._rows(ql), tips)
+        if rows:
+            return _Tick(ql, p, v, damped, terms, w, lo, hi, *self._rows(ql), tips, ())
+        return _Tick(ql, p, v, damped, terms, w, lo, hi, *_NO_ROWS, tips, self._scalars)
 
     def _solve(self, t: _Tick) -> Resolution:
         tips = t.tips
@@ -322,8 +352,11 @@ class CartesianResolver:
         kappa = self.config.scale_reward
         s = s_hi if kappa > s_hi else (s_lo if kappa < s_lo else kappa)
         qdot = [s * pk for pk in p]
-        if all(lk <= x <= hk for x, lk, hk in zip(qdot, lo, hi)) and (
-            G is None or h is None or bool(np.all(G @ qdot <= h))
+        dt = self.config.dt
+        if (
+            all(lk <= x <= hk for x, lk, hk in zip(qdot, lo, hi))
+            and (G is None or h is None or bool(np.all(G @ qdot <= h)))
+            and all(lim.scale(t.q, qdot, dt) >= 1.0 for lim in t.scalars)
         ):
             return self._finish(t, qdot, s)
         # ... and where the limits cut it off, the 2-variable problem over the polygon.
@@ -334,7 +367,12 @@ class CartesianResolver:
             if G is None or h is None
             else list(zip((G @ n).tolist(), (G @ p).tolist(), h.tolist()))
         )
-        us = _qp.solve_plane(n, p, w, lo, hi, rows, s_lo, s_hi, kappa, beta)
+        for lim in t.scalars:
+            rows += lim.plane_rows(t.q, n, p, dt)
+        # (the box alone: by enumeration; with the other limits' rows: the dual method, whose
+        # work grows linearly with the rows)
+        solve = _qp.solve_plane_dual if rows else _qp.solve_plane
+        us = solve(n, p, w, lo, hi, rows, s_lo, s_hi, kappa, beta)
         if us is None:
             return self._finish(t, [0.0, 0.0, 0.0, 0.0], 0.0, "infeasible")
         u, s = us
@@ -360,6 +398,11 @@ class CartesianResolver:
                 worst = float(np.min(np.maximum(t.h[big], 0.0) / over[big]))
                 qdot = [worst * x for x in qdot]
                 s *= worst
+        for lim in t.scalars:  # the same for the limits asked in scalar arithmetic
+            worst = lim.scale(t.q, qdot, self.config.dt)
+            if worst < 1.0:
+                qdot = [worst * x for x in qdot]
+                s *= worst
         if status is None:
             v0, v1, v2 = t.v
             if s >= 1.0 - 1e-9 or (v0 == 0.0 and v1 == 0.0 and v2 == 0.0):
@@ -368,7 +411,7 @@ class CartesianResolver:
                 status = "blocked"
             else:
                 status = "scaled"
-        hyd = self.hydraulics
+        flow = self._flow
         return tuple.__new__(
             Resolution,
             (
@@ -380,7 +423,7 @@ class CartesianResolver:
                 status,
                 t.damped,
                 self.solver,
-                None if hyd is None else hyd.flow(t.q, qdot),
+                None if flow is None else flow(t.q, qdot),
                 () if status == "tracked" else self._binding(t, qdot, s),
             ),
         )
@@ -388,10 +431,14 @@ class CartesianResolver:
     def _binding(self, t: _Tick, qdot: list[float], s: float) -> tuple[str, ...]:
         """The limits whose constraints are active at the answer, in the order given."""
         names = []
-        for lim in self._box_limits:
+        at = [
+            k for k, (x, L, H) in enumerate(zip(qdot, t.lo, t.hi)) if x >= H - 1e-9 or x <= L + 1e-9
+        ]
+        for lim in self._box_limits if at else ():  # those that set a bound a joint is on
             lo, hi = lim.box(t.q, self.config.dt)
-            for x, lk, hk, L, H in zip(qdot, lo, hi, t.lo, t.hi):
-                if (x >= H - 1e-9 and hk <= H + 1e-12) or (x <= L + 1e-9 and lk >= L - 1e-12):
+            for k in at:
+                x, L, H = qdot[k], t.lo[k], t.hi[k]
+                if (x >= H - 1e-9 and hi[k] <= H + 1e-12) or (x <= L + 1e-9 and lo[k] >= L - 1e-12):
                     names.append(lim.name)
                     break
         if t.G is not None and t.h is not None:
@@ -399,6 +446,9 @@ class CartesianResolver:
             for name in (t.row_limits[k] for k in np.flatnonzero(active)):
                 if name not in names:
                     names.append(name)
+        for other in t.scalars:
+            if other.binds(t.q, qdot, self.config.dt) and other.name not in names:
+                names.append(other.name)
         tips = t.tips
         if tips is not None and (
             tips.infeasible
