@@ -19,8 +19,9 @@ from craneassist.kinematics.hydraulics import (
     Linkage,
     PumpFlowLimit,
 )
-from craneassist.kinematics.limits import Limit
+from craneassist.kinematics.limits import BoxLimit, ConfigurationLimit, JointBounds, Limit
 from craneassist.kinematics.resolver import ResolverConfig
+from craneassist.kinematics.tip import ChainTip
 
 CRANE = ca.CraneModel.default()
 LO, UP = CRANE.lower, CRANE.upper
@@ -394,6 +395,47 @@ def test_the_lever_function_is_the_geometry():
         for x in np.linspace(LO[k] - LIMIT_TOLERANCE, UP[k] + LIMIT_TOLERANCE, 2001):
             want = drive.length_and_lever(float(x))[1]
             assert lever(float(x)) == pytest.approx(want, rel=1e-12, abs=1e-15)
+
+
+def test_the_inner_boxes_lie_within_the_boxes():
+    # the resolver tries the tip task's motion against the cylinders' inner box first
+    cyl = HYD.limits()[0]
+    ilo, ihi = cyl.inner(CFG.dt)
+    bounds = JointBounds([lim for lim in RESOLVER.limits if isinstance(lim, BoxLimit)], CFG.dt)
+    assert bounds.inner is not None
+    rng = np.random.default_rng(8)
+    tight = np.inf
+    for _ in range(5000):
+        q = rng.uniform(LO - LIMIT_TOLERANCE, UP + LIMIT_TOLERANCE).tolist()
+        lo, hi = cyl.box(q, CFG.dt)
+        assert all(a <= b <= 0.0 <= c <= d for a, b, c, d in zip(lo, ilo, ihi, hi))
+        tight = min(tight, min(h - i for h, i in zip(hi[1:3], ihi[1:3])))
+        w, lo, hi = bounds.evaluate(q)
+        w_in, lo_in, hi_in = bounds.inner(q)
+        assert w_in == w
+        assert all(a <= b <= 0.0 <= c <= d for a, b, c, d in zip(lo, lo_in, hi_in, hi))
+    assert tight < 1e-2  # and close to them where the lever arms are longest
+
+
+def test_the_chains_jacobian_is_pinocchios():
+    chain = ChainTip(CRANE.chain, CFG.singular_value, CFG.damping)
+    rng = np.random.default_rng(9)
+    for _ in range(500):
+        q = rng.uniform(LO, UP)
+        np.testing.assert_allclose(
+            chain.jacobian_rows(q.tolist()), CRANE.tip_jacobian(q), atol=1e-12
+        )
+
+
+def test_the_position_box_is_the_evaluators():
+    # ConfigurationLimit.box (the resolver's binding test) computes the evaluator's bounds
+    lim = next(x for x in RESOLVER.limits if isinstance(x, ConfigurationLimit))
+    fn = lim.evaluator(CFG.dt, ([-math.inf] * 4, [math.inf] * 4))
+    rng = np.random.default_rng(10)
+    for _ in range(2000):
+        q = rng.uniform(LO - LIMIT_TOLERANCE, UP + LIMIT_TOLERANCE)
+        q = np.where(rng.random(4) < 0.2, np.where(rng.random(4) < 0.5, LO, UP), q).tolist()
+        assert lim.box(q, CFG.dt) == fn(q)[1:]
 
 
 def test_the_pump_in_scalar_arithmetic_is_its_rows():

@@ -35,7 +35,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
@@ -237,16 +237,6 @@ class _BoomDrive:
         return lever_linkage
 
 
-class _State(NamedTuple):
-    """The model at one configuration (:meth:`HydraulicModel._state`)."""
-
-    arms: tuple[float, float, float]  # lever arms of the three cylinders [m/rad, m/rad, m/m]
-    lo: list[float]  # joint speed limits, negative [rad/s, m/s]
-    hi: list[float]  # joint speed limits [rad/s, m/s]
-    a: list[float]  # flow per forward joint speed [L/min per rad/s or m/s]
-    b: list[float]  # flow per backward joint speed
-
-
 def _vec3(x: Any, name: str) -> tuple[float, float, float]:
     try:
         a, b, c = (float(v) for v in x)
@@ -324,51 +314,58 @@ class HydraulicModel:
             (c.piston_area * LITRES_PER_MINUTE, c.annulus_area * LITRES_PER_MINUTE)
             for c in (main_boom, outer_boom, telescope)
         ]
-        self._at = self._evaluator()
-        self._qb: Any = math.nan  # (q_b, q_c) of the last _state: none yet
-        self._qc: Any = math.nan
-        self._last: _State = self._at(0.0, 0.0)
+        self._lever_b, self._lever_c = (d.lever_function() for d in self._drives)
+        #: (q_b, q_c, lever arm b, lever arm c) of the last configuration asked about (the
+        #: resolver asks several times per tick)
+        self._last: list[Any] = [math.nan, math.nan, math.nan, math.nan]
+        self.flow_function = self._flow_function()
+        self._inner = self._inner_speeds()
 
-    def _evaluator(self) -> Callable[[float, float], _State]:
-        """The function (q_b, q_c) -> :class:`_State`, with the model's figures bound."""
-        lever_b, lever_c = (d.lever_function() for d in self._drives)
-        slew = self.slew.max_speed if self.slew.max_speed is not None else math.inf
-        vb, vc, vd = self.main_boom.max_speed, self.outer_boom.max_speed, self.telescope.max_speed
-        (pb, rb), (pc, rc), (pd, rd) = self._areas
+    def _levers(self, q: Sequence[float]) -> tuple[float, float]:
+        """The boom cylinders' lever arms at ``q`` [m/rad]."""
+        last = self._last
+        qb, qc = q[1], q[2]
+        if qb != last[0] or qc != last[1]:
+            last[:] = qb, qc, self._lever_b(float(qb)), self._lever_c(float(qc))
+        return last[2], last[3]
+
+    def _flow_function(self) -> Callable[[Sequence[float], Sequence[float]], float]:
+        """:meth:`flow` as a function with the model's figures bound."""
+        last, lever_b, lever_c = self._last, self._lever_b, self._lever_c
         disp = self.slew.displacement * LITRES_PER_MINUTE
-        new = tuple.__new__
+        (pb, rb), (pc, rc), (pd, rd) = self._areas
 
-        def at(qb: float, qc: float) -> _State:
-            Lb, Lc = lever_b(qb), lever_c(qc)
-            # joint k needs max(a_k q̇_k, -b_k q̇_k): q̇ > 0 extends a cylinder of lever > 0
-            if Lb > 0.0:
-                hb, ab, bb = vb / Lb, pb * Lb, rb * Lb
-            else:
-                hb, ab, bb = -vb / Lb, -rb * Lb, -pb * Lb
-            if Lc > 0.0:
-                hc, ac, bc = vc / Lc, pc * Lc, rc * Lc
-            else:
-                hc, ac, bc = -vc / Lc, -rc * Lc, -pc * Lc
-            return new(
-                _State,
-                (
-                    (Lb, Lc, 1.0),
-                    [-slew, -hb, -hc, -vd],
-                    [slew, hb, hc, vd],
-                    [disp, ab, ac, pd],
-                    [disp, bb, bc, rd],
-                ),
+        def flow(q: Sequence[float], qdot: Sequence[float]) -> float:
+            qb, qc = q[1], q[2]
+            if qb != last[0] or qc != last[1]:
+                last[:] = qb, qc, lever_b(qb), lever_c(qc)
+            x0, x1, x2, x3 = qdot
+            yb, yc = last[2] * x1, last[3] * x2  # piston speeds
+            return (
+                (disp * x0 if x0 > 0.0 else -disp * x0)
+                + (pb * yb if yb > 0.0 else -rb * yb)
+                + (pc * yc if yc > 0.0 else -rc * yc)
+                + (pd * x3 if x3 > 0.0 else -rd * x3)
+                + 0.0  # no -0.0 at rest
             )
 
-        return at
+        return flow
 
-    def _state(self, q: Sequence[float]) -> _State:
-        """The model at ``q``; the last one is kept (the resolver asks several times per tick)."""
-        qb, qc = q[1], q[2]
-        if qb != self._qb or qc != self._qc:
-            self._last = self._at(float(qb), float(qc))
-            self._qb, self._qc = qb, qc
-        return self._last
+    def _inner_speeds(self) -> list[float]:
+        """Speeds each joint may have at every configuration the resolver accepts (the
+        limits and the tolerance past them) [rad/s, m/s]: the cylinders' over their largest
+        lever arm on a fine grid, less 0.1 % (the lever arm is smooth: between grid points
+        it exceeds the grid's largest by far less)."""
+        lo, up = self.crane.lower, self.crane.upper
+        out = [self.slew.max_speed if self.slew.max_speed is not None else math.inf]
+        for k, lever, cyl in (
+            (1, self._lever_b, self.main_boom),
+            (2, self._lever_c, self.outer_boom),
+        ):
+            qs = np.linspace(lo[k] - LIMIT_TOLERANCE, up[k] + LIMIT_TOLERANCE, 4001)
+            out.append(cyl.max_speed / (max(abs(lever(float(x))) for x in qs) * 1.001))
+        out.append(self.telescope.max_speed)
+        return out
 
     def _check_ranges(self) -> None:
         """Over each boom joint's range (and the drift past its limits the resolver
@@ -407,35 +404,39 @@ class HydraulicModel:
 
     def lever_arms(self, q: Sequence[float]) -> tuple[float, float, float]:
         """dl/dq of the main-boom, outer-boom [m/rad] and telescope [m/m] cylinders."""
-        return self._state(q).arms
+        Lb, Lc = self._levers(q)
+        return Lb, Lc, 1.0
 
     def joint_speed_limits(self, q: Sequence[float]) -> list[float]:
         """Each joint's top speed from its actuator [rad/s, rad/s, rad/s, m/s]: the
         cylinder's top speed over its lever arm (the slew's: its motor's, or inf)."""
-        return list(self._state(q).hi)
+        Lb, Lc = self._levers(q)
+        slew, _, _, vd = self._inner
+        return [slew, self.main_boom.max_speed / abs(Lb), self.outer_boom.max_speed / abs(Lc), vd]
 
     def flow_coefficients(self, q: Sequence[float]) -> tuple[list[float], list[float]]:
         """(a, b) [L/min per rad/s or m/s]: joint k needs max(a_k q̇_k, -b_k q̇_k) L/min."""
-        st = self._state(q)
-        return list(st.a), list(st.b)
+        disp = self.slew.displacement * LITRES_PER_MINUTE
+        (pb, rb), (pc, rc), (pd, rd) = self._areas
+        Lb, Lc = self._levers(q)
+        # q̇ > 0 extends a cylinder of lever arm > 0 (piston side), retracts one of < 0
+        ab, bb = (pb * Lb, rb * Lb) if Lb >= 0.0 else (-rb * Lb, -pb * Lb)
+        ac, bc = (pc * Lc, rc * Lc) if Lc >= 0.0 else (-rc * Lc, -pc * Lc)
+        return [disp, ab, ac, pd], [disp, bb, bc, rd]
 
     def flows(self, q: Sequence[float], qdot: Sequence[float]) -> list[float]:
         """Flow each actuator needs for joint velocities ``qdot`` [L/min]: slew motor,
         main-boom, outer-boom and telescope cylinders."""
-        st = self._state(q)
-        return [max(ak * x, -bk * x) for ak, bk, x in zip(st.a, st.b, qdot)]
+        a, b = self.flow_coefficients(q)
+        return [max(ak * x, -bk * x) for ak, bk, x in zip(a, b, qdot)]
 
     def flow(self, q: Sequence[float], qdot: Sequence[float]) -> float:
-        """Total flow the pump must deliver for joint velocities ``qdot`` [L/min]."""
-        st = self._last if q[1] == self._qb and q[2] == self._qc else self._state(q)
-        _, _, _, (a0, a1, a2, a3), (b0, b1, b2, b3) = st
-        x0, x1, x2, x3 = qdot
-        return 0.0 + (  # + 0.0: no -0.0 at rest
-            (a0 * x0 if x0 > 0.0 else -b0 * x0)
-            + (a1 * x1 if x1 > 0.0 else -b1 * x1)
-            + (a2 * x2 if x2 > 0.0 else -b2 * x2)
-            + (a3 * x3 if x3 > 0.0 else -b3 * x3)
-        )
+        """Total flow the pump must deliver for joint velocities ``qdot`` [L/min]: the
+        piston area times an extending cylinder's speed, the annulus area times a
+        retracting one's, the slew motor's displacement times its speed
+        (:attr:`flow_function` is the same as a plain function, for a caller at every
+        tick)."""
+        return self.flow_function(q, qdot)
 
     def cylinder_speeds(
         self, q: Sequence[float], qdot: Sequence[float]
@@ -530,8 +531,12 @@ class CylinderSpeedLimit(BoxLimit):
         self.model = model
 
     def box(self, q: list[float], dt: float) -> tuple[list[float], list[float]]:
-        st = self.model._state(q)
-        return st.lo, st.hi
+        hi = self.model.joint_speed_limits(q)
+        return [-x for x in hi], hi
+
+    def inner(self, dt: float) -> tuple[list[float], list[float]]:
+        hi = list(self.model._inner)
+        return [-x for x in hi], hi
 
 
 class PumpFlowLimit(Limit):
@@ -548,7 +553,7 @@ class PumpFlowLimit(Limit):
 
     def __init__(self, model: HydraulicModel):
         self.model = model
-        self._flow = model.flow
+        self._flow = model.flow_function
         self._Q = model.pump_max_flow
 
     #: Row m, joint k: moving backwards (-b_k) where bit k of m is set, else forwards (a_k).
@@ -565,35 +570,35 @@ class PumpFlowLimit(Limit):
         return 1.0 if f <= Q else Q / f  # the flow is positively homogeneous in q̇
 
     def binds(self, q: list[float], qdot: list[float], dt: float) -> bool:
-        Q = self.model.pump_max_flow
-        return self.model.flow(q, qdot) >= Q - 1e-9 * (1.0 + Q)
+        Q = self._Q
+        return self._flow(q, qdot) >= Q - 1e-9 * (1.0 + Q)
 
     def plane_rows(
         self, q: list[float], n: list[float], p: list[float], dt: float
     ) -> list[tuple[float, float, float]]:
         # Over s > 0, q̇ = s (t n + p) with t = u / s: joint k changes direction where
         # t n_k + p_k = 0. Between those (at most 4) values of t the sign pattern is fixed
-        # and its row is the flow there; the rays s = 0 are the ends t -> ±inf.
-        st = self.model._state(q)
-        a0, a1, a2, a3 = st.a
-        b0, b1, b2, b3 = st.b
-        n0, n1, n2, n3 = n
-        p0, p1, p2, p3 = p
-        cuts = sorted({-pk / nk for nk, pk in zip(n, p) if nk != 0.0})
-        if cuts:
-            ts = [cuts[0] - 1.0 - abs(cuts[0])]
-            ts += [0.5 * (x + y) for x, y in zip(cuts, cuts[1:])]
-            ts.append(cuts[-1] + 1.0 + abs(cuts[-1]))
-        else:
-            ts = [0.0]
-        Q = self.model.pump_max_flow
-        rows = []
-        for t in ts:
-            g0 = a0 if t * n0 + p0 > 0.0 else -b0
-            g1 = a1 if t * n1 + p1 > 0.0 else -b1
-            g2 = a2 if t * n2 + p2 > 0.0 else -b2
-            g3 = a3 if t * n3 + p3 > 0.0 else -b3
-            rows.append(
-                (g0 * n0 + g1 * n1 + g2 * n2 + g3 * n3, g0 * p0 + g1 * p1 + g2 * p2 + g3 * p3, Q)
-            )
+        # and its row is the flow there; the rays s = 0 are the ends t -> ±inf. From
+        # t = -inf, each joint's turn adds (a_k + b_k) |n_k| (1, p_k / n_k) to the row.
+        a, b = self.model.flow_coefficients(q)
+        cu = cs = 0.0
+        turns = []
+        for ak, bk, nk, pk in zip(a, b, n, p):
+            if nk > 0.0:  # backwards at t = -inf
+                cu -= bk * nk
+                cs -= bk * pk
+                turns.append((-pk / nk, (ak + bk) * nk, (ak + bk) * pk))
+            elif nk < 0.0:  # forwards at t = -inf
+                cu += ak * nk
+                cs += ak * pk
+                turns.append((-pk / nk, -(ak + bk) * nk, -(ak + bk) * pk))
+            else:
+                cs += ak * pk if pk > 0.0 else -bk * pk
+        Q = self._Q
+        rows = [(cu, cs, Q)]
+        turns.sort()
+        for _, du, ds in turns:
+            cu += du
+            cs += ds
+            rows.append((cu, cs, Q))
         return rows

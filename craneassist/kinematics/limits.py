@@ -106,6 +106,13 @@ class BoxLimit(Limit):
         """(lo, hi) [rad/s or m/s], four each, at joint positions ``q`` for the period ``dt``."""
         raise NotImplementedError
 
+    def inner(self, dt: float) -> tuple[list[float], list[float]] | None:
+        """A constant box (lo, hi) within :meth:`box` at every configuration the resolver
+        accepts, or ``None``. Where each varying box limit has one, the resolver's closed
+        form tries the tip task's motion against them first and evaluates the boxes at q
+        only for a motion outside them."""
+        return None
+
     def compute_qp_inequalities(self, q: Sequence[float], dt: float) -> Constraint:
         lo, hi = self.box([float(x) for x in q], dt)
         eye = np.eye(len(lo))
@@ -174,17 +181,22 @@ class ConfigurationLimit(BoxLimit):
         # (lower, upper, 1 / weight ramp) per joint
         self._joints = tuple((a, b, 1.0 / (weight_margin * (b - a))) for a, b in zip(lo, up))
         self._evaluators: dict[tuple, Callable] = {}
-        self._boxes: dict[float, Callable] = {}  # the evaluators of box() by dt
 
     def weights(self, q: list[float]) -> list[float]:
         """Articulation weights in [weight_floor, 1] at joint positions ``q`` [rad, m]."""
         return self.bounds(q, 1.0, _NO_BOX)[0]
 
     def box(self, q: list[float], dt: float) -> tuple[list[float], list[float]]:
-        fn = self._boxes.get(dt)
-        if fn is None:
-            fn = self._boxes[dt] = self.evaluator(dt, _NO_BOX)
-        _, lo, hi = fn(q)
+        # the position bounds of evaluator(dt, _NO_BOX), the same arithmetic without the
+        # weights
+        inv_dt = 1.0 / dt
+        eps = self.margin
+        lo, hi = [], []
+        for x, (a, b, _) in zip(q, self._joints):
+            g = (a - x + eps) * inv_dt
+            h = (b - x - eps) * inv_dt
+            lo.append(g if g < 0.0 else 0.0)
+            hi.append(h if h > 0.0 else 0.0)
         return lo, hi
 
     def bounds(
@@ -271,7 +283,8 @@ class JointBounds:
     The resolver's per-tick call. Constant limits are intersected once, here; the first
     :class:`ConfigurationLimit` gives the weights (all 1 without one) and its box within
     the constant box in one pass (:meth:`ConfigurationLimit.evaluator`); any other
-    q-dependent box is intersected at each call.
+    q-dependent box is intersected at each call (:attr:`evaluate`), or, where each has an
+    inner box, folded in as that (:attr:`inner`).
 
     Args:
         limits: The box limits.
@@ -284,17 +297,31 @@ class JointBounds:
         within = intersect([_NO_BOX] + [lim.box(rest, dt) for lim in limits if lim.constant])
         config = next((lim for lim in limits if isinstance(lim, ConfigurationLimit)), None)
         self._varying = [lim for lim in limits if not lim.constant and lim is not config]
-        if config is not None:
-            self._bounds = config.evaluator(dt, within)
-        else:
-            lo, hi = within
-            self._bounds = lambda q: ([1.0, 1.0, 1.0, 1.0], lo, hi)
+        self._bounds = self._constant(config, dt, within)
+        boxes = [lim.inner(dt) for lim in self._varying]
+        inners = [b for b in boxes if b is not None]
+        #: The function q -> (weights, lo, hi) within the constant box and the inner boxes
+        #: (:meth:`BoxLimit.inner`) of the varying ones, where each has one; else ``None``.
+        self.inner: Callable[[list[float]], tuple[list[float], list[float], list[float]]] | None
+        self.inner = None
+        if self._varying and len(inners) == len(boxes):
+            self.inner = self._constant(config, dt, intersect([within, *inners]))
         #: The function q -> (weights, lo, hi): :meth:`__call__`, or the configuration
         #: limit's evaluator itself where nothing else varies with q, or that with one
         #: other box in one pass.
         self.evaluate = self if self._varying else self._bounds
         if len(self._varying) == 1:
             self.evaluate = self._with(self._bounds, self._varying[0].box, dt)
+
+    @staticmethod
+    def _constant(
+        config: ConfigurationLimit | None, dt: float, within: tuple[list[float], list[float]]
+    ) -> Callable[[list[float]], tuple[list[float], list[float], list[float]]]:
+        """q -> (weights, lo, hi) of the configuration limit within the box ``within``."""
+        if config is not None:
+            return config.evaluator(dt, within)
+        lo, hi = within
+        return lambda q: ([1.0, 1.0, 1.0, 1.0], lo, hi)
 
     @staticmethod
     def _with(

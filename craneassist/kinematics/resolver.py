@@ -162,14 +162,20 @@ class CartesianResolver:
             if not isinstance(lim, Limit):
                 raise InvalidInput(f"limits must be Limit objects, got {type(lim).__name__}")
         self._box_limits = [lim for lim in self.limits if isinstance(lim, BoxLimit)]
-        self._bounds = JointBounds(self._box_limits, cfg.dt).evaluate
+        bounds = JointBounds(self._box_limits, cfg.dt)
+        self._bounds = bounds.evaluate
+        # the closed form's first try: within the inner boxes of the varying box limits
+        # where each has one (the exact boxes only for a motion outside them)
+        self._first_bounds = bounds.inner or bounds.evaluate
         self._others = [lim for lim in self.limits if not isinstance(lim, BoxLimit)]
         # The closed form asks limits that are not boxes in scalar arithmetic where each
         # can answer so (Limit.scalar), instead of building their rows.
         self._scalars: tuple[Limit, ...] = ()
         if self._backend is None and self._others and all(lim.scalar for lim in self._others):
             self._scalars = tuple(self._others)
-        self._flow = None if hydraulics is None else hydraulics.flow
+        self._checks = tuple(lim.scale for lim in self._scalars)
+        self._dt = cfg.dt
+        self._flow = None if hydraulics is None else hydraulics.flow_function
         self._tip = PinocchioTip(crane, cfg.singular_value, cfg.damping)
         self._step = self._tip.step
         # the closed form of the first case, on the usual crane layout, where the limits
@@ -180,7 +186,9 @@ class CartesianResolver:
             and self._backend is None
             and (not self._others or self._scalars)
         ):
-            self._first = ChainTip(crane.chain, cfg.singular_value, cfg.damping).step
+            chain = ChainTip(crane.chain, cfg.singular_value, cfg.damping)
+            self._first = chain.step
+            self._chain_jacobian = chain.jacobian_rows
         tol = cfg.limit_tolerance
         self._accept = tuple(
             x
@@ -260,23 +268,43 @@ class CartesianResolver:
                 ql = None
         if ql is None:
             ql, vl = self._read(q, v_tip)
-        w, lo, hi = self._bounds(ql)
-        if A is None and b is None and self._first is not None:
-            # The closed form's first case, most ticks: q̇ = p, s = 1 where p lies within
-            # the box (the tip task in closed form). A command the box cuts off goes on to
-            # the QP proper, which works from Pinocchio's Jacobian.
-            p, _, damped, v_p, _ = self._first(ql, w, vl)
-            p0, p1, p2, p3 = p
-            l0, l1, l2, l3 = lo
-            h0, h1, h2, h3 = hi
-            if (
-                l0 + 1e-9 < p0 < h0 - 1e-9
-                and l1 + 1e-9 < p1 < h1 - 1e-9
-                and l2 + 1e-9 < p2 < h2 - 1e-9
-                and l3 + 1e-9 < p3 < h3 - 1e-9
+        if A is not None or b is not None or self._first is None:
+            w, lo, hi = self._bounds(ql)
+            step = self._step(ql, w, vl)
+            return self._solve(self._tick(ql, w, lo, hi, step, A, b, not self._scalars))
+        # The closed form's first case, most ticks: q̇ = p, s = 1 where p lies within the
+        # box and the scalar limits (the tip task in closed form). A command they cut off
+        # goes on to the QP proper, which works from Pinocchio's Jacobian.
+        bounds = self._first_bounds  # the box, or the inner box (first try)
+        w, lo, hi = bounds(ql)
+        p, v, damped, v_p, _ = self._first(ql, w, vl)
+        p0, p1, p2, p3 = p
+        l0, l1, l2, l3 = lo
+        h0, h1, h2, h3 = hi
+        sat = None
+        if (
+            l0 + 1e-9 < p0 < h0 - 1e-9
+            and l1 + 1e-9 < p1 < h1 - 1e-9
+            and l2 + 1e-9 < p2 < h2 - 1e-9
+            and l3 + 1e-9 < p3 < h3 - 1e-9
+        ):
+            sat = _zeros(4, _BOOL)  # no joint on a bound
+        else:
+            if bounds is not self._bounds:  # outside the inner box: the box decides
+                bounds = self._bounds
+                w, lo, hi = bounds(ql)
+                l0, l1, l2, l3 = lo
+                h0, h1, h2, h3 = hi
+                if (
+                    l0 + 1e-9 < p0 < h0 - 1e-9
+                    and l1 + 1e-9 < p1 < h1 - 1e-9
+                    and l2 + 1e-9 < p2 < h2 - 1e-9
+                    and l3 + 1e-9 < p3 < h3 - 1e-9
+                ):
+                    sat = _zeros(4, _BOOL)
+            if sat is None and (
+                l0 <= p0 <= h0 and l1 <= p1 <= h1 and l2 <= p2 <= h2 and l3 <= p3 <= h3
             ):
-                sat = _zeros(4, _BOOL)  # no joint on a bound
-            elif l0 <= p0 <= h0 and l1 <= p1 <= h1 and l2 <= p2 <= h2 and l3 <= p3 <= h3:
                 sat = _array(
                     [
                         p0 >= h0 - 1e-9 or p0 <= l0 + 1e-9,
@@ -285,34 +313,38 @@ class CartesianResolver:
                         p3 >= h3 - 1e-9 or p3 <= l3 + 1e-9,
                     ]
                 )
-            else:
-                sat = None
-            if sat is not None and self._scalars:  # and within the other limits
-                dt = self.config.dt
-                for lim in self._scalars:
-                    if lim.scale(ql, p, dt) < 1.0:
-                        sat = None
-                        break
-            if sat is not None:
-                flow = self._flow
-                return tuple.__new__(
-                    Resolution,
-                    (
-                        _array(p),
-                        _array(v_p),
-                        _array(w),
-                        sat,
-                        1.0,
-                        "tracked",
-                        damped,
-                        self.solver,
-                        None if flow is None else flow(ql, p),
-                        (),
-                    ),
+        if sat is not None and self._checks:  # and within the other limits
+            dt = self._dt
+            for check in self._checks:
+                if check(ql, p, dt) < 1.0:
+                    sat = None
+                    break
+        if sat is not None:
+            flow = self._flow
+            return tuple.__new__(
+                Resolution,
+                (
+                    _array(p),
+                    _array(v_p),
+                    _array(w),
+                    sat,
+                    1.0,
+                    "tracked",
+                    damped,
+                    self.solver,
+                    None if flow is None else flow(ql, p),
+                    (),
+                ),
+            )
+        if bounds is not self._bounds:
+            w, lo, hi = self._bounds(ql)
+        if self._scalars:  # the tip task as the closed form found it, with J from the chain
+            return self._solve(
+                self._tick(
+                    ql, w, lo, hi, (p, v, damped, v_p, self._chain_jacobian(ql)), A, b, False
                 )
-        return self._solve(
-            self._tick(ql, w, lo, hi, self._step(ql, w, vl), A, b, not self._scalars)
-        )
+            )
+        return self._solve(self._tick(ql, w, lo, hi, self._step(ql, w, vl), A, b))
 
     def _tick(
         self,

@@ -65,6 +65,18 @@ class ChainTip:
         self.chain = chain
         self.step = self._bind(chain, singular_value * singular_value, damping * damping)
 
+    def jacobian_rows(self, q: list[float]) -> list[list[float]]:
+        """J at joint positions ``q``, world frame, as rows (3, 4) [m/rad, m/m]: the terms
+        :meth:`PinocchioTip.velocity` and :meth:`PinocchioTip.jacobian` take."""
+        c = self.chain
+        pU, wU, wZ, eU, eZ, dU, dZ = c.local(q[1], q[2], q[3])
+        gux, guy = c.basis(q[0])
+        return [
+            [-pU * guy, wU * gux, eZ * gux, dU * gux],
+            [pU * gux, wU * guy, eZ * guy, dU * guy],
+            [0.0, -wZ, -eU, dZ],
+        ]
+
     @staticmethod
     def _bind(c: SlewBoomChain, sv2: float, damp2: float) -> Callable[..., TipStep]:
         """``step`` with the chain's constants bound (the resolver calls it at every tick)."""
