@@ -388,6 +388,26 @@ def test_hydraulics_that_never_bind_leave_the_plain_answers():
     assert statuses == {"tracked", "scaled", "blocked"}
 
 
+def test_the_fast_path_gives_the_full_closed_forms_answer():
+    # solve(q, v) under the model: the inner box, the scalar pump check, the chain's tip task
+    # and J; with an empty set of tip constraints: the box at q and Pinocchio's tip task.
+    rng = np.random.default_rng(12)
+    seen = set()
+    for _ in range(5000):
+        q = rng.uniform(LO - LIMIT_TOLERANCE, UP + LIMIT_TOLERANCE)
+        q = np.where(rng.random(4) < 0.15, np.where(rng.random(4) < 0.5, LO, UP), q)
+        d = rng.normal(size=3)
+        v = d / np.linalg.norm(d) * rng.choice([0.0, 0.01, 0.3, 1.0, 2.0, 5.0])
+        a = RESOLVER.solve(q, v)
+        b = RESOLVER.solve(q, v, A=np.zeros((0, 3)), b=np.zeros(0))
+        np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-10)
+        np.testing.assert_array_equal(a.saturated, b.saturated)
+        assert (a.status, a.binding, a.damped) == (b.status, b.binding, b.damped), (q, v)
+        assert a.flow == pytest.approx(b.flow, abs=1e-9)
+        seen.add((a.status, a.binding))
+    assert ("scaled", ("pump_flow",)) in seen and ("tracked", ()) in seen and len(seen) > 8
+
+
 # -- the parts of the fast path ---------------------------------------------------------
 def test_the_lever_function_is_the_geometry():
     for k, drive in zip((1, 2), HYD._drives):

@@ -318,6 +318,7 @@ class HydraulicModel:
         #: (q_b, q_c, lever arm b, lever arm c) of the last configuration asked about (the
         #: resolver asks several times per tick)
         self._last: list[Any] = [math.nan, math.nan, math.nan, math.nan]
+        #: :meth:`flow` as a plain function (q, qdot) -> L/min, for a caller at every tick
         self.flow_function = self._flow_function()
         self._inner = self._inner_speeds()
 
