@@ -61,6 +61,11 @@ COMMANDS: tuple[Command, ...] = (
     Command(
         ("study", "retrain"), "craneassist.studies.retrain", "Retrain with observation variants."
     ),
+    Command(
+        ("study", "straight-line"),
+        "craneassist.studies.straight_line",
+        "Drive the tip along a straight line at full demand, coordinated and per joint.",
+    ),
     Command(("bridge", "sim"), "craneassist.bridge.nodes.sim", "Run the simulated crane node."),
     Command(("bridge", "agent"), "craneassist.bridge.nodes.agent", "Run the agent node."),
     Command(

@@ -64,6 +64,25 @@ def test_same_seed_same_library_other_seed_other_piles():
     assert pile_seed(9, 0) != pile_seed(10, 0)
 
 
+def test_worker_processes_give_the_same_library(small):
+    two = generate_library(2, 123, (2, 3), workers=2)
+    for a, b in zip(small, two, strict=True):
+        assert a.seed == b.seed and a.n_logs == b.n_logs and a.target_index == b.target_index
+        assert np.array_equal(a.log_poses, b.log_poses)
+        assert np.array_equal(a.terrain.heights, b.terrain.heights)
+        assert np.array_equal(a.reconstruction.height, b.reconstruction.height)
+        assert a.settle_time == b.settle_time and a.discards == b.discards
+
+
+def test_cli_generate_rejects_zero_workers(tmp_path, capsys):
+    out = tmp_path / "no.npz"
+    args = ["piles", "generate", "--n", "2", "--seed", "5", "--out", str(out), "--workers", "0"]
+    with pytest.raises(SystemExit) as exc:
+        cli_main(args)
+    assert exc.value.code == 2 and "--workers" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def _expect_invalid(path, match):
     with pytest.raises(InvalidInput, match=match):
         PileLibrary.load(path)

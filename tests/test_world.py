@@ -209,3 +209,28 @@ def test_the_crane_can_run_under_its_hydraulic_model():
     assert res.flow <= resolver.hydraulics.pump_max_flow + 1e-9
     with pytest.raises(InvalidInput, match="bundled crane"):
         make_crane(replace(plain, crane=CraneConfig(urdf=crane.urdf_path, hydraulics="default")))
+
+
+@pytest.mark.parametrize("physics_hz, substeps", [(40.0, 2), (60.0, 3)])
+def test_the_machine_config_sets_the_physics(physics_hz, substeps):
+    from dataclasses import replace
+
+    cfg = SimConfig()
+    machine = replace(cfg.machine, physics_hz=physics_hz, solver_iterations=37)
+    with World(replace(cfg, machine=machine), seed=0) as w:
+        w.reset()
+        params = w.bullet.getPhysicsEngineParameters(physicsClientId=w.client)
+        assert params["fixedTimeStep"] == pytest.approx(1.0 / physics_hz)
+        assert params["numSolverIterations"] == 37 and params["numSubSteps"] == 0
+        assert w.substeps == substeps
+        t0 = w.t
+        w.step()
+        assert w.t - t0 == pytest.approx(1.0 / machine.control_hz)
+
+
+def test_physics_rate_must_be_a_multiple_of_the_control_rate():
+    from dataclasses import replace
+
+    cfg = SimConfig()
+    with pytest.raises(InvalidInput, match="physics_hz"):
+        World(replace(cfg, machine=replace(cfg.machine, physics_hz=50.0)))

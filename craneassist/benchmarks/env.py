@@ -14,10 +14,10 @@ as they do in training; their mean cost is printed too.
    module the world calls), the camera's ``render`` and the resolver's ``solve``; the rest
    is the env's and the world's own Python per step (state reads, contacts, observation,
    reward, info). Reset time is kept apart.
-4. The ratio of an env step to a fixed reference workload timed in the same run: one
-   control period (``physics_hz / control_hz`` physics steps, 3) of a plane and five 112 kg,
-   3.5 m x 0.2 m x 0.2 m boxes resting in a heap, at the env's physics rate and solver
-   iterations, sleeping off. The two are timed in alternating blocks (``--blocks`` of
+4. The ratio of an env step to a fixed reference workload timed in the same run: 3 physics
+   steps at 60 Hz with 50 solver iterations (PyBullet's other solver defaults) of a plane and
+   five 112 kg, 3.5 m x 0.2 m x 0.2 m boxes resting in a heap, sleeping off. The reference
+   does not follow the env's physics settings, so the ratio compares any two of them. The two are timed in alternating blocks (``--blocks`` of
    ``--block-steps`` env steps, resets excluded) and the ratio is of their medians per step,
    so it says how dear the simulator is whatever else loads the machine.
 """
@@ -30,22 +30,45 @@ import types
 
 import numpy as np
 
-from craneassist.argtypes import HelpFormatter, description, nonnegative_int, positive_int
+from craneassist.argtypes import (
+    HelpFormatter,
+    description,
+    nonnegative_int,
+    positive_float,
+    positive_int,
+)
 
 TARGET_STEPS_PER_S = 500.0
+#: the reference workload: physics steps per env step, their rate [Hz], solver iterations
+REFERENCE_STEPS, REFERENCE_HZ, REFERENCE_ITERATIONS = 3, 60.0, 50
 
 
-def _make_env(freeze_logs: bool = False):
-    """Factory of the benchmarked env (module level, so subprocess workers can pickle it)."""
+def _make_env(freeze_logs: bool = False, physics: dict | None = None):
+    """Factory of the benchmarked env (module level, so subprocess workers can pickle it);
+    ``physics``: :class:`~craneassist.sim.config.MachineConfig` fields to change."""
     from dataclasses import replace
 
     from craneassist.sim.config import EnvConfig, ShortcutConfig
     from craneassist.sim.env import make_env
 
     cfg = EnvConfig(pile_library="eval")
+    sim = cfg.sim
     if freeze_logs:
-        cfg = replace(cfg, sim=replace(cfg.sim, shortcuts=ShortcutConfig(freeze_logs=True)))
-    return make_env(cfg)
+        sim = replace(sim, shortcuts=ShortcutConfig(freeze_logs=True))
+    if physics:
+        sim = replace(sim, machine=replace(sim.machine, **physics))
+    return make_env(replace(cfg, sim=sim))
+
+
+def _physics(args: argparse.Namespace) -> dict:
+    """The MachineConfig fields the physics options change (those given)."""
+    given = {
+        "physics_hz": args.physics_hz,
+        "solver_iterations": args.solver_iterations,
+        "solver_residual": args.solver_residual,
+        "cone_friction": False if args.pyramid_friction else None,
+    }
+    return {k: v for k, v in given.items() if v is not None}
 
 
 class _Driver:
@@ -196,9 +219,8 @@ def reference_ratio(env, driver: _Driver, blocks: int, block_steps: int, seed: i
     """Median seconds per env step and per reference control period, alternating in blocks."""
     from craneassist.sim.bullet import import_pybullet
 
-    m = env.world.config.machine
-    client, ref = reference_workload(m.physics_hz, m.solver_iterations)
-    n_ref = block_steps * env.world.substeps
+    client, ref = reference_workload(REFERENCE_HZ, REFERENCE_ITERATIONS)
+    n_ref = block_steps * REFERENCE_STEPS
     state = {"seed": seed}
     env_t, ref_t = [], []
     try:
@@ -215,13 +237,15 @@ def reference_ratio(env, driver: _Driver, blocks: int, block_steps: int, seed: i
     return {"env": e, "reference": r, "ratio": e / r}
 
 
-def _vec_rate(workers: int, steps: int, seed: int, freeze_logs: bool = False) -> float:
+def _vec_rate(
+    workers: int, steps: int, seed: int, freeze_logs: bool = False, physics: dict | None = None
+) -> float:
     """Env steps per second of ``workers`` SubprocVecEnv workers (random actions)."""
     from functools import partial
 
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
-    factory = partial(_make_env, freeze_logs)
+    factory = partial(_make_env, freeze_logs, physics)
     vec = SubprocVecEnv([factory] * workers, start_method="forkserver")
     try:
         vec.seed(seed)
@@ -271,11 +295,33 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="the physics shortcut ShortcutConfig(freeze_logs=True): a pile sleeps until the "
         "grapple comes near",
     )
+    physics = parser.add_argument_group(
+        "physics", "MachineConfig settings to time instead of the defaults (docs/results.md)"
+    )
+    physics.add_argument(
+        "--physics-hz",
+        type=positive_float,
+        help="physics rate [Hz], a multiple of the 20 Hz control rate (default: 60)",
+    )
+    physics.add_argument(
+        "--solver-iterations", type=positive_int, help="contact solver iterations (default: 50)"
+    )
+    physics.add_argument(
+        "--solver-residual",
+        type=positive_float,
+        help="velocity error [m/s] below which the solver stops early (default: 1e-7)",
+    )
+    physics.add_argument(
+        "--pyramid-friction",
+        action="store_true",
+        help="the pyramid friction model instead of the friction cone",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     """Time the env, print the figures; exit 1 if one core is below the target rate."""
-    env = _make_env(args.freeze_logs)
+    physics = _physics(args)
+    env = _make_env(args.freeze_logs, physics)
     driver = _Driver(env, args.policy, args.seed)
     _run(env, driver, 50, args.seed)  # warm-up: library load, caches
     rates, reset_costs = [], []
@@ -288,6 +334,8 @@ def run(args: argparse.Namespace) -> int:
     env.close()
     rate = float(np.median(rates))
     frozen = ", logs frozen until approached" if args.freeze_logs else ""
+    if physics:
+        frozen += ", physics " + ", ".join(f"{k}={v}" for k, v in physics.items())
     print(
         f"env: craneassist/MultiLogGrasp-v0, pile library 'eval', {args.policy} actions, "
         f"camera on{frozen}; medians of {args.repeats} x {args.steps} steps on a shared machine"
@@ -301,7 +349,7 @@ def run(args: argparse.Namespace) -> int:
         f"{'met' if rate >= TARGET_STEPS_PER_S else 'NOT met'}"
     )
     if args.workers:
-        vrate = _vec_rate(args.workers, args.steps, args.seed, args.freeze_logs)
+        vrate = _vec_rate(args.workers, args.steps, args.seed, args.freeze_logs, physics)
         print(
             f"{args.workers} subprocess envs (SubprocVecEnv, forkserver): {vrate:7.0f} env steps/s "
             f"in all ({vrate / rate:.2f}x one core)"
@@ -313,7 +361,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"env step / reference workload: {ref['ratio']:.2f}  (medians of {args.blocks} "
         f"alternating blocks: env step {1e3 * ref['env']:.3f} ms, reference "
-        f"{1e3 * ref['reference']:.3f} ms = {env.world.substeps} physics steps of a plane + "
+        f"{1e3 * ref['reference']:.3f} ms = {REFERENCE_STEPS} physics steps of a plane + "
         "5 boxes in a heap)"
     )
     return 0 if rate >= TARGET_STEPS_PER_S else 1

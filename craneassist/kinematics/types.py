@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from craneassist._numpy import clip
 from craneassist.errors import InvalidInput
 
 
@@ -93,11 +94,11 @@ def command_from_action(action, tip_speed: float = 1.0) -> TipCommand:
     a = as_vector(action, 5, "action")
     if np.any(np.abs(a) > 1.0 + 1e-9):
         raise InvalidInput(f"action components must lie in [-1, 1], got {a.tolist()}")
-    a = np.clip(a, -1.0, 1.0)
+    a = clip(a, -1.0, 1.0)
     return TipCommand(v_tip=a[:3] * tip_speed, rotate=float(a[3]), grip=float(a[4]))
 
 
 def action_from_command(cmd: TipCommand, tip_speed: float = 1.0) -> np.ndarray:
     """The normalised action (5,) float32 for ``cmd`` (tip velocity clipped to ``tip_speed``)."""
-    v = np.clip(cmd.v_tip / tip_speed, -1.0, 1.0)
+    v = clip(cmd.v_tip / tip_speed, -1.0, 1.0)
     return np.array([v[0], v[1], v[2], cmd.rotate, cmd.grip], dtype=np.float32)

@@ -69,7 +69,13 @@ class MachineConfig:
     physics_hz: float = 60.0
     control_hz: float = 20.0
     max_joint_speed: float = 1.0  # joint velocity targets clipped to +-1 m/s or rad/s
-    solver_iterations: int = 50
+    solver_iterations: int = 50  # most iterations of the contact solver per physics step
+    # The solver stops before its last iteration once every constraint's velocity error is
+    # below this [m/s] (PyBullet's default).
+    solver_residual: float = 1e-7
+    # Bullet's implicit friction cone (True, PyBullet's default) or the pyramid of two
+    # friction directions (False: up to sqrt(2) more friction diagonally, cheaper to solve).
+    cone_friction: bool = True
     swing_friction: float = 50.0  # Coulomb friction torque of each passive swing hinge [N m]
     jaw_speed: float = 1.0  # jaw angular speed at grip = +-1 [rad/s]
     rotator_speed: float = 1.0  # rotator speed at rotate = +-1 [rad/s]

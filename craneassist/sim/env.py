@@ -13,6 +13,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from craneassist._numpy import clip
 from craneassist.errors import InvalidInput, require
 from craneassist.kinematics.types import (
     TipCommand,
@@ -194,7 +195,7 @@ class MultiLogGraspEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (5,) or not np.all(np.isfinite(a)):
             raise InvalidInput(f"action must be 5 finite numbers, got {action!r}")
-        cmd = command_from_action(np.clip(a, -1.0, 1.0), self.config.tip_speed)
+        cmd = command_from_action(clip(a, -1.0, 1.0), self.config.tip_speed)
         self.world.apply(cmd)
         st = self.world.step()
         self.steps += 1

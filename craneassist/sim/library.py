@@ -32,7 +32,7 @@ from __future__ import annotations
 import json
 import time
 import zipfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -290,6 +290,18 @@ class PileLibrary:
         )
 
 
+class _PileMaker:
+    """A worker's state for :func:`generate_library`: the simulator config and the capture flag."""
+
+    def __init__(self, sim: SimConfig, capture: bool):
+        self.sim, self.capture = sim, capture
+
+
+def _make_pile(state: _PileMaker, job: tuple[int, int]) -> Pile:
+    seed, n_logs = job
+    return generate_pile(seed, n_logs, state.sim, capture=state.capture)
+
+
 def generate_library(
     n: int,
     seed: int,
@@ -298,6 +310,7 @@ def generate_library(
     progress: bool = False,
     cfg: SimConfig | None = None,
     capture: bool = True,
+    workers: int = 1,
 ) -> PileLibrary:
     """Generate ``n`` piles deterministically from ``seed`` (see the module docstring).
 
@@ -309,6 +322,8 @@ def generate_library(
         progress: show a tqdm progress bar (on stderr).
         cfg: simulator config (terrain, logs, pile rules).
         capture: capture each pile's reconstruction.
+        workers: worker processes; each pile comes from its own seed, so the library is the
+            same for any number of workers.
 
     Raises:
         InvalidInput: a non-positive ``n``, a negative seed or an empty ``n_logs`` range.
@@ -322,17 +337,19 @@ def generate_library(
         raise InvalidInput(
             f"n_logs must be a range (min, max) with 1 <= min <= max, got {n_logs!r}"
         )
+    from craneassist.rollout.pool import WorkerPool
+
     sim = cfg or SimConfig()
     sizes = hi - lo + 1
-    it: Sequence[int] | object = range(n)
-    if progress:
-        from tqdm import tqdm
-
-        it = tqdm(range(n), desc="piles", unit="pile")
+    jobs = [(pile_seed(seed, k), lo + k % sizes) for k in range(n)]
     t0 = time.perf_counter()
-    piles = []
-    for k in it:  # type: ignore[attr-defined]
-        piles.append(generate_pile(pile_seed(seed, k), lo + k % sizes, sim, capture=capture))
+    with WorkerPool(_PileMaker, (sim, capture), workers=workers) as pool:
+        made: Iterable[Pile] = pool.imap(_make_pile, jobs)
+        if progress:
+            from tqdm import tqdm
+
+            made = tqdm(made, total=n, desc="piles", unit="pile")
+        piles = list(made)
     elapsed = time.perf_counter() - t0
     header = {
         "n_logs_range": [lo, hi],

@@ -32,6 +32,12 @@ class Generate:
         parser.add_argument(
             "--split", default="custom", help="name stored in the library (train, eval, ...)"
         )
+        parser.add_argument(
+            "--workers",
+            type=positive_int,
+            default=2,
+            help="worker processes (the library is the same for any number)",
+        )
         parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     @staticmethod
@@ -49,6 +55,7 @@ class Generate:
             (args.min_logs, args.max_logs),
             args.split,
             progress=not args.no_progress,
+            workers=args.workers,
         )
         out = lib.save(args.out)
         print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB)")

@@ -48,6 +48,22 @@ class MachineIndex:
         return (self.rotator, *self.jaws)
 
 
+def configure_physics(p, client: int, machine: MachineConfig | None = None) -> None:
+    """Gravity, time step and contact solver of the world (so a pile settles as it will
+    stay), and deterministic pair ordering."""
+    machine = machine or MachineConfig()
+    p.setGravity(0, 0, -GRAVITY, physicsClientId=client)
+    p.setPhysicsEngineParameter(
+        fixedTimeStep=1.0 / machine.physics_hz,
+        numSolverIterations=machine.solver_iterations,
+        solverResidualThreshold=machine.solver_residual,
+        enableConeFriction=int(machine.cone_friction),
+        numSubSteps=0,
+        deterministicOverlappingPairs=1,
+        physicsClientId=client,
+    )
+
+
 def load_crane(p, client: int, crane: CraneModel, cfg: MachineConfig) -> tuple[int, MachineIndex]:
     """Load the crane URDF into ``client`` with its base fixed; returns (body id, indices).
 

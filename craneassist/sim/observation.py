@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from craneassist._numpy import clip
 from craneassist.errors import InvalidInput, UnknownName
 from craneassist.kinematics.types import wrap_half_pi
 from craneassist.sim.config import ObservationConfig
@@ -199,9 +200,9 @@ def state_vector(
         ]
     )
     parts = [
-        np.clip(unscaled, -cfg.clip, cfg.clip),
-        np.clip(scaled, -1.0, 1.0),
-        [np.clip(st.load, -cfg.clip, cfg.clip)],
+        clip(unscaled, -cfg.clip, cfg.clip),
+        clip(scaled, -1.0, 1.0),
+        [min(max(st.load, -cfg.clip), cfg.clip)],
     ]
     if cfg.target_angle:
         parts.append([wrap_half_pi(st.grapple_yaw - target[3]) / (math.pi / 2)])
@@ -209,7 +210,7 @@ def state_vector(
         if joint_range is None:
             raise InvalidInput("the joint_angles variant needs the crane's joint_range")
         lo, hi = joint_range
-        parts.append(np.clip(2 * (st.q - lo) / (hi - lo) - 1, -1, 1))
+        parts.append(clip(2 * (st.q - lo) / (hi - lo) - 1, -1, 1))
     return np.concatenate(parts).astype(np.float32)
 
 

@@ -26,8 +26,9 @@ import numpy as np
 
 from craneassist.errors import CraneAssistError, InvalidInput
 from craneassist.sim.bullet import import_pybullet
-from craneassist.sim.config import MachineConfig, PileConfig, SimConfig, TerrainConfig
+from craneassist.sim.config import PileConfig, SimConfig, TerrainConfig
 from craneassist.sim.logs import create_log
+from craneassist.sim.machine import configure_physics
 from craneassist.sim.pile_geometry import pile_to_world, select_target, target_pose, wrap_log_yaw
 from craneassist.sim.terrain import (
     Terrain,
@@ -138,19 +139,6 @@ class SpawnedPile:
 
 
 # --- generation ---------------------------------------------------------------------
-
-
-def configure_physics(p, client: int, machine: MachineConfig | None = None) -> None:
-    """Gravity, time step and solver iterations of the world (so a pile settles as it will
-    stay), and deterministic pair ordering."""
-    machine = machine or MachineConfig()
-    p.setGravity(0, 0, -9.81, physicsClientId=client)
-    p.setPhysicsEngineParameter(
-        fixedTimeStep=1.0 / machine.physics_hz,
-        numSolverIterations=machine.solver_iterations,
-        deterministicOverlappingPairs=1,
-        physicsClientId=client,
-    )
 
 
 def mean_log_speed(p, client: int, log_ids: tuple[int, ...] | list[int]) -> float:
@@ -384,7 +372,7 @@ def spawn_pile(
 
     No settling: terrain, apron and logs are created at their stored relative poses with
     zero velocity (a few ms). The logs stay still if the client has the physics the pile
-    settled under (:func:`configure_physics`: gravity, 60 Hz, 50 iterations).
+    settled under (:func:`configure_physics`: gravity, time step and contact solver).
 
     Args:
         p: the ``pybullet`` module; client: physics client id.

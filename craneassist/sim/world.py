@@ -127,14 +127,7 @@ class World:
         m = self.config.machine
         q0 = self.start_q if q0 is None else self.crane.check_configuration(q0)
         p.resetSimulation(physicsClientId=c)
-        p.setGravity(0, 0, -mach.GRAVITY, physicsClientId=c)
-        p.setPhysicsEngineParameter(
-            fixedTimeStep=1.0 / m.physics_hz,
-            numSolverIterations=m.solver_iterations,
-            numSubSteps=0,
-            deterministicOverlappingPairs=1,
-            physicsClientId=c,
-        )
+        mach.configure_physics(p, c, m)
         plane_col = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
         colour = [*self.config.terrain.colour, 1.0]
         plane_vis = p.createVisualShape(

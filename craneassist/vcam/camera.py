@@ -35,6 +35,7 @@ import math
 
 import numpy as np
 
+from craneassist._numpy import clip as _clip
 from craneassist.errors import InvalidInput
 from craneassist.vcam.config import VcamConfig
 from craneassist.vcam.reconstruction import Reconstruction
@@ -43,10 +44,6 @@ _PAD = 2  # background ring around the map [map pixels]
 _EDGE = 1e-2  # margin [map pixels] that decides, despite float32 rounding, whether to clamp
 _ROW_LIMIT = float(2**22)  # rows beyond +-this are clamped (keeps floor() and the index finite)
 _DEPTH_EDGE = 1e-4  # margin of the normalised depth that decides whether to clamp it
-try:  # np.clip's ufunc, without np.clip's Python-level argument handling (~10 us a call)
-    _clip = np._core.umath.clip  # numpy >= 2
-except AttributeError:  # pragma: no cover - numpy 1.x
-    _clip = np.core.umath.clip
 
 
 class _Prepared:
