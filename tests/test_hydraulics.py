@@ -361,7 +361,8 @@ def test_the_plain_resolver_gives_its_recorded_answers():
 
 def test_hydraulics_that_never_bind_leave_the_plain_answers():
     # A pump and cylinders far beyond any command: the closed form with the scalar pump
-    # check, its rows in the dual method, and the resolver without them agree.
+    # check, its rows in the dual method, and the resolver without them agree (with the
+    # plain resolver's trade-off of speed against joint cost, fastest=False).
     big = HydraulicModel(
         main_boom=replace(HYD.main_boom, max_speed=1e3),
         outer_boom=replace(HYD.outer_boom, max_speed=1e3),
@@ -369,7 +370,10 @@ def test_hydraulics_that_never_bind_leave_the_plain_answers():
         slew=HYD.slew,
         pump_max_flow=1e9,
     )
-    r, plain = ca.CartesianResolver(CRANE, hydraulics=big), ca.CartesianResolver(CRANE)
+    slow = ResolverConfig(fastest=False)
+    r = ca.CartesianResolver(CRANE, config=slow, hydraulics=big)
+    plain = ca.CartesianResolver(CRANE)
+    assert not r.fastest and not plain.fastest
     assert r.closed_form
     rng = np.random.default_rng(11)
     statuses = set()
@@ -386,6 +390,35 @@ def test_hydraulics_that_never_bind_leave_the_plain_answers():
         assert a.scale == pytest.approx(b.scale, abs=1e-9)
         statuses.add(a.status)
     assert statuses == {"tracked", "scaled", "blocked"}
+
+
+def test_inert_hydraulics_and_the_fastest_plain_resolver_agree():
+    # fastest (the default with the model) without a binding hydraulic limit is the plain
+    # resolver made fastest
+    big = HydraulicModel(
+        main_boom=replace(HYD.main_boom, max_speed=1e3),
+        outer_boom=replace(HYD.outer_boom, max_speed=1e3),
+        telescope=replace(HYD.telescope, max_speed=1e3),
+        slew=HYD.slew,
+        pump_max_flow=1e9,
+    )
+    r = ca.CartesianResolver(CRANE, hydraulics=big)
+    plain = ca.CartesianResolver(CRANE, config=ResolverConfig(fastest=True))
+    assert r.fastest and plain.fastest
+    rng = np.random.default_rng(14)
+    faster = 0
+    slow = ca.CartesianResolver(CRANE)
+    for _ in range(3000):
+        q = rng.uniform(LO - LIMIT_TOLERANCE, UP + LIMIT_TOLERANCE)
+        q = np.where(rng.random(4) < 0.15, np.where(rng.random(4) < 0.5, LO, UP), q)
+        d = rng.normal(size=3)
+        v = d / np.linalg.norm(d) * rng.choice([0.01, 0.1, 1.0, 3.0, 20.0])
+        a, b = r.solve(q, v), plain.solve(q, v)
+        np.testing.assert_allclose(a.qdot, b.qdot, rtol=0, atol=1e-10)
+        assert (a.status, a.binding) == (b.status, b.binding)
+        assert b.scale >= slow.solve(q, v).scale - 1e-9  # never slower than the trade-off
+        faster += b.scale > slow.solve(q, v).scale + 1e-6
+    assert faster > 10
 
 
 def test_the_fast_path_gives_the_full_closed_forms_answer():
@@ -415,6 +448,27 @@ def test_the_lever_function_is_the_geometry():
         for x in np.linspace(LO[k] - LIMIT_TOLERANCE, UP[k] + LIMIT_TOLERANCE, 2001):
             want = drive.length_and_lever(float(x))[1]
             assert lever(float(x)) == pytest.approx(want, rel=1e-12, abs=1e-15)
+
+
+def test_the_flow_function_is_the_lever_functions_flow():
+    # on the usual layout flow_function computes both lever arms in its own arithmetic
+    lever_b, lever_c = (drive.lever_function() for drive in HYD._drives)
+    (pb, rb), (pc, rc), (pd, rd) = HYD._areas
+    disp = HYD.slew.displacement * LITRES_PER_MINUTE
+    rng = np.random.default_rng(13)
+    for _ in range(5000):
+        q = rng.uniform(LO - LIMIT_TOLERANCE, UP + LIMIT_TOLERANCE).tolist()
+        x = (rng.normal(size=4) * rng.choice([0.01, 1.0])).tolist()
+        HYD._last[:] = [math.nan] * 4  # not from the cache
+        yb, yc = lever_b(q[1]) * x[1], lever_c(q[2]) * x[2]
+        want = (
+            disp * abs(x[0])
+            + (pb * yb if yb > 0 else -rb * yb)
+            + (pc * yc if yc > 0 else -rc * yc)
+            + (pd * x[3] if x[3] > 0 else -rd * x[3])
+        )
+        assert HYD.flow_function(q, x) == pytest.approx(want, rel=1e-12)
+        assert HYD.lever_arms(q)[:2] == pytest.approx((lever_b(q[1]), lever_c(q[2])), rel=1e-12)
 
 
 def test_the_inner_boxes_lie_within_the_boxes():
@@ -516,6 +570,49 @@ def test_the_dual_method_finds_the_enumerations_optimum():
     assert 100 < infeasible < 3000
 
 
+def test_the_fastest_plane_solution_is_the_largest_s_and_the_least_u_there():
+    # solve_plane_fastest on random 2-variable problems: its s is that of the vertex
+    # enumeration with a κ so large that speed decides (to 1e-8), and its u the one of least
+    # |u| in the interval of u the half-planes leave at that s.
+    rng = np.random.default_rng(7)
+    infeasible = edges = 0
+    for _ in range(10_000):
+        n = rng.normal(size=4)
+        n = n / np.linalg.norm(n) if rng.random() < 0.97 else np.zeros(4)
+        p = rng.normal(size=4) * rng.uniform(0.1, 3.0)
+        w = rng.uniform(0.1, 1.0, size=4)
+        lo, hi = -rng.uniform(0.0, 1.0, size=4), rng.uniform(0.0, 1.0, size=4)
+        lo[rng.random(4) < 0.1] = 0.0
+        rows = [
+            (float(rng.normal()), float(rng.normal()), float(rng.uniform(0.0, 2.0)))
+            for _ in range(rng.integers(0, 9))
+        ]
+        s_lo = 0.0 if rng.random() < 0.9 else float(rng.uniform(0.0, 0.5))
+        s_hi = 1.0 if rng.random() < 0.8 else float(rng.uniform(s_lo, 1.0))
+        beta = float(np.sum(p * p / w)) + 1e-3
+        args = (n.tolist(), p.tolist(), w.tolist(), lo.tolist(), hi.tolist(), rows)
+        got = _qp.solve_plane_fastest(*args, s_lo, s_hi)
+        cons = [(nk, pk, hk) for nk, pk, hk in zip(n, p, hi)]
+        cons += [(-nk, -pk, -lk) for nk, pk, lk in zip(n, p, lo)] + rows
+        if any(n):
+            ref = _qp.solve_plane(*args, s_lo, s_hi, 1e7, beta)
+            assert (got is None) == (ref is None)
+            if ref is None:
+                infeasible += 1
+                continue
+            assert got[1] == pytest.approx(ref[1], abs=1e-8)
+        if got is None:
+            continue
+        u, s_ = got
+        assert s_lo - 1e-12 <= s_ <= s_hi
+        U = min([(d - c * s_) / a for a, c, d in cons if a > 1e-12], default=math.inf)
+        L = max([(d - c * s_) / a for a, c, d in cons if a < -1e-12], default=-math.inf)
+        assert L <= U + 1e-9
+        assert u == pytest.approx(min(max(0.0, L), U), abs=1e-9)
+        edges += U - L > 1e-6  # an edge at the top (s_hi), where u is not the vertex's
+    assert 100 < infeasible < 3000 and edges > 500
+
+
 # -- the largest speed the limits allow: brute force ------------------------------------
 def speed_box(q: np.ndarray, cfg: ResolverConfig) -> tuple[list[float], list[float]]:
     """Each joint's speed bounds: position within dt (standing still always allowed), the
@@ -573,10 +670,13 @@ def u_interval(s, x0, n, lo, hi, a, b, Q):
     return min(uL, us[i]), max(uH, us[j])
 
 
-def fastest(q: np.ndarray, target: np.ndarray, cfg: ResolverConfig, qp) -> tuple[float, float]:
-    """(s_max, s_low): the largest s in [0, 1] for which some q̇ with J q̇ = s target meets
-    every limit (bisection on s, each s an exact interval test on the null-space coordinate
-    u), and the least s the resolver's QP can answer given that s_max (see the test)."""
+def fastest_speed(
+    q: np.ndarray, target: np.ndarray, cfg: ResolverConfig, qp
+) -> tuple[float, float, float]:
+    """(s_max, s_low, c_max): the largest s in [0, 1] for which some q̇ with J q̇ = s target
+    meets every limit (bisection on s, each s an exact interval test on the null-space
+    coordinate u), the least s the QP with a finite κ can answer given that s_max (see the
+    test), and the least q̇ᵀW⁻¹q̇ of the motions at s_max."""
     J = CRANE.tip_jacobian(q)  # Pinocchio
     x0 = np.linalg.lstsq(J, target, rcond=None)[0]
     n = np.linalg.svd(J)[2][-1]
@@ -604,25 +704,30 @@ def fastest(q: np.ndarray, target: np.ndarray, cfg: ResolverConfig, qp) -> tuple
     beta += eps
     kappa = gamma / beta
     s_low = kappa - math.sqrt((kappa - s_max) ** 2 + max(cost - beta * s_max**2, 0.0) / beta)
-    return s_max, s_low
+    return s_max, s_low, float(qd @ (iw * qd))
 
 
-@pytest.mark.parametrize("kappa, n", [(CFG.scale_reward, 10_000), (1e6, 2000)])
-def test_the_tip_is_as_fast_as_the_limits_allow_against_a_brute_force(kappa, n):
+@pytest.mark.parametrize("fastest, n", [(None, 10_000), (False, 2000)])
+def test_the_tip_is_as_fast_as_the_limits_allow_against_a_brute_force(fastest, n):
     # For random (q, v_tip) the fraction s of the (damped) command the resolver achieves,
     # against s_max, the largest any joint velocity on the task's line J q̇ = s v meets
-    # every limit with (joint position and speed, cylinder speeds, pump flow). s <= s_max
-    # always. The QP maximises κ β s - ½ β s² - ½ q̇ᵀW⁻¹q̇ (β: what the full command costs),
-    # so it trades speed for joint effort: where s_max needs null-space motion that costs
-    # more than the cheapest motion, s may fall short of s_max, by no more than the
-    # optimality of the answer over the fastest motion z_m allows:
-    #   s >= κ - sqrt((κ - s_max)² + (c_m - β s_max²) / β),  c_m = z_mᵀ W⁻¹ z_m + ε s_max².
-    # With κ large (1e6) the bound vanishes: s = s_max. Tolerance 1e-7 on s: the answer
-    # meets the limits to ~1e-9 rad/s (clipped), the brute force is exact to ~1e-12.
-    cfg = ResolverConfig(scale_reward=kappa)
+    # every limit with (joint position and speed, cylinder speeds, pump flow).
+    # - Under the hydraulic model by default (fastest): s = s_max to 1e-7 and the tip speed
+    #   s |v| the fastest to 2e-9 m/s (the answer meets the limits to ~1e-9 rad/s and is
+    #   clipped into them; the brute force is exact to ~1e-12; measured: 2e-8 at most in s,
+    #   where s_max itself is 2e-8, a joint on its limit, 4e-9 for |v| > 1 cm/s), and of
+    #   the motions at s_max the answer costs least (q̇ᵀW⁻¹q̇).
+    # - With fastest=False the QP maximises κ β s - ½ β s² - ½ q̇ᵀW⁻¹q̇ (β: what the full
+    #   command costs, κ = 10), trading speed for joint effort: where s_max needs
+    #   null-space motion that costs more than the cheapest motion, s may fall short of
+    #   s_max, by no more than the optimality of the answer over the fastest motion z_m
+    #   allows: s >= κ - sqrt((κ - s_max)² + (c_m - β s_max²) / β),
+    #   c_m = z_mᵀ W⁻¹ z_m + ε s_max². s <= s_max always.
+    cfg = ResolverConfig(fastest=fastest)
     r = ca.CartesianResolver(CRANE, config=cfg, hydraulics=HYD)
-    rng = np.random.default_rng(int(kappa))
-    gaps, limited, pump = [], 0, 0
+    assert r.fastest == (fastest is None)
+    rng = np.random.default_rng(10 if fastest is None else 11)
+    gaps, limited, pump, partial = [], 0, 0, 0
     for _ in range(n):
         q = rng.uniform(LO, UP)
         q = np.where(rng.random(4) < 0.1, np.where(rng.random(4) < 0.5, LO, UP), q)
@@ -632,14 +737,19 @@ def test_the_tip_is_as_fast_as_the_limits_allow_against_a_brute_force(kappa, n):
         qp = r.build_qp(q, v)
         if np.linalg.norm(qp.v_target) < 1e-9:
             continue
-        s_max, s_low = fastest(q, qp.v_target, cfg, qp)
+        s_max, s_low, cheapest = fastest_speed(q, qp.v_target, cfg, qp)
         assert res.scale <= s_max + 1e-7, (q, v)
-        assert res.scale >= s_low - 1e-7, (q, v)
-        if kappa >= 1e6:
+        if r.fastest:
             assert res.scale == pytest.approx(s_max, abs=1e-7), (q, v)
+            assert (s_max - res.scale) * np.linalg.norm(qp.v_target) <= 2e-9, (q, v)
+            cost = float(res.qdot @ (res.qdot / qp.weights))
+            assert cost <= cheapest * (1.0 + 1e-6) + 1e-9, (q, v)
+        else:
+            assert res.scale >= s_low - 1e-7, (q, v)
         gaps.append(s_max - res.scale)
         limited += s_max < 1.0
+        partial += 0.0 < s_max < 1.0
         pump += "pump_flow" in res.binding
-    assert limited > n // 4 and pump > n // 10  # the limits, the pump among them, do bind
-    if kappa < 1e6:  # the trade-off is real at the default: see docs/hydraulics.md
+    assert limited > n // 4 and pump > n // 10 and partial > n // 5  # the limits do bind
+    if not r.fastest:  # the trade-off is real at κ = 10: see docs/hydraulics.md
         assert max(gaps) > 1e-3

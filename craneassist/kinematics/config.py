@@ -25,6 +25,13 @@ class ResolverConfig:
         damping: λ at an exact singularity [m/rad].
         scale_reward: κ, the reward for achieving the command relative to its joint cost
             (γ = κ (pᵀ W⁻¹ p + ε)); > 1, larger trades joint effort for speed when saturated.
+            Not used where the resolver is ``fastest``.
+        fastest: Where a command cannot be met, True gives the largest fraction s of it the
+            limits allow and, of the motions at that s, the one of least joint cost (the
+            limit κ -> ∞, solved lexicographically: :func:`.qp.solve_plane_fastest`);
+            False trades speed against joint cost with the finite κ ``scale_reward``.
+            ``None`` (default): True for a resolver with a hydraulic model, False without
+            (the plain resolver's answers, which the shipped agent was trained on).
         scale_cost: ε, curvature on s [(rad/s)²] (keeps the QP strictly convex).
         limit_tolerance: Accepted drift of q past a limit [rad or m]; beyond it the
             configuration is rejected.
@@ -43,6 +50,7 @@ class ResolverConfig:
     scale_cost: float = 1e-3
     limit_tolerance: float = LIMIT_TOLERANCE
     limit_margin: float = 1e-10
+    fastest: bool | None = None
     solver_settings: BackendSettings = field(default_factory=BackendSettings)
 
     def __post_init__(self) -> None:
@@ -53,6 +61,10 @@ class ResolverConfig:
         if self.scale_reward <= 1.0:
             raise InvalidInput(
                 f"ResolverConfig.scale_reward must exceed 1, got {self.scale_reward!r}"
+            )
+        if not (self.fastest is None or isinstance(self.fastest, bool)):
+            raise InvalidInput(
+                f"ResolverConfig.fastest must be True, False or None, got {self.fastest!r}"
             )
         if not 0.0 < self.weight_floor <= 1.0:
             raise InvalidInput(

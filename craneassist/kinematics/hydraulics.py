@@ -221,18 +221,20 @@ class _BoomDrive:
             c, s = cos(q), sin(q)
             E0, E1 = c * e0 - s * e1, s * e0 + c * e1
             u0, u1 = E0 - D0, E1 - D1  # pivot to end point, length d
-            inv = 1.0 / (u0 * u0 + u1 * u1)
+            d2 = u0 * u0 + u1 * u1
+            inv = 1.0 / d2
             a = 0.5 * (k * inv + 1.0)  # along u to the foot of C, over d
             h2 = r2 * inv - a * a  # (C's distance from that line over d)²
             if h2 < 0.0:
                 return nan
             h = elbow * sqrt(h2)
             C0, C1 = a * u0 - h * u1, a * u1 + h * u0  # C - pivot; the rocker turns about it
-            # C moves along perp(C - pivot), keeping its distance to E: (C - E)·(Ċ - Ė) = 0
+            # C moves along perp(C - pivot), keeping its distance to E: (C - E)·(Ċ - Ė) = 0,
+            # Ċ = α perp(C - pivot) with α = (C - E) × E / ((C - E) × (C - pivot)), whose
+            # denominator is h d²
             w0, w1 = C0 - u0, C1 - u1  # C - E
-            alpha = (w1 * E0 - w0 * E1) / (w1 * C0 - w0 * C1)
             g0, g1 = G0 + C0, G1 + C1  # C - base
-            return alpha * (g1 * C0 - g0 * C1) / sqrt(g0 * g0 + g1 * g1)
+            return (w1 * E0 - w0 * E1) * (g1 * C0 - g0 * C1) / (h * d2 * sqrt(g0 * g0 + g1 * g1))
 
         return lever_linkage
 
@@ -331,10 +333,16 @@ class HydraulicModel:
         return last[2], last[3]
 
     def _flow_function(self) -> Callable[[Sequence[float], Sequence[float]], float]:
-        """:meth:`flow` as a function with the model's figures bound."""
+        """:meth:`flow` as a function with the model's figures bound; on the usual layout
+        (a direct main-boom cylinder, the outer boom's through a linkage) with both lever
+        arms in its own arithmetic (:meth:`_BoomDrive.lever_function`'s, with no calls: the
+        resolver asks for the flow at every tick)."""
         last, lever_b, lever_c = self._last, self._lever_b, self._lever_c
         disp = self.slew.displacement * LITRES_PER_MINUTE
         (pb, rb), (pc, rc), (pd, rd) = self._areas
+        drive_b, drive_c = self._drives
+        if drive_b.linkage is None and drive_c.linkage is not None:
+            return self._usual_flow_function()
 
         def flow(q: Sequence[float], qdot: Sequence[float]) -> float:
             qb, qc = q[1], q[2]
@@ -342,6 +350,74 @@ class HydraulicModel:
                 last[:] = qb, qc, lever_b(qb), lever_c(qc)
             x0, x1, x2, x3 = qdot
             yb, yc = last[2] * x1, last[3] * x2  # piston speeds
+            return (
+                (disp * x0 if x0 > 0.0 else -disp * x0)
+                + (pb * yb if yb > 0.0 else -rb * yb)
+                + (pc * yc if yc > 0.0 else -rc * yc)
+                + (pd * x3 if x3 > 0.0 else -rd * x3)
+                + 0.0  # no -0.0 at rest
+            )
+
+        return flow
+
+    def _usual_flow_function(self) -> Callable[[Sequence[float], Sequence[float]], float]:
+        """:meth:`_flow_function` for a direct main-boom cylinder and an outer-boom one
+        through a linkage: the two lever functions' arithmetic inline."""
+        last = self._last
+        disp = self.slew.displacement * LITRES_PER_MINUTE
+        (pb, rb), (pc, rc), (pd, rd) = self._areas
+        drive_b, drive_c = self._drives
+        cos, sin, sqrt = math.cos, math.sin, math.sqrt
+        nan = math.nan
+        # main boom: with t = q + (angle of end - angle of base), base × E = K sin t and
+        # |E - base|² = A - 2 K cos t
+        eb0, eb1 = drive_b.end
+        bb0, bb1 = drive_b.base
+        Kb = math.hypot(eb0, eb1) * math.hypot(bb0, bb1)
+        Ab = eb0 * eb0 + eb1 * eb1 + bb0 * bb0 + bb1 * bb1
+        Bb = 2.0 * Kb
+        tb = math.atan2(eb1, eb0) - math.atan2(bb1, bb0)
+        ec0, ec1 = drive_c.end
+        bc0, bc1 = drive_c.base
+        assert drive_c.linkage is not None
+        (D0, D1), r, L, elbow = drive_c.linkage
+        k, r2 = r * r - L * L, r * r
+        G0, G1 = D0 - bc0, D1 - bc1
+
+        def flow(q: Sequence[float], qdot: Sequence[float]) -> float:
+            qb, qc = q[1], q[2]
+            if qb == last[0] and qc == last[1]:
+                Lb, Lc = last[2], last[3]
+            else:
+                # the main boom's lever arm (lever_function, direct)
+                t = qb + tb
+                Lb = Kb * sin(t) / sqrt(Ab - Bb * cos(t))
+                # the outer boom's (lever_function, through the linkage)
+                c, s = cos(qc), sin(qc)
+                E0, E1 = c * ec0 - s * ec1, s * ec0 + c * ec1
+                u0, u1 = E0 - D0, E1 - D1
+                d2 = u0 * u0 + u1 * u1
+                inv = 1.0 / d2
+                a = 0.5 * (k * inv + 1.0)
+                h2 = r2 * inv - a * a
+                if h2 < 0.0:
+                    Lc = nan
+                else:
+                    h = elbow * sqrt(h2)
+                    C0, C1 = a * u0 - h * u1, a * u1 + h * u0
+                    w0, w1 = C0 - u0, C1 - u1
+                    g0, g1 = G0 + C0, G1 + C1
+                    Lc = (
+                        (w1 * E0 - w0 * E1)
+                        * (g1 * C0 - g0 * C1)
+                        / (h * d2 * sqrt(g0 * g0 + g1 * g1))
+                    )
+                last[0] = qb
+                last[1] = qc
+                last[2] = Lb
+                last[3] = Lc
+            x0, x1, x2, x3 = qdot
+            yb, yc = Lb * x1, Lc * x2  # piston speeds
             return (
                 (disp * x0 if x0 > 0.0 else -disp * x0)
                 + (pb * yb if yb > 0.0 else -rb * yb)

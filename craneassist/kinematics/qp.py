@@ -34,6 +34,11 @@ from craneassist.errors import InvalidInput
 #: A half-plane ``a u + c s <= d`` of the 2-variable problem: (a, c, d).
 Row = tuple[float, float, float]
 
+#: κ of the QP a solver backend is given for a resolver that is ``fastest`` (the closed
+#: form takes the limit κ -> ∞ exactly, :func:`solve_plane_fastest`): speed outweighs
+#: joint cost by so much that s is the largest the limits allow to ~1e-9.
+FASTEST_REWARD = 1e6
+
 
 @dataclass(frozen=True)
 class ResolverQP:
@@ -349,3 +354,77 @@ def solve_plane_dual(
             u, s = (d * c2 - d2 * c) / det, (a * d2 - a2 * d) / det
             work = [j, clamp]
     return solve_plane(n, p, w, lo, hi, rows, s_lo, s_hi, kappa, beta)
+
+
+def solve_plane_fastest(
+    n: list[float],
+    p: list[float],
+    w: list[float],
+    lo: list[float],
+    hi: list[float],
+    rows: list[Row],
+    s_lo: float,
+    s_hi: float,
+) -> tuple[float, float] | None:
+    """(u, s) over the polygon of :func:`solve_plane` (same arguments but the weights of
+    the objective): the largest s any point of it has, and of the points at that s the one
+    of least cost (least |u|: n and p are W⁻¹-orthogonal, so the cost at a fixed s is
+    ½ α u² plus a constant); ``None`` where no point is feasible. The limit κ -> ∞ of
+    :func:`solve_plane`, solved lexicographically (no large κ, so no cancellation).
+
+    At a given s the feasible u are an interval [L(s), U(s)]: U the least of the upper
+    bounds (d - c s) / a of the half-planes with a > 0, L the largest of the lower ones
+    (a < 0); g = U - L is concave and piecewise linear in s. From the top of the s
+    interval each step goes to the root of g's linear piece there (a Newton step, which
+    never passes the largest feasible s), until g >= 0; where g's piece rises, nothing
+    below is feasible either.
+    """
+    del w  # the lexicographic optimum does not depend on the weights
+    s_top, s_bot = s_hi, s_lo
+    ups: list[tuple[float, float]] = []  # u <= b + m s, as (b, m)
+    downs: list[tuple[float, float]] = []  # u >= b + m s
+    cons = []
+    for nk, pk, lk, hk in zip(n, p, lo, hi):
+        cons.append((nk, pk, hk))
+        cons.append((-nk, -pk, -lk))
+    cons += rows
+    for a, c, d in cons:
+        if a > 1e-12 or a < -1e-12:
+            (ups if a > 0.0 else downs).append((d / a, -c / a))
+        elif c > 1e-14:
+            s_top = min(s_top, d / c)
+        elif c < -1e-14:
+            s_bot = max(s_bot, d / c)
+        elif d < -1e-10:
+            return None  # 0 <= d fails whatever (u, s)
+    tol = 1e-12
+    if s_top < s_bot - tol:
+        return None
+    s = s_top
+    for _ in range(2 * len(cons) + 4):
+        U, bU, mU = math.inf, 0.0, 0.0
+        for b, m in ups:
+            x = b + m * s
+            if x < U:
+                U, bU, mU = x, b, m
+        L, bL, mL = -math.inf, 0.0, 0.0
+        for b, m in downs:
+            x = b + m * s
+            if x > L:
+                L, bL, mL = x, b, m
+        g = U - L
+        # feasible to the rounding of U and L: the least |u| there
+        if g >= -tol * (abs(bU) + abs(mU * s) + abs(bL) + abs(mL * s) + 1e-3):
+            if L > U:
+                return 0.5 * (L + U), s
+            return (L if L > 0.0 else (U if U < 0.0 else 0.0)), s
+        slope = mU - mL
+        if slope >= 0.0:  # g rises with s here: below s it is negative too
+            return None
+        s_next = s - g / slope
+        if s_next < s_bot - tol:
+            return None
+        if s_next >= s:  # no progress: g's root is s, to rounding
+            return 0.5 * (L + U), s
+        s = s_next
+    return None  # pragma: no cover - finitely many pieces, each step on one not met before

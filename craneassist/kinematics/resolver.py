@@ -156,8 +156,14 @@ class CartesianResolver:
             default_limits(crane, cfg) if limits is None else tuple(limits)
         )
         self.hydraulics = hydraulics
+        hydraulic_limits: tuple[Limit, ...] = ()
         if hydraulics is not None:
-            self.limits += hydraulics.limits()
+            hydraulic_limits = hydraulics.limits()
+            self.limits += hydraulic_limits
+        #: Where a command cannot be met: the largest fraction of it the limits allow
+        #: (:attr:`ResolverConfig.fastest`; by default with a hydraulic model), else the
+        #: trade-off of speed against joint cost with κ = ``config.scale_reward``.
+        self.fastest: bool = hydraulics is not None if cfg.fastest is None else cfg.fastest
         for lim in self.limits:
             if not isinstance(lim, Limit):
                 raise InvalidInput(f"limits must be Limit objects, got {type(lim).__name__}")
@@ -173,9 +179,18 @@ class CartesianResolver:
         self._scalars: tuple[Limit, ...] = ()
         if self._backend is None and self._others and all(lim.scalar for lim in self._others):
             self._scalars = tuple(self._others)
-        self._checks = tuple(lim.scale for lim in self._scalars)
         self._dt = cfg.dt
         self._flow = None if hydraulics is None else hydraulics.flow_function
+        # The model's pump on the first case: the flow of p against the budget, the same
+        # flow the answer reports (computed once; its scale() would compute it again).
+        self._pump_max: float | None = None
+        checked = self._scalars
+        if self._flow is not None and hydraulics is not None:
+            pumps = [lim for lim in hydraulic_limits if lim.name == "pump_flow"]
+            if pumps and pumps[0] in checked:
+                self._pump_max = hydraulics.pump_max_flow
+                checked = tuple(lim for lim in checked if lim is not pumps[0])
+        self._checks = tuple(lim.scale for lim in checked)
         self._tip = PinocchioTip(crane, cfg.singular_value, cfg.damping)
         self._step = self._tip.step
         # the closed form of the first case, on the usual crane layout, where the limits
@@ -319,8 +334,12 @@ class CartesianResolver:
                 if check(ql, p, dt) < 1.0:
                     sat = None
                     break
+        f = None
+        if sat is not None and self._flow is not None:  # p's flow, within the pump's
+            f = self._flow(ql, p)
+            if self._pump_max is not None and f > self._pump_max:
+                sat = None
         if sat is not None:
-            flow = self._flow
             return tuple.__new__(
                 Resolution,
                 (
@@ -332,7 +351,7 @@ class CartesianResolver:
                     "tracked",
                     damped,
                     self.solver,
-                    None if flow is None else flow(ql, p),
+                    f,
                     (),
                 ),
             )
@@ -382,7 +401,10 @@ class CartesianResolver:
         p, w, lo, hi, G, h = t.p, t.w, t.lo, t.hi, t.G, t.h
         s_lo, s_hi = (0.0, 1.0) if tips is None else (tips.s_lo, tips.s_hi)
         kappa = self.config.scale_reward
-        s = s_hi if kappa > s_hi else (s_lo if kappa < s_lo else kappa)
+        if self.fastest:  # κ -> ∞
+            s = s_hi
+        else:
+            s = s_hi if kappa > s_hi else (s_lo if kappa < s_lo else kappa)
         qdot = [s * pk for pk in p]
         dt = self.config.dt
         if (
@@ -401,10 +423,13 @@ class CartesianResolver:
         )
         for lim in t.scalars:
             rows += lim.plane_rows(t.q, n, p, dt)
-        # (the box alone: by enumeration; with the other limits' rows: the dual method, whose
-        # work grows linearly with the rows)
-        solve = _qp.solve_plane_dual if rows else _qp.solve_plane
-        us = solve(n, p, w, lo, hi, rows, s_lo, s_hi, kappa, beta)
+        # (the fastest: lexicographically; else, the box alone: by enumeration; with the other
+        # limits' rows: the dual method, whose work grows linearly with the rows)
+        if self.fastest:
+            us = _qp.solve_plane_fastest(n, p, w, lo, hi, rows, s_lo, s_hi)
+        else:
+            solve = _qp.solve_plane_dual if rows else _qp.solve_plane
+            us = solve(n, p, w, lo, hi, rows, s_lo, s_hi, kappa, beta)
         if us is None:
             return self._finish(t, [0.0, 0.0, 0.0, 0.0], 0.0, "infeasible")
         u, s = us
@@ -412,7 +437,8 @@ class CartesianResolver:
 
     def _build(self, t: _Tick) -> ResolverQP:
         cfg = self.config
-        gamma = cfg.scale_reward * _qp.speed_cost(t.p, t.w, cfg.scale_cost)
+        kappa = _qp.FASTEST_REWARD if self.fastest else cfg.scale_reward
+        gamma = kappa * _qp.speed_cost(t.p, t.w, cfg.scale_cost)
         J = self._tip.jacobian(t.terms)
         return _qp.build(J, t.w, t.v, t.damped, gamma, cfg.scale_cost, t.lo, t.hi, t.G, t.h, t.tips)
 
