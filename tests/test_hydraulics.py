@@ -541,24 +541,34 @@ def test_the_pump_in_scalar_arithmetic_is_its_rows():
     assert max(n_rows) == 5
 
 
+def _plane_problem(rng, zero_n: float | None = None):
+    """A random 2-variable problem of the plane solvers: the null-space direction n (zero
+    with probability ``zero_n``), p, the weights, the box, up to 8 rows, the s interval, β."""
+    n = rng.normal(size=4)
+    if zero_n is None:
+        n /= np.linalg.norm(n)
+    else:
+        n = n / np.linalg.norm(n) if rng.random() < 1.0 - zero_n else np.zeros(4)
+    p = rng.normal(size=4) * rng.uniform(0.1, 3.0)
+    w = rng.uniform(0.1, 1.0, size=4)
+    lo, hi = -rng.uniform(0.0, 1.0, size=4), rng.uniform(0.0, 1.0, size=4)
+    lo[rng.random(4) < 0.1] = 0.0
+    rows = [
+        (float(rng.normal()), float(rng.normal()), float(rng.uniform(0.0, 2.0)))
+        for _ in range(rng.integers(0, 9))
+    ]
+    s_lo = 0.0 if rng.random() < 0.9 else float(rng.uniform(0.0, 0.5))
+    s_hi = 1.0 if rng.random() < 0.8 else float(rng.uniform(s_lo, 1.0))
+    beta = float(np.sum(p * p / w)) + 1e-3
+    return n, p, w, lo, hi, rows, s_lo, s_hi, beta
+
+
 def test_the_dual_method_finds_the_enumerations_optimum():
     # solve_plane_dual against solve_plane (vertex enumeration) on random 2-variable problems
     rng = np.random.default_rng(6)
     infeasible = 0
     for _ in range(10_000):
-        n = rng.normal(size=4)
-        n /= np.linalg.norm(n)
-        p = rng.normal(size=4) * rng.uniform(0.1, 3.0)
-        w = rng.uniform(0.1, 1.0, size=4)
-        lo, hi = -rng.uniform(0.0, 1.0, size=4), rng.uniform(0.0, 1.0, size=4)
-        lo[rng.random(4) < 0.1] = 0.0
-        rows = [
-            (float(rng.normal()), float(rng.normal()), float(rng.uniform(0.0, 2.0)))
-            for _ in range(rng.integers(0, 9))
-        ]
-        s_lo = 0.0 if rng.random() < 0.9 else float(rng.uniform(0.0, 0.5))
-        s_hi = 1.0 if rng.random() < 0.8 else float(rng.uniform(s_lo, 1.0))
-        beta = float(np.sum(p * p / w)) + 1e-3
+        n, p, w, lo, hi, rows, s_lo, s_hi, beta = _plane_problem(rng)
         args = (n.tolist(), p.tolist(), w.tolist(), lo.tolist(), hi.tolist(), rows)
         a = _qp.solve_plane(*args, s_lo, s_hi, 10.0, beta)
         b = _qp.solve_plane_dual(*args, s_lo, s_hi, 10.0, beta)
@@ -577,19 +587,7 @@ def test_the_fastest_plane_solution_is_the_largest_s_and_the_least_u_there():
     rng = np.random.default_rng(7)
     infeasible = edges = 0
     for _ in range(10_000):
-        n = rng.normal(size=4)
-        n = n / np.linalg.norm(n) if rng.random() < 0.97 else np.zeros(4)
-        p = rng.normal(size=4) * rng.uniform(0.1, 3.0)
-        w = rng.uniform(0.1, 1.0, size=4)
-        lo, hi = -rng.uniform(0.0, 1.0, size=4), rng.uniform(0.0, 1.0, size=4)
-        lo[rng.random(4) < 0.1] = 0.0
-        rows = [
-            (float(rng.normal()), float(rng.normal()), float(rng.uniform(0.0, 2.0)))
-            for _ in range(rng.integers(0, 9))
-        ]
-        s_lo = 0.0 if rng.random() < 0.9 else float(rng.uniform(0.0, 0.5))
-        s_hi = 1.0 if rng.random() < 0.8 else float(rng.uniform(s_lo, 1.0))
-        beta = float(np.sum(p * p / w)) + 1e-3
+        n, p, w, lo, hi, rows, s_lo, s_hi, beta = _plane_problem(rng, zero_n=0.03)
         args = (n.tolist(), p.tolist(), w.tolist(), lo.tolist(), hi.tolist(), rows)
         got = _qp.solve_plane_fastest(*args, s_lo, s_hi)
         cons = [(nk, pk, hk) for nk, pk, hk in zip(n, p, hi)]

@@ -208,6 +208,23 @@ def _hull_rows(rows: list[Row]) -> list[Row]:
     return out
 
 
+def _plane(
+    n: list[float], p: list[float], w: list[float], lo: list[float], hi: list[float]
+) -> tuple[float, list[Row]]:
+    """α = nᵀ W⁻¹ n (1 without null-space freedom) and the box as half-planes a u + c s <= d
+    of q̇ = u n + s p (the joints that move in the plane)."""
+    if any(n):
+        alpha = sum(x * x / wk for x, wk in zip(n, w))
+    else:  # rank(J) < 3 exactly: no null-space freedom
+        alpha = 1.0
+    cons = []
+    for nk, pk, lk, hk in zip(n, p, lo, hi):
+        if abs(nk) + abs(pk) > 1e-14:
+            cons.append((nk, pk, hk))
+            cons.append((-nk, -pk, -lk))
+    return alpha, cons
+
+
 def solve_plane(
     n: list[float],
     p: list[float],
@@ -228,18 +245,9 @@ def solve_plane(
     a half-plane t* violates (where that projection is feasible, it is the optimum), else
     at a vertex where such a line meets another (the feasible one of least objective).
     """
-    if any(n):
-        alpha = sum(x * x / wk for x, wk in zip(n, w))
-    else:  # rank(J) < 3 exactly: no null-space freedom
-        alpha = 1.0
+    alpha, cons = _plane(n, p, w, lo, hi)
     gamma = kappa * beta
     ia, ib = 1.0 / alpha, 1.0 / beta
-    # Half-planes a u + c s <= d.
-    cons = []
-    for nk, pk, lk, hk in zip(n, p, lo, hi):
-        if abs(nk) + abs(pk) > 1e-14:
-            cons.append((nk, pk, hk))
-            cons.append((-nk, -pk, -lk))
     cons += _hull_rows(rows) if len(rows) > 3 else rows
     cons.append((0.0, 1.0, s_hi))
     cons.append((0.0, -1.0, -s_lo))
@@ -300,16 +308,8 @@ def solve_plane_dual(
     suffice. Where the steps do not settle (tolerance on nearly parallel lines) or the
     segment is empty, :func:`solve_plane` decides.
     """
-    if any(n):
-        alpha = sum(x * x / wk for x, wk in zip(n, w))
-    else:  # rank(J) < 3 exactly: no null-space freedom
-        alpha = 1.0
+    alpha, cons = _plane(n, p, w, lo, hi)
     ia, ib = 1.0 / alpha, 1.0 / beta
-    cons = []
-    for nk, pk, lk, hk in zip(n, p, lo, hi):
-        if abs(nk) + abs(pk) > 1e-14:
-            cons.append((nk, pk, hk))
-            cons.append((-nk, -pk, -lk))
     cons += rows
     cons.append((0.0, 1.0, s_hi))
     cons.append((0.0, -1.0, -s_lo))
