@@ -41,6 +41,11 @@ class Command:
 COMMANDS: tuple[Command, ...] = (
     Command(("demo",), "craneassist.demo", "Run the best shipped policy on evaluation piles."),
     Command(("eval",), "craneassist.rollout.evaluate", "Evaluate a policy on many piles."),
+    Command(
+        ("compare",),
+        "craneassist.rollout.compare",
+        "Compare evaluation runs on the same episodes.",
+    ),
     Command(("train",), "craneassist.learning.cli", "Train a grasping agent from a config."),
     Command(
         ("piles", "generate"), "craneassist.sim.library_cli:Generate", "Generate a pile library."

@@ -155,3 +155,40 @@ def test_verbosity_may_come_before_the_command():
     out = _run("-q", "piles", "info", "eval")
     assert out.returncode == 0, out.stderr
     assert "piles" in out.stdout and "40" in out.stdout
+
+
+def _episodes(folder, successes, pile_seed=7):
+    folder.mkdir()
+    lines = [
+        json.dumps(
+            {
+                "episode": i,
+                "pile_seed": pile_seed + i,
+                "n_logs": 2 + i % 4,
+                "success": ok,
+                "n_grasped": 2 if ok else 0,
+                "return": 1.0,
+                "r_target": 1.0,
+                "r_guide": 0.0,
+                "r_energy": 0.0,
+                "target_xy": [1.0, float(i)],
+                "grasp_xy": [1.0, float(i)],
+                "steps": 50,
+            }
+        )
+        for i, ok in enumerate(successes)
+    ]
+    (folder / "episodes.jsonl").write_text("\n".join(lines) + "\n")
+    return str(folder)
+
+
+def test_compare_pairs_two_runs_and_refuses_runs_on_other_piles(tmp_path):
+    a = _episodes(tmp_path / "first", [True, False, True, False, True, True, True, True])
+    b = _episodes(tmp_path / "second", [True, True, True, True, False, True, True, True])
+    out = _run("compare", a, b)
+    assert out.returncode == 0, out.stderr
+    assert "second" in out.stdout and "| 3 | 1 |" in out.stdout  # won 3, lost 1 against first
+    other = _episodes(tmp_path / "other", [True] * 8, pile_seed=100)
+    bad = _run("compare", a, other)
+    assert bad.returncode == 2 and "pile_seed" in bad.stderr
+    assert "Traceback" not in bad.stderr
