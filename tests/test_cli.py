@@ -187,7 +187,7 @@ def test_compare_pairs_two_runs_and_refuses_runs_on_other_piles(tmp_path):
     b = _episodes(tmp_path / "second", [True, True, True, True, False, True, True, True])
     out = _run("compare", a, b)
     assert out.returncode == 0, out.stderr
-    assert "second" in out.stdout and "| 3 | 1 |" in out.stdout  # won 3, lost 1 against first
+    assert "second" in out.stdout and "| 5 | 0 | 2 | 1 |" in out.stdout  # both, neither, won, lost
     other = _episodes(tmp_path / "other", [True] * 8, pile_seed=100)
     bad = _run("compare", a, other)
     assert bad.returncode == 2 and "pile_seed" in bad.stderr
