@@ -102,8 +102,26 @@ def test_the_shipped_config_files_parse_into_settings():
         assert cfg.expert == "servo", path
         if path.name.startswith("agent"):  # the lineage's runs train on its 300 piles
             assert cfg.pile_library == "runs/piles_train300.npz", path
-        else:  # the recipe makes its own training piles
-            assert path.name == "recipe.json" and cfg.staged and cfg.train_piles > 0, path
+        else:  # the recipe and its baseline make their own training piles
+            assert path.name in ("recipe.json", "ppo_scratch.json"), path
+            assert cfg.staged and cfg.train_piles > 0, path
+    # the baseline is the paper's method on the recipe's piles and seed: PPO from scratch with
+    # the paper's hyperparameters and curriculum, no teacher in it
+    recipe, scratch = (
+        apply_overrides(TrainConfig(), config_from_file(files[0].with_name(name)))
+        for name in ("recipe.json", "ppo_scratch.json")
+    )
+    assert not scratch.clones and scratch.ppo_steps > 0 and scratch.ppo_bc_weight == 0
+    assert scratch.ppo == type(scratch.ppo)() and scratch.curriculum == type(scratch.curriculum)()
+    same = (
+        "seed",
+        "train_piles",
+        "train_piles_seed",
+        "difficulty",
+        "eval_library",
+        "eval_episodes",
+    )
+    assert all(getattr(scratch, k) == getattr(recipe, k) for k in same)
     with pytest.raises(ValueError, match="cannot read training config"):
         config_from_file(Path(files[0]).with_name("none.json"))
 
