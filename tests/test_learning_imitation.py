@@ -180,6 +180,83 @@ def test_saturated_error_forgives_only_a_mean_beyond_a_bound_label(pairs):
     assert torch.equal(torch.clamp(mean, -1, 1)[beyond], target[beyond])
 
 
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.floats(-20, 20),
+            st.sampled_from([-1.0, -0.5, 0.0, 0.3, 1.0]),
+            st.floats(-3, 3),
+            st.sampled_from([-1.0, 0.2, 1.0]),
+        ),
+        min_size=1,
+        max_size=30,
+    ),
+    st.floats(1.0, 20.0),
+)
+def test_a_grip_margin_asks_a_bound_grip_label_for_a_mean_beyond_the_margin(rows, margin):
+    import torch
+
+    from craneassist.learning.imitation import action_error
+
+    # two action columns: another action, then the grip (the last)
+    mean = torch.tensor([[m2, m] for m, _, m2, _ in rows], dtype=torch.float64)
+    target = torch.tensor([[t2, t] for _, t, _, t2 in rows], dtype=torch.float64)
+    err = action_error(mean, target, saturation=True, grip_margin=margin)
+    sat = action_error(mean, target, saturation=True)
+    # the other action is unchanged by the margin
+    assert torch.equal(err[:, 0], sat[:, 0])
+    grip, label = mean[:, 1], target[:, 1]
+    on_bound = label.abs() == 1.0
+    # a grip label inside the bounds is fitted as before
+    assert torch.equal(err[~on_bound, 1], sat[~on_bound, 1])
+    # on the bound: no error exactly where the mean reaches +-margin on the label's side
+    goal = label * margin
+    reached = on_bound & (((label > 0) & (grip >= goal)) | ((label < 0) & (grip <= goal)))
+    assert torch.all(err[reached, 1] == 0)
+    short = on_bound & ~reached
+    assert torch.allclose(err[short, 1], grip[short] - goal[short])
+    assert torch.all(err[short, 1].abs() >= sat[short, 1].abs())
+    # the env's clip of a forgiven mean is the label
+    assert torch.equal(torch.clamp(grip[reached], -1, 1), label[reached])
+
+
+def test_a_grip_margin_fits_a_grip_that_closes_and_opens_at_full_speed():
+    from craneassist.learning.imitation import GRIP, mean_actions
+
+    cfg = TrainConfig(pile_library="eval")
+    data = stack(rollouts(env_config(cfg), [3, 4], 0.0, 0.99, workers=1))
+    bound = np.abs(data["action"][:, GRIP]) >= 1.0
+
+    def fit(margin):
+        model, _ = new_model(cfg)
+        behaviour_clone(
+            model,
+            data,
+            epochs=30,
+            batch=64,
+            lr=1e-3,
+            value_weight=0.0,
+            seed=0,
+            saturation=True,
+            grip_margin=margin,
+        )
+        return mean_actions(model, data)[:, GRIP]
+
+    plain, firm = fit(1.0), fit(3.0)
+    label = data["action"][bound, GRIP]
+    out = lambda grip: label * grip[bound]  # noqa: E731  # how far out on the label's side
+    # without the margin the fitted grip stays near the bound; with it, it goes on towards +-3
+    assert np.mean(out(plain) >= 2.0) < 0.1 and np.mean(out(firm) >= 2.0) > 0.3
+    assert np.median(out(firm)) > np.median(out(plain)) + 0.2
+    # and it still decides as the labels do on most of those states
+    assert np.mean(np.sign(firm[bound]) == label) > 0.85
+    with pytest.raises(ValueError, match="bc_grip_margin .* needs bc_saturation"):
+        TrainConfig(bc_grip_margin=2.0)
+    with pytest.raises(ValueError, match="bc_grip_margin must be a number in"):
+        TrainConfig(bc_grip_margin=0.5, bc_saturation=True)
+
+
 def test_saturation_keeps_the_grip_gain_of_the_network_a_fit_starts_from(tmp_path):
     from stable_baselines3 import PPO
 

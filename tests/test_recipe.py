@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import shlex
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -293,3 +294,17 @@ def test_library_evaluations_draw_placements_from_the_seed_and_the_library():
     )
     with pytest.raises(InvalidInput, match="exceeds the 40 piles"):
         episode_specs(41, 1, (2, 5), 1.0, library="eval")
+
+
+def test_a_run_recorded_before_a_setting_existed_goes_on_at_its_default(tmp_path):
+    from craneassist.learning.stages import check_same_run, jsonable
+
+    cfg = apply_overrides(TrainConfig(), config_from_file(RECIPE))
+    record = jsonable(cfg)
+    del record["bc_grip_margin"]  # a run begun before the setting existed
+    (tmp_path / "config.json").write_text(json.dumps(record))
+    check_same_run(cfg, tmp_path)  # the default: the same run
+    check_same_run(replace(cfg, ppo_steps=cfg.ppo_steps + 1, workers=1), tmp_path)
+    for changed in (replace(cfg, bc_grip_margin=2.0), replace(cfg, dagger=cfg.dagger + 1)):
+        with pytest.raises(InvalidInput, match="holds a run of other settings"):
+            check_same_run(changed, tmp_path)

@@ -108,7 +108,7 @@ class UpdateHooks(_cb.BaseCallback):
             policy.mlp_extractor.forward_actor(policy.extract_features(batch_obs(data, idx)))
         )
         target = torch.as_tensor(data["action"][idx])
-        sq = action_error(mean, target, self.cfg.bc_saturation) ** 2
+        sq = action_error(mean, target, self.cfg.bc_saturation, self.cfg.bc_grip_margin) ** 2
         per_state = torch.mean(sq * torch.as_tensor(self.action_weights), dim=1)
         if self.state_weights is not None:
             per_state = per_state * torch.as_tensor(self.state_weights[idx])

@@ -159,6 +159,10 @@ class TrainConfig:
     # turn), a mean beyond that bound counts as no error, since the env clips it there. The
     # fit then keeps a grip gain (``--grip-gain``) of the network it starts from (init_from)
     bc_saturation: bool = False
+    # with bc_saturation: a grip label on its bound (+-1) asks the fit for a grip mean of at
+    # least +-bc_grip_margin (1: the bound itself), so the clone closes and opens at full speed
+    # where the teacher does (the env clips the grip to [-1, 1]); also PPO's cloning term
+    bc_grip_margin: float = 1.0
     # checkpoints whose ensemble (craneassist.policies.ensemble: the clipped mean of their mean
     # actions) labels every state instead of the servo expert: distils them into one network.
     # The learner drives the DAgger episodes, the ensemble a share of them (ensemble_drives);
@@ -268,6 +272,12 @@ class TrainConfig:
         for name in ("bc_saturation", "staged"):
             if not isinstance(getattr(self, name), bool):
                 raise InvalidInput(f"{name} must be true or false, got {getattr(self, name)!r}")
+        _number("bc_grip_margin", self.bc_grip_margin, lambda v: 1 <= v <= 100, "[1, 100]")
+        if self.bc_grip_margin != 1 and not self.bc_saturation:
+            raise InvalidInput(
+                "bc_grip_margin asks a grip on its bound for a mean beyond it: it needs "
+                "bc_saturation=true"
+            )
         _number("dagger_beta", self.dagger_beta, lambda v: 0 <= v <= 1, "[0, 1]")
         _finite("post_bc_log_std", self.post_bc_log_std)
         _number("post_bc_learning_rate", self.post_bc_learning_rate, lambda v: v > 0, "(0, inf)")

@@ -76,12 +76,21 @@ def grip_disagreement(model, data: dict, batch: int = 1024) -> np.ndarray:
     return ((pred > 0) != (data["action"][:, -1] > 0)).astype(np.float32)
 
 
-def action_error(mean, target, saturation: bool = False):
+def action_error(mean, target, saturation: bool = False, grip_margin: float = 1.0):
     """``mean - target`` (torch tensors); with ``saturation``, 0 where the target lies on an
     action bound (>= 1 or <= -1) and the mean beyond it: the env clips the action there, so
-    such a mean acts as the label does (a grip at 16 acts as one at 1)."""
+    such a mean acts as the label does (a grip at 16 acts as one at 1). ``grip_margin`` m >= 1
+    (with ``saturation``) moves a grip label on its bound to +-m: the mean must reach +-m (or
+    beyond) to count as no error, so the fitted grip closes and opens at full speed where the
+    teacher's does, not at part speed near a decision."""
     import torch
 
+    if saturation and grip_margin != 1.0:
+        grip = target[:, -1]
+        target = torch.cat(
+            [target[:, :-1], torch.where(grip.abs() >= 1.0, grip * grip_margin, grip)[:, None]],
+            dim=1,
+        )
     err = mean - target
     if not saturation:
         return err
@@ -168,6 +177,7 @@ def behaviour_clone(
     action_weights=None,
     hard_weight: float = 0.0,
     saturation: bool = False,
+    grip_margin: float = 1.0,
 ) -> list[float]:
     """Fit the policy mean to the teacher's actions and the value to the returns; returns the
     imitation loss per epoch (unweighted mean squared error).
@@ -180,8 +190,9 @@ def behaviour_clone(
     mean taken as the scale) weights the actions' squared errors. ``hard_weight`` > 0 weights
     (1 + hard_weight) times the states where the model's grip, before this fit, has the other
     sign than the label (see :func:`grip_disagreement`). ``saturation`` (see
-    :func:`action_error`) forgives a mean beyond a label that lies on the action bound; the
-    imitation loss returned is then that error's.
+    :func:`action_error`) forgives a mean beyond a label that lies on the action bound, and
+    ``grip_margin`` asks a grip on its bound to reach +-margin; the imitation loss returned is
+    then that error's.
     """
     import torch
 
@@ -227,7 +238,7 @@ def behaviour_clone(
             latent_pi, latent_vf = policy.mlp_extractor(feats)
             mean = policy.action_net(latent_pi)
             value = policy.value_net(latent_vf).squeeze(-1)
-            sq = action_error(mean, target, saturation) ** 2
+            sq = action_error(mean, target, saturation, grip_margin) ** 2
             imit = torch.mean(sq)
             per_state = torch.mean(sq if aw is None else sq * aw, dim=1)
             if weights is None:
@@ -276,6 +287,7 @@ def clone_with(
         cfg.bc_action_weights,
         cfg.bc_hard_weight,
         cfg.bc_saturation,
+        cfg.bc_grip_margin,
     )
     after_cloning(model, cfg)
     return losses

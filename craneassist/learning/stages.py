@@ -70,8 +70,13 @@ def check_same_run(cfg: TrainConfig, out: Path) -> None:
             f"{out} has trained PPO for ppo_steps {old['ppo_steps']}: its budget can grow "
             f"(the run goes on), not shrink to {new['ppo_steps']}"
         )
+    # a setting the run's record lacks (added to TrainConfig after the run began) had its
+    # default value there
+    defaults = jsonable(TrainConfig())
     diff = [
-        k for k in sorted(set(old) | set(new)) if k not in MAY_CHANGE and old.get(k) != new.get(k)
+        k
+        for k in sorted(set(old) | set(new))
+        if k not in MAY_CHANGE and old.get(k, defaults.get(k)) != new.get(k)
     ]
     if diff:
         shown = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in diff[:4])
