@@ -194,21 +194,23 @@ def test_refuses_an_extra_episode_in_a_later_run(tmp_path):
         cmp.load_runs([a, b, c])
 
 
-@pytest.mark.parametrize(("dx", "dy"), [(0.0005, 0.0), (0.0, -0.0009), (0.0006, 0.0006)])
-def test_accepts_target_positions_within_a_millimetre(tmp_path, dx, dy):
+def runs_with_target_moved(tmp_path, dx, dy):
+    """Two runs on the same piles, episode 2's target moved by (dx, dy) [m] in the second."""
     a = write_run(tmp_path / "run-a", base_records())
     other = base_records()
     other[2]["target_xy"] = [other[2]["target_xy"][0] + dx, other[2]["target_xy"][1] + dy]
-    b = write_run(tmp_path / "run-b", other)
+    return a, write_run(tmp_path / "run-b", other)
+
+
+@pytest.mark.parametrize(("dx", "dy"), [(0.0005, 0.0), (0.0, -0.0009), (0.0006, 0.0006)])
+def test_accepts_target_positions_within_a_millimetre(tmp_path, dx, dy):
+    a, b = runs_with_target_moved(tmp_path, dx, dy)
     assert [name for name, _ in cmp.load_runs([a, b])] == ["run-a", "run-b"]
 
 
 @pytest.mark.parametrize(("dx", "dy"), [(0.002, 0.0), (0.0, -0.0011), (0.0008, 0.0008)])
 def test_refuses_target_positions_further_apart(tmp_path, dx, dy):
-    a = write_run(tmp_path / "run-a", base_records())
-    other = base_records()
-    other[2]["target_xy"] = [other[2]["target_xy"][0] + dx, other[2]["target_xy"][1] + dy]
-    b = write_run(tmp_path / "run-b", other)
+    a, b = runs_with_target_moved(tmp_path, dx, dy)
     with pytest.raises(InvalidInput, match=r"run-a and run-b .*episode 2 has target_xy"):
         cmp.load_runs([a, b])
 

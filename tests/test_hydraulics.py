@@ -359,17 +359,22 @@ def test_the_plain_resolver_gives_its_recorded_answers():
     assert len(set(PLAIN_META.split())) > 15  # the cases reach many branches
 
 
-def test_hydraulics_that_never_bind_leave_the_plain_answers():
-    # A pump and cylinders far beyond any command: the closed form with the scalar pump
-    # check, its rows in the dual method, and the resolver without them agree (with the
-    # plain resolver's trade-off of speed against joint cost, fastest=False).
-    big = HydraulicModel(
+def inert_hydraulics() -> HydraulicModel:
+    """A pump and cylinders far beyond any command: limits that never bind."""
+    return HydraulicModel(
         main_boom=replace(HYD.main_boom, max_speed=1e3),
         outer_boom=replace(HYD.outer_boom, max_speed=1e3),
         telescope=replace(HYD.telescope, max_speed=1e3),
         slew=HYD.slew,
         pump_max_flow=1e9,
     )
+
+
+def test_hydraulics_that_never_bind_leave_the_plain_answers():
+    # A pump and cylinders far beyond any command: the closed form with the scalar pump
+    # check, its rows in the dual method, and the resolver without them agree (with the
+    # plain resolver's trade-off of speed against joint cost, fastest=False).
+    big = inert_hydraulics()
     slow = ResolverConfig(fastest=False)
     r = ca.CartesianResolver(CRANE, config=slow, hydraulics=big)
     plain = ca.CartesianResolver(CRANE)
@@ -395,13 +400,7 @@ def test_hydraulics_that_never_bind_leave_the_plain_answers():
 def test_inert_hydraulics_and_the_fastest_plain_resolver_agree():
     # fastest (the default with the model) without a binding hydraulic limit is the plain
     # resolver made fastest
-    big = HydraulicModel(
-        main_boom=replace(HYD.main_boom, max_speed=1e3),
-        outer_boom=replace(HYD.outer_boom, max_speed=1e3),
-        telescope=replace(HYD.telescope, max_speed=1e3),
-        slew=HYD.slew,
-        pump_max_flow=1e9,
-    )
+    big = inert_hydraulics()
     r = ca.CartesianResolver(CRANE, hydraulics=big)
     plain = ca.CartesianResolver(CRANE, config=ResolverConfig(fastest=True))
     assert r.fastest and plain.fastest

@@ -59,14 +59,14 @@ def read_run(path: Path) -> list[dict]:
 
     path = _episodes_file(path)
     records = read_records(path)
-    lines = [n for n, text in enumerate(path.read_text().splitlines(), 1) if text.strip()]
+    texts = [(n, t) for n, t in enumerate(path.read_text().splitlines(), 1) if t.strip()]
+    lines = [n for n, _ in texts]
     if not lines:
         raise InvalidInput(f"{path} has no episodes")
     if len(records) != len(lines):  # read_records skips a line that is not JSON
-        for n, text in enumerate(path.read_text().splitlines(), 1):
+        for n, text in texts:
             try:
-                if text.strip():
-                    json.loads(text)
+                json.loads(text)
             except json.JSONDecodeError:
                 raise InvalidInput(f"{path}:{n} is not a JSON line") from None
     seen: dict[int, int] = {}
