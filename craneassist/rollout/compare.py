@@ -60,17 +60,16 @@ def read_run(path: Path) -> list[dict]:
     path = _episodes_file(path)
     records = read_records(path)
     texts = [(n, t) for n, t in enumerate(path.read_text().splitlines(), 1) if t.strip()]
-    lines = [n for n, _ in texts]
-    if not lines:
+    if not texts:
         raise InvalidInput(f"{path} has no episodes")
-    if len(records) != len(lines):  # read_records skips a line that is not JSON
+    if len(records) != len(texts):  # read_records skips a line that is not JSON
         for n, text in texts:
             try:
                 json.loads(text)
             except json.JSONDecodeError:
                 raise InvalidInput(f"{path}:{n} is not a JSON line") from None
     seen: dict[int, int] = {}
-    for rec, n in zip(records, lines):
+    for rec, (n, _) in zip(records, texts):
         _check_record(path, n, rec)
         if rec["episode"] in seen:
             raise InvalidInput(
