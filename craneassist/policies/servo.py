@@ -25,7 +25,13 @@ The phase is read from the state:
 - optionally (``abort_open`` > 0, off by default): a close begun far beside or above the target,
   the jaws still wide and nothing in the load cell, is labelled "open again and approach". The
   teacher itself never begins one; the label is for the learner's own states under DAgger
-  (it relabels about 0.02 % of them and changed nothing measurable, docs/training.md).
+  (it relabels about 0.02 % of them and changed nothing measurable, docs/training.md);
+- optionally (``approach_hold``, ``rest_xy_tolerance``, off by default): just outside the
+  funnel's bottom, an approach holds its height instead of rising to hover (the rise blends in
+  with the distance outside), and a grapple resting on the logs a little beside the funnel
+  closes. Both make the label continuous, or the same, on either side of the funnel's edge,
+  where a clone that averages a rise and a press-down otherwise stops with every output near
+  zero (docs/training.md).
 
 :data:`PRESETS` are the settings training uses (:func:`make_servo`); ``load("servo")`` is the
 training recipe's privileged teacher, the ``"press"`` preset (:func:`teacher`).
@@ -98,6 +104,18 @@ class ServoConfig:
     abort_open: float = 0.0
     abort_h: float = 0.4  # [m]
     abort_dz: float = 0.45  # grasp point above the target [m]
+    # an approach from below hover height, outside the funnel by less than approach_hold [m]
+    # (or its yaw tolerance by less than approach_hold_yaw [rad]), holds its height instead of
+    # rising to hover, the rise blending in over that margin: the vertical label is then
+    # continuous where "descend" meets "approach" (a clone averaging press-down and rise near
+    # that edge stops with both near zero). 0: off, the rise is all or nothing
+    approach_hold: float = 0.0
+    approach_hold_yaw: float = 0.3
+    # below rest_height, stopped sinking, aligned within the yaw tolerance and the jaws open:
+    # close within this horizontal distance of the target even outside the funnel's xy
+    # tolerance (a grapple jammed against a neighbouring log no longer reaches the funnel).
+    # 0: off, only the funnel's xy tolerance
+    rest_xy_tolerance: float = 0.0
 
 
 def config_from_json(text: str = "") -> ServoConfig:
@@ -178,9 +196,11 @@ def servo_command(
         xy_tol = c.xy_tolerance + low * (c.xy_tolerance_low - c.xy_tolerance)
         yaw_tol = c.yaw_tolerance + low * (c.yaw_tolerance_low - c.yaw_tolerance)
         calm = float(np.linalg.norm(vel[:2])) < c.calm_speed
+        resting = dz < c.rest_height and (vel[2] > -c.rest_speed or load < c.rest_load)
         if h < xy_tol and err < yaw_tol and (calm or low > 0.0):
-            resting = dz < c.rest_height and (vel[2] > -c.rest_speed or load < c.rest_load)
             phase = "close" if (dz < c.close_depth or resting) else "descend"
+        elif resting and h < c.rest_xy_tolerance and err < yaw_tol:
+            phase = "close"
         else:
             phase = "approach"
     gate = 1.0
@@ -190,6 +210,12 @@ def servo_command(
         v[:2] = servo()
         dz_goal = c.hover + c.hover_far * min(1.0, h / 2.0)
         v[2] = float(np.clip(c.vertical_gain * (dz_goal - dz), -c.vertical_speed, c.vertical_speed))
+        if c.approach_hold > 0.0 and v[2] > 0.0 and dz < c.hover:
+            low = 1.0 - max(dz, 0.0) / c.hover
+            xy_tol = c.xy_tolerance + low * (c.xy_tolerance_low - c.xy_tolerance)
+            yaw_tol = c.yaw_tolerance + low * (c.yaw_tolerance_low - c.yaw_tolerance)
+            miss = max((h - xy_tol) / c.approach_hold, (err - yaw_tol) / c.approach_hold_yaw)
+            v[2] *= float(np.clip(miss, 0.0, 1.0))
         rotate = gate * float(np.clip(c.rotate_gain * turn, -1.0, 1.0))
     elif phase == "descend":
         v[:2] = servo()
