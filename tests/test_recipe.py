@@ -56,13 +56,13 @@ def stage_names(out: Path) -> list[str]:
     return [r["stage"] for r in json.loads((out / "stages.json").read_text())["stages"]]
 
 
-def test_the_recipe_is_one_staged_run_of_the_press_teacher_and_one_paper_sized_network():
+def test_the_recipe_is_one_staged_run_of_the_edge_teacher_and_one_paper_sized_network():
     from craneassist.learning.demonstrations import teacher_name
     from craneassist.policies.network import NetworkConfig
 
     cfg = apply_overrides(TrainConfig(), config_from_file(RECIPE))
     assert cfg.staged and cfg.train_piles > 0 and cfg.clones and cfg.ppo_steps > 0
-    assert teacher_name(cfg.expert, cfg.expert_config) == "servo-press"
+    assert teacher_name(cfg.expert, cfg.expert_config) == "servo-edge"
     assert cfg.net == NetworkConfig()  # the paper's network
     assert not cfg.teacher_ensemble and not cfg.init_from and not cfg.bc_data
     # PPO fine-tunes the clone gently: a critic warmed up first, a decaying cloning term
@@ -111,7 +111,7 @@ def test_the_recipe_runs_every_stage_and_goes_on_where_it_stopped(tmp_path, caps
         assert (out / path).exists(), path
     # the final checkpoint: what it is, where it came from, the stages, settings and command
     rec = read_layout(out / "ppo.zip")
-    assert rec["teacher"] == "servo-press" and rec["stage"] == "ppo (run)"
+    assert rec["teacher"] == "servo-edge" and rec["stage"] == "ppo (run)"
     assert rec["copy_of"] == by["ppo"]["checkpoint"] == f"ppo/ppo_{by['ppo']['ppo_steps']}.zip"
     assert [r["stage"] for r in rec["stages"]] == stages
     assert rec["config"] == json.loads((out / "config.json").read_text())

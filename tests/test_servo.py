@@ -126,7 +126,7 @@ def test_registered_as_the_press_teacher_and_presets_are_no_policy_names():
     assert not [n for n in available() if n.startswith("servo-")]
     with pytest.raises(UnknownName):
         load("servo-press")
-    assert list(PRESETS) == ["base", "loose", "fast", "press"]
+    assert list(PRESETS) == ["base", "loose", "fast", "press", "edge"]
     assert make_servo("base").config == ServoConfig()
     with pytest.raises(UnknownName, match="preset"):
         make_servo("quick")

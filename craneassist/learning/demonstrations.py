@@ -30,6 +30,7 @@ NAMED_TEACHERS = {
     "servo-loose": "loose",
     "servo-fast": "fast",
     "servo-press": "press",
+    "servo-edge": "edge",
 }
 
 #: the arrays every stored data set has (``camera`` and ``phase`` where known)
@@ -38,7 +39,7 @@ DATA_KEYS = ("state", "action", "return", "yaw_err")
 
 def servo_preset(preset: str):
     """The servo expert with one of the presets of :data:`NAMED_TEACHERS` ("base", "loose",
-    "fast", "press"; :func:`craneassist.policies.servo.make_servo`)."""
+    "fast", "press", "edge"; :func:`craneassist.policies.servo.make_servo`)."""
     from craneassist.policies.servo import make_servo
 
     return make_servo(preset)

@@ -34,7 +34,8 @@ The phase is read from the state:
   zero (docs/training.md).
 
 :data:`PRESETS` are the settings training uses (:func:`make_servo`); ``load("servo")`` is the
-training recipe's privileged teacher, the ``"press"`` preset (:func:`teacher`).
+``"press"`` preset (:func:`teacher`), the training recipe's privileged teacher the ``"edge"``
+preset.
 """
 
 from __future__ import annotations
@@ -293,6 +294,10 @@ FAST_DESCENT = {"descend_speed": 2.0, "descend_min_speed": 0.6, "descend_gain": 
 #: (against 0.3 m/s until 0.6): a jaw tip resting on a neighbouring log slides off it and the
 #: grapple sinks onto the target instead of shutting above it
 PRESS_CLOSE = {"close_push": 1.0, "push_open": 0.3}
+#: at the funnel's bottom edge: hold height rather than rise back to hover, and close when
+#: resting on the logs within 0.4 m of the target (against: rise at once, close only inside
+#: the funnel): a clone no longer stops on the edge with every output near zero
+FUNNEL_EDGE = {"approach_hold": 0.3, "rest_xy_tolerance": 0.4}
 
 #: The servo expert's presets for training configuration: name -> the :class:`ServoConfig`
 #: fields it sets (each preset adds to the one before it).
@@ -300,13 +305,16 @@ PRESS_CLOSE = {"close_push": 1.0, "push_open": 0.3}
 #: - ``"base"``: the defaults (:class:`ServoConfig`);
 #: - ``"loose"``: + :data:`LOOSE_YAW`, the loosened yaw funnel;
 #: - ``"fast"``: + :data:`FAST_DESCENT`, the faster descent;
-#: - ``"press"``: + :data:`PRESS_CLOSE`, pressing down while the jaws close; the privileged
-#:   teacher of the training recipe, registered as ``load("servo")``.
+#: - ``"press"``: + :data:`PRESS_CLOSE`, pressing down while the jaws close; registered as
+#:   ``load("servo")``;
+#: - ``"edge"``: + :data:`FUNNEL_EDGE`, the funnel's edge without a jump in the labels; the
+#:   privileged teacher of the training recipe (``configs/recipe.json``).
 PRESETS: dict[str, dict[str, float]] = {
     "base": {},
     "loose": {**LOOSE_YAW},
     "fast": {**LOOSE_YAW, **FAST_DESCENT},
     "press": {**LOOSE_YAW, **FAST_DESCENT, **PRESS_CLOSE},
+    "edge": {**LOOSE_YAW, **FAST_DESCENT, **PRESS_CLOSE, **FUNNEL_EDGE},
 }
 
 
@@ -314,7 +322,7 @@ def make_servo(
     preset: str, config: ServoConfig | None = None, tip_speed: float | None = None
 ) -> ServoExpert:
     """The servo expert with preset ``preset`` of :data:`PRESETS` ("base", "loose", "fast",
-    "press") set over ``config`` (default :class:`ServoConfig`; its other fields are kept).
+    "press", "edge") set over ``config`` (default :class:`ServoConfig`; its other fields are kept).
 
     Raises:
         UnknownName: no such preset.
