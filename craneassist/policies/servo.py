@@ -34,7 +34,7 @@ The phase is read from the state:
   zero (docs/training.md).
 
 :data:`PRESETS` are the settings training uses (:func:`make_servo`); ``load("servo")`` is the
-``"press"`` preset (:func:`teacher`), the training recipe's privileged teacher the ``"edge"``
+``"press"`` preset (:func:`teacher`); the training recipe's privileged teacher is the ``"edge"``
 preset.
 """
 
