@@ -276,6 +276,12 @@ def test_off_by_default_the_approach_rise_and_the_funnel_are_as_before():
     assert phase == "approach" and v[2] > 0.5 and grip == -1.0
 
 
+def funnel_xy_edge(dz: float) -> float:
+    """The default funnel's xy tolerance with the grasp point dz [m] above the target."""
+    low = 1.0 - dz / C.hover
+    return C.xy_tolerance + low * (C.xy_tolerance_low - C.xy_tolerance)
+
+
 @settings(max_examples=300, deadline=None)
 @given(
     st.floats(0.0, 0.4),  # grasp point above the target [m], below the hover height
@@ -287,8 +293,7 @@ def test_approach_hold_makes_the_rise_continuous_at_the_funnel_edge(dz, eps, yaw
     descends; with approach_hold the rise there is at most proportional to the distance
     outside, so the vertical label has no jump at the edge."""
     h = C.grasp_offset
-    low = 1.0 - dz / C.hover
-    edge = C.xy_tolerance + low * (C.xy_tolerance_low - C.xy_tolerance)
+    edge = funnel_xy_edge(dz)
     s = state(rel=(edge + eps, 0.0, h + dz), vel=(0.0, 0.0, -0.5))  # sinking: not resting
     v_plain, _, _, phase = servo_command(s, yaw)
     assert phase == "approach" and v_plain[2] >= 0.09 * C.vertical_gain
@@ -303,8 +308,7 @@ def test_approach_hold_holds_just_outside_and_rises_well_outside():
     c = ServoConfig(approach_hold=0.3)
     h = C.grasp_offset
     dz = 0.1
-    low = 1.0 - dz / C.hover
-    edge = C.xy_tolerance + low * (C.xy_tolerance_low - C.xy_tolerance)
+    edge = funnel_xy_edge(dz)
     sink = (0.0, 0.0, -0.5)
     v, _, _, phase = servo_command(state(rel=(edge + 0.01, 0.0, h + dz), vel=sink), 0.0, c)
     assert phase == "approach" and 0.0 <= v[2] < 0.1

@@ -162,6 +162,10 @@ def servo_command(
     dz = float(rel[2]) - c.grasp_offset  # grasp point above the target [m]
     turn = rotator_turn(yaw_err, rotator, c.rotator_limit, c.rotator_margin)
     err = abs(wrap_half_pi(yaw_err))
+    # the descent funnel at this height: its tolerances widen from hover height to the target
+    low = float(np.clip(1.0 - dz / c.hover, 0.0, 1.0))  # 0 at hover height, 1 at the target
+    xy_tol = c.xy_tolerance + low * (c.xy_tolerance_low - c.xy_tolerance)
+    yaw_tol = c.yaw_tolerance + low * (c.yaw_tolerance_low - c.yaw_tolerance)
 
     def hold() -> np.ndarray:  # keep the tip over the grapple, damp its swing
         return -c.damping * vel[:2]
@@ -193,9 +197,6 @@ def servo_command(
         # stalled part-open: on the logs (or, misplaced, a close that should not have begun)
         phase = "reopen" if opening else ("approach" if misplaced else "lift")
     else:
-        low = float(np.clip(1.0 - dz / c.hover, 0.0, 1.0))  # 0 at hover height, 1 at the target
-        xy_tol = c.xy_tolerance + low * (c.xy_tolerance_low - c.xy_tolerance)
-        yaw_tol = c.yaw_tolerance + low * (c.yaw_tolerance_low - c.yaw_tolerance)
         calm = float(np.linalg.norm(vel[:2])) < c.calm_speed
         resting = dz < c.rest_height and (vel[2] > -c.rest_speed or load < c.rest_load)
         if h < xy_tol and err < yaw_tol and (calm or low > 0.0):
@@ -212,9 +213,6 @@ def servo_command(
         dz_goal = c.hover + c.hover_far * min(1.0, h / 2.0)
         v[2] = float(np.clip(c.vertical_gain * (dz_goal - dz), -c.vertical_speed, c.vertical_speed))
         if c.approach_hold > 0.0 and v[2] > 0.0 and dz < c.hover:
-            low = 1.0 - max(dz, 0.0) / c.hover
-            xy_tol = c.xy_tolerance + low * (c.xy_tolerance_low - c.xy_tolerance)
-            yaw_tol = c.yaw_tolerance + low * (c.yaw_tolerance_low - c.yaw_tolerance)
             miss = max((h - xy_tol) / c.approach_hold, (err - yaw_tol) / c.approach_hold_yaw)
             v[2] *= float(np.clip(miss, 0.0, 1.0))
         rotate = gate * float(np.clip(c.rotate_gain * turn, -1.0, 1.0))
