@@ -172,6 +172,33 @@ def test_the_recipe_runs_every_stage_and_goes_on_where_it_stopped(tmp_path, caps
     assert all(torch.equal(dagger2[k], redone[k]) for k in dagger2)
 
 
+def test_the_recipe_with_an_asymmetric_critic_runs_and_acts_without_privileged_inputs(tmp_path):
+    from stable_baselines3 import PPO
+
+    from craneassist.learning.ppo import has_privileged_critic
+    from craneassist.policies import load
+    from craneassist.sim.config import EnvConfig
+    from craneassist.sim.env import make_env
+
+    out = tmp_path / "run"
+    args = recipe_args(out, 200, "dagger=1", "asymmetric_critic=true")
+    assert main(args) == 0
+    assert stage_names(out) == ["piles", "demos", "bc", "dagger 1", "critic", "ppo", "eval"]
+    # cloning and DAgger fit the plain network; the critic stage widens its value head
+    assert not has_privileged_critic(PPO.load(out / "dagger" / "dagger_1.zip"))
+    for ckpt in ("critic/critic.zip", "ppo/last.zip", "ppo.zip"):
+        assert has_privileged_critic(PPO.load(out / ckpt)), ckpt
+    assert "privileged yaw inputs, with zero weights" in (out / "train.log").read_text()
+    # PPO goes on from its own asymmetric checkpoint
+    assert main(recipe_args(out, 400, "dagger=1", "asymmetric_critic=true")) == 0
+    assert PPO.load(out / "ppo.zip").num_timesteps >= 400
+    policy = load(out / "ppo.zip")
+    env = make_env(EnvConfig(pile_library="eval"))
+    obs, _ = env.reset(seed=3)
+    assert policy.act(obs) == policy.act(obs)
+    env.close()
+
+
 def test_a_staged_run_is_refused_what_it_cannot_do(tmp_path):
     (tmp_path / "x.zip").write_bytes(b"")
     with pytest.raises(InvalidInput, match="goes on by itself"):

@@ -58,17 +58,14 @@ def keep_best(path: Path, best: Path, stage: str, success: float) -> None:
 
 def init_weights(model, path: Path, cfg: TrainConfig) -> dict:
     """Load the policy (and value) weights of checkpoint ``path`` into ``model`` and return its
-    layout; refuses a checkpoint trained on another observation layout or network."""
+    layout; refuses a checkpoint trained on another observation layout or network (a plain
+    network goes into an asymmetric critic's, :func:`~.ppo.load_policy_weights`)."""
+    from craneassist.learning.ppo import load_policy_weights
     from craneassist.policies.ppo import PPOPolicy
     from craneassist.sim.env import observation_layout
 
     src = PPOPolicy.from_checkpoint(path, expect_layout=observation_layout(env_config(cfg).obs))
-    try:
-        model.policy.load_state_dict(src.model.policy.state_dict())
-    except RuntimeError as exc:  # another network (net.* settings)
-        raise InvalidInput(
-            f"init_from {path} has another network than this run's net settings: {exc}"
-        ) from exc
+    load_policy_weights(model.policy, src.model.policy.state_dict(), f"init_from {path}")
     return src.layout
 
 

@@ -203,6 +203,11 @@ class TrainConfig:
     ppo_bc_weight: float = 0.0
     ppo_bc_half_life: int = 0
     ppo_bc_batch: int = 256
+    # PPO with an asymmetric critic (craneassist.policies.network.AsymmetricActorCriticPolicy):
+    # the value head alone also reads (sin 2e, cos 2e) of the grapple's yaw error e to the
+    # target, which the actor reads from the camera only. A cloned checkpoint PPO starts from
+    # gets those inputs with zero weights (its values unchanged until the critic warm-up)
+    asymmetric_critic: bool = False
     # a staged run (craneassist.learning.recipe, configs/recipe.json): every stage in its own
     # folder with its checkpoint, evaluation and figures, a stages record, and the same command
     # again goes on from the last finished stage (or PPO checkpoint)
@@ -269,7 +274,7 @@ class TrainConfig:
             or not (math.isfinite(hw) and hw >= 0)
         ):
             raise InvalidInput(f"bc_hard_weight must be a finite number >= 0, got {hw!r}")
-        for name in ("bc_saturation", "staged"):
+        for name in ("bc_saturation", "staged", "asymmetric_critic"):
             if not isinstance(getattr(self, name), bool):
                 raise InvalidInput(f"{name} must be true or false, got {getattr(self, name)!r}")
         _number("bc_grip_margin", self.bc_grip_margin, lambda v: 1 <= v <= 100, "[1, 100]")

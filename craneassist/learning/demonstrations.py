@@ -21,6 +21,7 @@ import numpy as np
 from craneassist.errors import InvalidInput, UnknownName
 from craneassist.learning.config import EXPERTS
 from craneassist.policies.base import Policy
+from craneassist.sim.observation import yaw_error
 
 log = logging.getLogger(__name__)
 
@@ -117,7 +118,7 @@ class Labelled(Policy):
             self.cams.append(np.round(obs["camera"] * 255).astype(np.uint8))
         self.states.append(obs["state"])
         self.labels.append(label)
-        self.yaws.append(float(info["target"][3]) - float(info["grapple_yaw"]))
+        self.yaws.append(yaw_error(info))
         return label if self.drive is None else np.clip(self.drive(obs), -1, 1)
 
     def act(self, obs, info=None):

@@ -14,31 +14,46 @@ from collections.abc import Callable
 
 import numpy as np
 
+from craneassist.errors import InvalidInput
 from craneassist.learning.config import TrainConfig, check_action_weights
 
 #: index of the grip (open/close) in the 5 actions (tip velocity 3, rotate, grip)
 GRIP = 4
 
 
-def batch_obs(data: dict, idx) -> dict:
-    """The observations of the stored states ``idx`` as torch tensors (camera back in [0, 1])."""
+def batch_obs(data: dict, idx, critic: bool = False) -> dict:
+    """The observations of the stored states ``idx`` as torch tensors (camera back in [0, 1]);
+    ``critic``: with an asymmetric critic's privileged inputs, from ``data["yaw_err"]``."""
     import torch
+
+    from craneassist.sim.observation import PRIVILEGED_KEY, privileged_inputs
 
     obs = {"state": torch.as_tensor(data["state"][idx])}
     if "camera" in data:
         obs["camera"] = torch.as_tensor(data["camera"][idx], dtype=torch.float32) / 255.0
+    if critic:
+        if "yaw_err" not in data:
+            raise InvalidInput("an asymmetric critic needs the states' yaw errors (yaw_err)")
+        obs[PRIVILEGED_KEY] = torch.as_tensor(privileged_inputs(data["yaw_err"][idx]))
     return obs
 
 
+def reads_privileged(policy) -> bool:
+    """Whether an SB3 policy's value head reads privileged inputs (an asymmetric critic)."""
+    return getattr(policy.features_extractor, "n_privileged", 0) > 0
+
+
 def features(policy, data: dict, batch: int = 1024):
-    """The policy's features (camera features and scaled scalars) of every stored state, (n, F)."""
+    """The policy's features (camera features and scaled scalars, and an asymmetric critic's
+    privileged inputs) of every stored state, (n, F)."""
     import torch
 
     n = len(data["state"])
+    critic = reads_privileged(policy)
     with torch.no_grad():
         return torch.cat(
             [
-                policy.extract_features(batch_obs(data, np.arange(i, min(i + batch, n))))
+                policy.extract_features(batch_obs(data, np.arange(i, min(i + batch, n)), critic))
                 for i in range(0, n, batch)
             ]
         )
@@ -204,7 +219,8 @@ def behaviour_clone(
     params = list(policy.parameters())
     if use_yaw:
         torch.manual_seed(seed)
-        probe = torch.nn.Linear(int(extractor.features_dim - data["state"].shape[1]), 2)
+        n_cam = extractor.features_dim - data["state"].shape[1] - extractor.n_privileged
+        probe = torch.nn.Linear(int(n_cam), 2)
         params += list(probe.parameters())
         yaw = np.asarray(data["yaw_err"], dtype=np.float64)
         yaw_target = np.stack([np.sin(2 * yaw), np.cos(2 * yaw)], axis=1).astype(np.float32)
@@ -225,13 +241,14 @@ def behaviour_clone(
         aw = torch.as_tensor(check_action_weights(action_weights, data["action"].shape[1]))
     opt = torch.optim.Adam(params, lr=lr)
     rng = np.random.default_rng(seed)
+    critic = reads_privileged(policy)
     losses = []
     for ep in range(epochs):
         order = rng.permutation(n)
         tot, cnt = 0.0, 0
         for i in range(0, n, batch):
             idx = order[i : i + batch]
-            obs = batch_obs(data, idx)
+            obs = batch_obs(data, idx, critic)
             target = torch.as_tensor(data["action"][idx])
             ret = torch.as_tensor(data["return"][idx])
             feats = policy.extract_features(obs)

@@ -27,16 +27,28 @@ log = logging.getLogger(__name__)
 CURRICULUM_STATE = "curriculum_state.json"
 
 
-def _make_env_fn(env_cfg, rank: int, seed: int):
+def ppo_env(env_cfg, asymmetric: bool = False):
+    """One env of the run's settings as PPO's model sees it: with the critic's privileged
+    inputs (:class:`~craneassist.sim.env.CriticObservation`) where the run has
+    ``asymmetric_critic``."""
+    from craneassist.sim.env import CriticObservation, make_env
+
+    env = make_env(env_cfg)
+    return CriticObservation(env) if asymmetric else env
+
+
+def _make_env_fn(env_cfg, rank: int, seed: int, asymmetric: bool = False):
     def _init():
         import torch
 
         torch.set_num_threads(1)
         from stable_baselines3.common.monitor import Monitor
 
-        from craneassist.sim.env import make_env
+        from craneassist.sim.env import CriticObservation, make_env
 
         env = Monitor(make_env(env_cfg), info_keywords=("is_success",))
+        if asymmetric:
+            env = CriticObservation(env)
         env.reset(seed=seed + rank)
         return env
 
@@ -49,33 +61,37 @@ def training_envs(cfg: TrainConfig):
     Returns (vec env, whether it holds processes to close)."""
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    from craneassist.sim.env import make_env
-
     ecfg = env_config(cfg)
+    asym = cfg.asymmetric_critic
     if cfg.ppo_steps > 0:
         n = cfg.ppo.n_envs
-        fns = [_make_env_fn(ecfg, i, cfg.seed * 1000) for i in range(n)]
+        fns = [_make_env_fn(ecfg, i, cfg.seed * 1000, asym) for i in range(n)]
         return (SubprocVecEnv(fns, start_method="forkserver") if n > 1 else DummyVecEnv(fns)), True
-    return DummyVecEnv([lambda: make_env(ecfg)]), False
+    return DummyVecEnv([lambda: ppo_env(ecfg, asym)]), False
 
 
-def build_model(cfg: TrainConfig, env, log_std: float | None = None):
-    """A new SB3 ``PPO`` model on ``env``: the paper's network (``net``), the ``ppo`` settings
-    and seed; ``log_std`` replaces ``ppo.log_std_init``."""
+def build_model(
+    cfg: TrainConfig, env, log_std: float | None = None, learning_rate: float | None = None
+):
+    """A new SB3 ``PPO`` model on ``env``: the paper's network (``net``; an asymmetric critic
+    where ``env`` gives the privileged inputs, see :func:`ppo_env`), the ``ppo`` settings and
+    seed; ``log_std`` replaces ``ppo.log_std_init``, ``learning_rate`` ``ppo.learning_rate``."""
     from stable_baselines3 import PPO
 
-    from craneassist.policies.network import policy_kwargs
+    from craneassist.policies.network import AsymmetricActorCriticPolicy, policy_kwargs
+    from craneassist.sim.observation import PRIVILEGED_KEY
 
     p = cfg.ppo
     kw = policy_kwargs(cfg.net)
     kw["log_std_init"] = p.log_std_init if log_std is None else log_std
     batch = min(p.batch_size, p.n_steps * env.num_envs)  # one env when only cloning
+    asymmetric = PRIVILEGED_KEY in getattr(env.observation_space, "spaces", {})
     return PPO(
-        "MultiInputPolicy",
+        AsymmetricActorCriticPolicy if asymmetric else "MultiInputPolicy",
         env,
         n_steps=p.n_steps,
         batch_size=batch,
-        learning_rate=p.learning_rate,
+        learning_rate=p.learning_rate if learning_rate is None else learning_rate,
         gamma=p.gamma,
         n_epochs=p.n_epochs,
         ent_coef=p.ent_coef,
@@ -89,6 +105,40 @@ def build_model(cfg: TrainConfig, env, log_std: float | None = None):
         device="cpu",
         verbose=0,
     )
+
+
+def has_privileged_critic(model) -> bool:
+    """Whether an SB3 model's value head reads the critic's privileged inputs."""
+    from craneassist.sim.observation import PRIVILEGED_KEY
+
+    return PRIVILEGED_KEY in getattr(model.observation_space, "spaces", {})
+
+
+def load_policy_weights(policy, weights: dict, source: str) -> None:
+    """Load an SB3 actor-critic's ``weights`` (a state dict) into ``policy``. A plain network's
+    weights go into an asymmetric critic's (:class:`~craneassist.policies.network.
+    AsymmetricActorCriticPolicy`) with zero weights on the privileged inputs, so its actions and
+    values are the plain network's; any other difference is refused (InvalidInput)."""
+    import torch
+
+    own = policy.state_dict()
+    first = "mlp_extractor.value_net.0.weight"
+    if set(own) != set(weights):
+        raise InvalidInput(f"{source} has another network than this run's net settings")
+    new = {}
+    for key, w in weights.items():
+        if own[key].shape == w.shape:
+            new[key] = w
+        elif key == first and own[key].shape[0] == w.shape[0] and own[key].shape[1] > w.shape[1]:
+            wide = torch.zeros_like(own[key])
+            wide[:, : w.shape[1]] = w
+            new[key] = wide
+        else:
+            raise InvalidInput(
+                f"{source} has another network than this run's net settings: {key} is "
+                f"{tuple(w.shape)}, the run's {tuple(own[key].shape)}"
+            )
+    policy.load_state_dict(new)
 
 
 def resume_model(
@@ -117,7 +167,18 @@ def resume_model(
     }
     if cfg.resume_learning_rate is not None:
         custom["learning_rate"] = float(cfg.resume_learning_rate)
-    model = PPO.load(path, env=env, device="cpu", custom_objects=custom)
+    src = PPO.load(path, device="cpu", custom_objects=custom)
+    if has_privileged_critic(src) and not cfg.asymmetric_critic:
+        raise InvalidInput(
+            f"{path} has an asymmetric critic: go on from it with asymmetric_critic=true"
+        )
+    if cfg.asymmetric_critic and not has_privileged_critic(src):
+        model = build_model(cfg, env, learning_rate=src.learning_rate)
+        load_policy_weights(model.policy, src.policy.state_dict(), str(path))
+        model.num_timesteps = src.num_timesteps
+        note(f"{path}: its value head also reads the privileged yaw inputs, with zero weights")
+    else:
+        model = PPO.load(path, env=env, device="cpu", custom_objects=custom)
     note(
         f"resumed from {path} at {model.num_timesteps} PPO steps (n_steps {model.n_steps}, "
         f"batch {model.batch_size}, epochs {model.n_epochs}, "

@@ -181,15 +181,14 @@ def critic_stage(
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from craneassist.learning.checkpoint import save_checkpoint
-    from craneassist.learning.ppo import resume_model
-    from craneassist.sim.env import make_env
+    from craneassist.learning.ppo import ppo_env, resume_model
 
     path = out / "critic" / "critic.zip"
     if stages.get("critic") and path.exists():
         return path
     start = mark(run)
     ecfg = env_config(cfg)
-    env = DummyVecEnv([lambda: make_env(ecfg)])
+    env = DummyVecEnv([lambda: ppo_env(ecfg, cfg.asymmetric_critic)])
     try:
         model = resume_model(warm, env, cfg, run, workers, run.log)
     finally:

@@ -3,18 +3,27 @@
 Feature extractor: 3 conv layers of 8 filters (kernels 8, 4, 3; strides 4, 2, 1), ReLU, then a
 linear layer to 64 features; the state vector is concatenated unchanged. Policy and value heads
 of (64, 64) with tanh are SB3's ``net_arch``; :func:`policy_kwargs` builds the whole setting.
+
+An asymmetric actor-critic (:class:`AsymmetricActorCriticPolicy`, Pinto et al. 2018) gives the
+value head privileged inputs the actor never reads: the observation key
+:data:`~craneassist.sim.observation.PRIVILEGED_KEY`, appended after the actor's features. The actor's layers and
+its actions are those of the plain network; acting needs no privileged key.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from craneassist.errors import require
-from craneassist.sim.observation import PAPER_LAYOUT
+import numpy as np
+
+from craneassist.errors import InvalidInput, require
+from craneassist.sim.observation import PAPER_LAYOUT, PRIVILEGED_KEY
 
 torch = require("torch", "rl")
 nn = torch.nn
 _sb3_layers = require("stable_baselines3.common.torch_layers", "rl")
+_sb3_policies = require("stable_baselines3.common.policies", "rl")
+_sb3_utils = require("stable_baselines3.common.utils", "rl")
 
 
 @dataclass(frozen=True)
@@ -45,6 +54,9 @@ class CraneCNN(_sb3_layers.BaseFeaturesExtractor):
 
     The camera is expected already scaled (the env renders floats in [0, 1]), channel-first.
     An observation without a ``camera`` key (the "-cameras" ablation) passes the state only.
+    A space with a :data:`PRIVILEGED_KEY` appends those inputs, unscaled, after the camera
+    features and the state (``actor_dim`` features are the actor's); an observation without the
+    key gives the actor's features alone.
     """
 
     def __init__(self, observation_space, config: NetworkConfig | None = None):
@@ -53,8 +65,11 @@ class CraneCNN(_sb3_layers.BaseFeaturesExtractor):
         n_state = int(spaces["state"].shape[0])
         has_camera = "camera" in spaces
         n_cam = cfg.camera_features if has_camera else 0
-        super().__init__(observation_space, features_dim=n_cam + n_state)
+        n_priv = int(spaces[PRIVILEGED_KEY].shape[0]) if PRIVILEGED_KEY in spaces else 0
+        super().__init__(observation_space, features_dim=n_cam + n_state + n_priv)
         self.has_camera = has_camera
+        self.n_privileged = n_priv
+        self.actor_dim = n_cam + n_state
         self.camera_norm = getattr(cfg, "camera_norm", "none")
         self.camera_std_floor = float(getattr(cfg, "camera_std_floor", 0.01))
         if self.camera_norm not in ("none", "standardize"):
@@ -79,16 +94,66 @@ class CraneCNN(_sb3_layers.BaseFeaturesExtractor):
             self.linear = nn.Sequential(nn.Linear(n_flat, cfg.camera_features), nn.ReLU())
 
     def forward(self, observations):
-        state = observations["state"] * self.state_scale
-        if not self.has_camera:
-            return state
-        cam = observations["camera"]
-        if self.camera_norm == "standardize":
-            mean = cam.mean(dim=(2, 3), keepdim=True)
-            std = cam.std(dim=(2, 3), keepdim=True).clamp_min(self.camera_std_floor)
-            cam = (cam - mean) / std
-        cam = self.linear(self.cnn(cam))
-        return torch.cat([cam, state], dim=1)
+        parts = [observations["state"] * self.state_scale]
+        if self.has_camera:
+            cam = observations["camera"]
+            if self.camera_norm == "standardize":
+                mean = cam.mean(dim=(2, 3), keepdim=True)
+                std = cam.std(dim=(2, 3), keepdim=True).clamp_min(self.camera_std_floor)
+                cam = (cam - mean) / std
+            parts.insert(0, self.linear(self.cnn(cam)))
+        if self.n_privileged and PRIVILEGED_KEY in observations:
+            parts.append(observations[PRIVILEGED_KEY].to(parts[0].dtype))
+        return parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
+
+
+class SplitMlpExtractor(_sb3_layers.MlpExtractor):
+    """SB3's policy and value MLPs, the policy's reading only the first ``actor_dim`` features
+    (the value's reads them all: the actor's and the privileged ones)."""
+
+    def __init__(self, feature_dim, net_arch, activation_fn, device, actor_dim: int):
+        super().__init__(feature_dim, net_arch, activation_fn, device)
+        sizes = net_arch.get("pi", []) if isinstance(net_arch, dict) else net_arch
+        layers: list[nn.Module] = []
+        last = int(actor_dim)
+        for size in sizes:
+            layers += [nn.Linear(last, size), activation_fn()]
+            last = size
+        self.policy_net = nn.Sequential(*layers).to(_sb3_utils.get_device(device))
+        self.actor_dim = int(actor_dim)
+
+    def forward_actor(self, features):
+        return self.policy_net(features[..., : self.actor_dim])
+
+
+class AsymmetricActorCriticPolicy(_sb3_policies.MultiInputActorCriticPolicy):
+    """SB3's actor-critic on :class:`CraneCNN` whose value head alone also reads the
+    observation's :data:`PRIVILEGED_KEY`. ``predict`` without that key (acting in an env that
+    does not provide it) fills it with zeros, which the actor does not read."""
+
+    def __init__(self, observation_space, *args, **kwargs):
+        if PRIVILEGED_KEY not in getattr(observation_space, "spaces", {}):
+            raise InvalidInput(
+                f"an asymmetric critic needs an observation key {PRIVILEGED_KEY!r} "
+                "(craneassist.sim.env.CriticObservation adds it)"
+            )
+        super().__init__(observation_space, *args, **kwargs)
+
+    def _build_mlp_extractor(self) -> None:
+        self.mlp_extractor = SplitMlpExtractor(
+            self.features_dim,
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            device=self.device,
+            actor_dim=self.features_extractor.actor_dim,
+        )
+
+    def obs_to_tensor(self, observation):
+        if isinstance(observation, dict) and PRIVILEGED_KEY not in observation:
+            lead = np.shape(observation["state"])[:-1]
+            shape = self.observation_space[PRIVILEGED_KEY].shape
+            observation = {**observation, PRIVILEGED_KEY: np.zeros((*lead, *shape), np.float32)}
+        return super().obs_to_tensor(observation)
 
 
 def policy_kwargs(config: NetworkConfig | None = None) -> dict:

@@ -50,7 +50,7 @@ from craneassist.errors import InvalidInput, UnknownName
 from craneassist.kinematics.types import TipCommand, wrap_half_pi
 from craneassist.policies.base import Policy
 from craneassist.policies.scripted import aligning_turn
-from craneassist.sim.observation import PAPER_LAYOUT
+from craneassist.sim.observation import PAPER_LAYOUT, yaw_error
 
 # where the teacher reads the paper's 16 scalars (the first 16 of every variant)
 REL, VEL = PAPER_LAYOUT.group("rel"), PAPER_LAYOUT.group("vel")
@@ -274,7 +274,7 @@ class ServoExpert(Policy):
             raise InvalidInput(
                 f"the servo expert needs the {N_SCALARS} observed scalars, got shape {state.shape}"
             )
-        yaw_err = float(info["target"][3]) - float(info["grapple_yaw"])
+        yaw_err = yaw_error(info)
         v, rotate, grip, self.phase = servo_command(state, yaw_err, self.config)
         peak = float(np.max(np.abs(v)))
         if peak > self.tip_speed:

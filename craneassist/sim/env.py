@@ -21,7 +21,14 @@ from craneassist.kinematics.types import (
     command_from_action,
 )
 from craneassist.sim.config import EnvConfig, ObservationConfig
-from craneassist.sim.observation import ObservationLayout, state_vector
+from craneassist.sim.observation import (
+    N_PRIVILEGED,
+    PRIVILEGED_KEY,
+    ObservationLayout,
+    privileged_inputs,
+    state_vector,
+    yaw_error,
+)
 from craneassist.sim.registration import ENV_ID
 from craneassist.sim.reward import open_fraction, reward_terms
 
@@ -275,3 +282,30 @@ class MultiLogGraspEnv(gym.Env):
 def make_env(config: EnvConfig | None = None, **overrides) -> MultiLogGraspEnv:
     """The env without gymnasium's wrappers (what evaluation and the demo use)."""
     return MultiLogGraspEnv(config, **overrides)
+
+
+class CriticObservation(gym.Wrapper):
+    """An env whose observations also hold an asymmetric critic's privileged inputs under
+    :data:`~craneassist.sim.observation.PRIVILEGED_KEY`: the
+    :func:`~craneassist.sim.observation.privileged_inputs` of the yaw error its ``info`` gives.
+    Training only: an agent acts on the observation without them."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.observation_space = spaces.Dict(
+            {
+                **env.observation_space.spaces,
+                PRIVILEGED_KEY: spaces.Box(-1.0, 1.0, (N_PRIVILEGED,), np.float32),
+            }
+        )
+
+    def _with_critic(self, obs: dict, info: dict) -> dict:
+        return {**obs, PRIVILEGED_KEY: privileged_inputs([yaw_error(info)])[0]}
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        return self._with_critic(obs, info), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return self._with_critic(obs, info), reward, terminated, truncated, info

@@ -10,6 +10,10 @@ by :attr:`ObservationLayout.scales`. :data:`INFO_FIELDS` describes every field o
 
 A checkpoint records the layout it was trained on as :meth:`ObservationLayout.record`
 (``{"channels": [...], "state": n}``); :meth:`ObservationLayout.from_record` reads it back.
+
+An asymmetric critic's privileged inputs (read by the value head only, never by the agent) are
+a third key, :data:`PRIVILEGED_KEY`: :func:`privileged_inputs` of the yaw error
+(:func:`yaw_error`), added by :class:`craneassist.sim.env.CriticObservation`.
 """
 
 from __future__ import annotations
@@ -23,6 +27,26 @@ from craneassist._numpy import clip
 from craneassist.errors import InvalidInput, UnknownName
 from craneassist.kinematics.types import wrap_half_pi
 from craneassist.sim.config import ObservationConfig
+
+#: the observation key of an asymmetric critic's privileged inputs
+PRIVILEGED_KEY = "critic"
+#: how many privileged inputs :func:`privileged_inputs` gives per state
+N_PRIVILEGED = 2
+
+
+def yaw_error(info: dict) -> float:
+    """The grapple's yaw error to the target [rad] from the env's ``info``: target yaw minus
+    grapple yaw, unwrapped (what the servo expert turns by and the demonstrations record)."""
+    return float(info["target"][3]) - float(info["grapple_yaw"])
+
+
+def privileged_inputs(yaw_err) -> np.ndarray:
+    """An asymmetric critic's privileged inputs, (n, 2) float32: (sin 2e, cos 2e) of each
+    state's yaw error e [rad] (:func:`yaw_error`; a log looks the same turned by pi), the
+    target the cloning's yaw probe regresses."""
+    e = 2.0 * np.asarray(yaw_err, dtype=np.float64).reshape(-1)
+    return np.stack([np.sin(e), np.cos(e)], axis=1).astype(np.float32)
+
 
 #: The paper's 16 scalars in order, with their unit and network input scale.
 #: ``rel``: grapple position minus the target position [m]; ``vel``/``speed``: grapple velocity
