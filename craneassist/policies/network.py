@@ -6,8 +6,8 @@ of (64, 64) with tanh are SB3's ``net_arch``; :func:`policy_kwargs` builds the w
 
 An asymmetric actor-critic (:class:`AsymmetricActorCriticPolicy`, Pinto et al. 2018) gives the
 value head privileged inputs the actor never reads: the observation key
-:data:`~craneassist.sim.observation.PRIVILEGED_KEY`, appended after the actor's features. The actor's layers and
-its actions are those of the plain network; acting needs no privileged key.
+:data:`~craneassist.sim.observation.PRIVILEGED_KEY`, appended after the actor's features. The
+actor's layers and its actions are those of the plain network; acting needs no privileged key.
 """
 
 from __future__ import annotations
