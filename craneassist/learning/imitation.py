@@ -222,8 +222,9 @@ def behaviour_clone(
         n_cam = extractor.features_dim - data["state"].shape[1] - extractor.n_privileged
         probe = torch.nn.Linear(int(n_cam), 2)
         params += list(probe.parameters())
-        yaw = np.asarray(data["yaw_err"], dtype=np.float64)
-        yaw_target = np.stack([np.sin(2 * yaw), np.cos(2 * yaw)], axis=1).astype(np.float32)
+        from craneassist.sim.observation import privileged_inputs
+
+        yaw_target = privileged_inputs(data["yaw_err"])  # (sin 2e, cos 2e), as the critic's
     weights = phase_weights(data["phase"], balance) if balance > 0 and "phase" in data else None
     if hard_weight > 0:
         wrong = grip_disagreement(model, data)
