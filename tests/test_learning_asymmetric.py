@@ -210,3 +210,21 @@ def test_an_asymmetric_critic_needs_the_states_yaw_errors():
         features(model().policy, data)
     data["yaw_err"] = np.zeros(3, np.float32)
     assert features(model().policy, data).shape == (3, 82)
+
+
+def test_weights_of_another_network_are_refused_and_nothing_is_loaded():
+    import torch
+
+    from craneassist.learning.ppo import build_model, load_policy_weights
+    from craneassist.policies.network import NetworkConfig
+
+    target = model(False, seed=7).policy
+    before = {k: v.clone() for k, v in target.state_dict().items()}
+    cfg = replace(PLAIN, net=NetworkConfig(head=(32, 32)))
+    small = build_model(cfg, vec_env(cfg)).policy.state_dict()
+    with pytest.raises(InvalidInput, match="another network"):
+        load_policy_weights(target, small, "small.zip")
+    # an asymmetric critic's wider value layer does not go into a plain network
+    with pytest.raises(InvalidInput, match="another network"):
+        load_policy_weights(target, model().policy.state_dict(), "asym.zip")
+    assert all(torch.equal(before[k], v) for k, v in target.state_dict().items())
