@@ -115,7 +115,8 @@ def test_a_plain_clone_goes_into_an_asymmetric_critic_with_its_actions_and_value
     import torch
 
     from craneassist.learning.checkpoint import save_checkpoint
-    from craneassist.learning.ppo import has_privileged_critic, resume_model
+    from craneassist.learning.ppo import resume_model
+    from craneassist.policies.network import reads_privileged
 
     plain = model(asymmetric=False, seed=3)
     with torch.no_grad():  # a trained-looking clone: no zero weights anywhere
@@ -130,7 +131,7 @@ def test_a_plain_clone_goes_into_an_asymmetric_critic_with_its_actions_and_value
     notes: list[str] = []
     cfg = replace(CFG, resume_learning_rate=3e-5)
     asym = resume_model(path, vec_env(cfg), cfg, Counter(), 1, notes.append)
-    assert has_privileged_critic(asym) and asym.num_timesteps == 1234
+    assert reads_privileged(asym.policy) and asym.num_timesteps == 1234
     assert asym.learning_rate == pytest.approx(3e-5)
     assert any("zero weights" in n for n in notes)
     rng = np.random.default_rng(1)

@@ -175,8 +175,8 @@ def test_the_recipe_runs_every_stage_and_goes_on_where_it_stopped(tmp_path, caps
 def test_the_recipe_with_an_asymmetric_critic_runs_and_acts_without_privileged_inputs(tmp_path):
     from stable_baselines3 import PPO
 
-    from craneassist.learning.ppo import has_privileged_critic
     from craneassist.policies import load
+    from craneassist.policies.network import reads_privileged
     from craneassist.sim.config import EnvConfig
     from craneassist.sim.env import make_env
 
@@ -185,9 +185,9 @@ def test_the_recipe_with_an_asymmetric_critic_runs_and_acts_without_privileged_i
     assert main(args) == 0
     assert stage_names(out) == ["piles", "demos", "bc", "dagger 1", "critic", "ppo", "eval"]
     # cloning and DAgger fit the plain network; the critic stage widens its value head
-    assert not has_privileged_critic(PPO.load(out / "dagger" / "dagger_1.zip"))
+    assert not reads_privileged(PPO.load(out / "dagger" / "dagger_1.zip").policy)
     for ckpt in ("critic/critic.zip", "ppo/last.zip", "ppo.zip"):
-        assert has_privileged_critic(PPO.load(out / ckpt)), ckpt
+        assert reads_privileged(PPO.load(out / ckpt).policy), ckpt
     assert "privileged yaw inputs, with zero weights" in (out / "train.log").read_text()
     # PPO goes on from its own asymmetric checkpoint
     assert main(recipe_args(out, 400, "dagger=1", "asymmetric_critic=true")) == 0

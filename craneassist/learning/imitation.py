@@ -16,6 +16,8 @@ import numpy as np
 
 from craneassist.errors import InvalidInput
 from craneassist.learning.config import TrainConfig, check_action_weights
+from craneassist.policies.network import reads_privileged
+from craneassist.sim.observation import PRIVILEGED_KEY, privileged_inputs
 
 #: index of the grip (open/close) in the 5 actions (tip velocity 3, rotate, grip)
 GRIP = 4
@@ -26,8 +28,6 @@ def batch_obs(data: dict, idx, critic: bool = False) -> dict:
     ``critic``: with an asymmetric critic's privileged inputs, from ``data["yaw_err"]``."""
     import torch
 
-    from craneassist.sim.observation import PRIVILEGED_KEY, privileged_inputs
-
     obs = {"state": torch.as_tensor(data["state"][idx])}
     if "camera" in data:
         obs["camera"] = torch.as_tensor(data["camera"][idx], dtype=torch.float32) / 255.0
@@ -36,11 +36,6 @@ def batch_obs(data: dict, idx, critic: bool = False) -> dict:
             raise InvalidInput("an asymmetric critic needs the states' yaw errors (yaw_err)")
         obs[PRIVILEGED_KEY] = torch.as_tensor(privileged_inputs(data["yaw_err"][idx]))
     return obs
-
-
-def reads_privileged(policy) -> bool:
-    """Whether an SB3 policy's value head reads privileged inputs (an asymmetric critic)."""
-    return getattr(policy.features_extractor, "n_privileged", 0) > 0
 
 
 def features(policy, data: dict, batch: int = 1024):
@@ -219,11 +214,8 @@ def behaviour_clone(
     params = list(policy.parameters())
     if use_yaw:
         torch.manual_seed(seed)
-        n_cam = extractor.features_dim - data["state"].shape[1] - extractor.n_privileged
-        probe = torch.nn.Linear(int(n_cam), 2)
+        probe = torch.nn.Linear(int(extractor.actor_dim - data["state"].shape[1]), 2)
         params += list(probe.parameters())
-        from craneassist.sim.observation import privileged_inputs
-
         yaw_target = privileged_inputs(data["yaw_err"])  # (sin 2e, cos 2e), as the critic's
     weights = phase_weights(data["phase"], balance) if balance > 0 and "phase" in data else None
     if hard_weight > 0:

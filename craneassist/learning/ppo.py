@@ -27,13 +27,17 @@ log = logging.getLogger(__name__)
 CURRICULUM_STATE = "curriculum_state.json"
 
 
-def ppo_env(env_cfg, asymmetric: bool = False):
+def ppo_env(env_cfg, asymmetric: bool = False, monitor: bool = False):
     """One env of the run's settings as PPO's model sees it: with the critic's privileged
     inputs (:class:`~craneassist.sim.env.CriticObservation`) where the run has
-    ``asymmetric_critic``."""
+    ``asymmetric_critic``; ``monitor``: its episodes recorded by SB3's ``Monitor``."""
     from craneassist.sim.env import CriticObservation, make_env
 
     env = make_env(env_cfg)
+    if monitor:
+        from stable_baselines3.common.monitor import Monitor
+
+        env = Monitor(env, info_keywords=("is_success",))
     return CriticObservation(env) if asymmetric else env
 
 
@@ -42,13 +46,7 @@ def _make_env_fn(env_cfg, rank: int, seed: int, asymmetric: bool = False):
         import torch
 
         torch.set_num_threads(1)
-        from stable_baselines3.common.monitor import Monitor
-
-        from craneassist.sim.env import CriticObservation, make_env
-
-        env = Monitor(make_env(env_cfg), info_keywords=("is_success",))
-        if asymmetric:
-            env = CriticObservation(env)
+        env = ppo_env(env_cfg, asymmetric, monitor=True)
         env.reset(seed=seed + rank)
         return env
 
@@ -107,13 +105,6 @@ def build_model(
     )
 
 
-def has_privileged_critic(model) -> bool:
-    """Whether an SB3 model's value head reads the critic's privileged inputs."""
-    from craneassist.sim.observation import PRIVILEGED_KEY
-
-    return PRIVILEGED_KEY in getattr(model.observation_space, "spaces", {})
-
-
 def load_policy_weights(policy, weights: dict, source: str) -> None:
     """Load an SB3 actor-critic's ``weights`` (a state dict) into ``policy``. A plain network's
     weights go into an asymmetric critic's (:class:`~craneassist.policies.network.
@@ -167,12 +158,14 @@ def resume_model(
     }
     if cfg.resume_learning_rate is not None:
         custom["learning_rate"] = float(cfg.resume_learning_rate)
+    from craneassist.policies.network import reads_privileged
+
     src = PPO.load(path, device="cpu", custom_objects=custom)
-    if has_privileged_critic(src) and not cfg.asymmetric_critic:
+    if reads_privileged(src.policy) and not cfg.asymmetric_critic:
         raise InvalidInput(
             f"{path} has an asymmetric critic: go on from it with asymmetric_critic=true"
         )
-    if cfg.asymmetric_critic and not has_privileged_critic(src):
+    if cfg.asymmetric_critic and not reads_privileged(src.policy):
         model = build_model(cfg, env, learning_rate=src.learning_rate)
         load_policy_weights(model.policy, src.policy.state_dict(), str(path))
         model.num_timesteps = src.num_timesteps

@@ -107,6 +107,12 @@ class CraneCNN(_sb3_layers.BaseFeaturesExtractor):
         return parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
 
 
+def reads_privileged(policy) -> bool:
+    """Whether an SB3 actor-critic's value head reads privileged inputs (an asymmetric critic:
+    its features extractor appends :data:`PRIVILEGED_KEY`)."""
+    return getattr(policy.features_extractor, "n_privileged", 0) > 0
+
+
 class SplitMlpExtractor(_sb3_layers.MlpExtractor):
     """SB3's policy and value MLPs, the policy's reading only the first ``actor_dim`` features
     (the value's reads them all: the actor's and the privileged ones)."""

@@ -294,7 +294,7 @@ FAST_DESCENT = {"descend_speed": 2.0, "descend_min_speed": 0.6, "descend_gain": 
 PRESS_CLOSE = {"close_push": 1.0, "push_open": 0.3}
 #: at the funnel's bottom edge: hold height rather than rise back to hover, and close when
 #: resting on the logs within 0.4 m of the target (against: rise at once, close only inside
-#: the funnel): a clone no longer stops on the edge with every output near zero
+#: the funnel): the labels have no jump there for a clone to average into standing still
 FUNNEL_EDGE = {"approach_hold": 0.3, "rest_xy_tolerance": 0.4}
 
 #: The servo expert's presets for training configuration: name -> the :class:`ServoConfig`
