@@ -269,52 +269,11 @@ def test_a_misplaced_close_is_labelled_open_again_and_a_placed_one_is_not():
 
 
 def test_off_by_default_the_approach_rise_and_the_funnel_are_as_before():
-    assert ServoConfig().approach_hold == 0.0 and ServoConfig().rest_xy_tolerance == 0.0
+    assert ServoConfig().rest_xy_tolerance == 0.0
     h = C.grasp_offset
     # just outside the bottom of the funnel: rise to hover at full gain, jaws open
     v, _, grip, phase = servo_command(state(rel=(C.xy_tolerance_low + 0.02, 0.0, h + 0.1)), 0.0)
     assert phase == "approach" and v[2] > 0.5 and grip == -1.0
-
-
-def funnel_xy_edge(dz: float) -> float:
-    """The default funnel's xy tolerance with the grasp point dz [m] above the target."""
-    low = 1.0 - dz / C.hover
-    return C.xy_tolerance + low * (C.xy_tolerance_low - C.xy_tolerance)
-
-
-@settings(max_examples=300, deadline=None)
-@given(
-    st.floats(0.0, 0.4),  # grasp point above the target [m], below the hover height
-    st.floats(1e-4, 0.05),  # how far outside the funnel's xy tolerance [m]
-    st.floats(-0.075, 0.075),  # yaw error [rad], within the funnel's yaw tolerance
-)
-def test_approach_hold_makes_the_rise_continuous_at_the_funnel_edge(dz, eps, yaw):
-    """Just outside the funnel the plain teacher rises at up to full speed where just inside it
-    descends; with approach_hold the rise there is at most proportional to the distance
-    outside, so the vertical label has no jump at the edge."""
-    h = C.grasp_offset
-    edge = funnel_xy_edge(dz)
-    s = state(rel=(edge + eps, 0.0, h + dz), vel=(0.0, 0.0, -0.5))  # sinking: not resting
-    v_plain, _, _, phase = servo_command(s, yaw)
-    assert phase == "approach" and v_plain[2] >= 0.09 * C.vertical_gain
-    c = ServoConfig(approach_hold=0.3)
-    v, _, _, phase = servo_command(s, yaw, c)
-    assert phase == "approach"
-    assert 0.0 <= v[2] <= C.vertical_speed * eps / c.approach_hold + 1e-9
-    assert np.allclose(v[:2], v_plain[:2])  # the horizontal servo is untouched
-
-
-def test_approach_hold_holds_just_outside_and_rises_well_outside():
-    c = ServoConfig(approach_hold=0.3)
-    h = C.grasp_offset
-    dz = 0.1
-    edge = funnel_xy_edge(dz)
-    sink = (0.0, 0.0, -0.5)
-    v, _, _, phase = servo_command(state(rel=(edge + 0.01, 0.0, h + dz), vel=sink), 0.0, c)
-    assert phase == "approach" and 0.0 <= v[2] < 0.1
-    v, _, _, phase = servo_command(state(rel=(edge + 0.6, 0.0, h + dz), vel=sink), 0.0, c)
-    full = servo_command(state(rel=(edge + 0.6, 0.0, h + dz), vel=sink), 0.0)[0][2]
-    assert phase == "approach" and v[2] == pytest.approx(full) and full > 0.5
 
 
 def test_rest_xy_tolerance_closes_a_grapple_resting_beside_the_funnel():

@@ -26,12 +26,10 @@ The phase is read from the state:
   the jaws still wide and nothing in the load cell, is labelled "open again and approach". The
   teacher itself never begins one; the label is for the learner's own states under DAgger
   (it relabels about 0.02 % of them and changed nothing measurable, docs/training.md);
-- optionally (``approach_hold``, ``rest_xy_tolerance``, off by default): just outside the
-  funnel's bottom, an approach holds its height instead of rising to hover (the rise blends in
-  with the distance outside), and a grapple resting on the logs a little beside the funnel
-  closes. Both make the label continuous, or the same, on either side of the funnel's edge,
-  where a clone that averages a rise and a press-down otherwise stops with every output near
-  zero (docs/training.md).
+- optionally (``rest_xy_tolerance``, off by default): a grapple resting on the logs a little
+  beside the funnel closes, so the label just outside the funnel's bottom edge is the same as
+  just inside it, where a clone that averages a rise and a press-down otherwise stops with
+  every output near zero (docs/training.md).
 
 :data:`PRESETS` are the settings training uses (:func:`make_servo`); ``load("servo")`` is the
 ``"press"`` preset (:func:`teacher`); the training recipe's privileged teacher is the ``"edge"``
@@ -105,13 +103,6 @@ class ServoConfig:
     abort_open: float = 0.0
     abort_h: float = 0.4  # [m]
     abort_dz: float = 0.45  # grasp point above the target [m]
-    # an approach from below hover height, outside the funnel by less than approach_hold [m]
-    # (or its yaw tolerance by less than approach_hold_yaw [rad]), holds its height instead of
-    # rising to hover, the rise blending in over that margin: the vertical label is then
-    # continuous where "descend" meets "approach" (a clone averaging press-down and rise near
-    # that edge stops with both near zero). 0: off, the rise is all or nothing
-    approach_hold: float = 0.0
-    approach_hold_yaw: float = 0.3
     # below rest_height, stopped sinking, aligned within the yaw tolerance and the jaws open:
     # close within this horizontal distance of the target even outside the funnel's xy
     # tolerance (a grapple jammed against a neighbouring log no longer reaches the funnel).
@@ -212,9 +203,6 @@ def servo_command(
         v[:2] = servo()
         dz_goal = c.hover + c.hover_far * min(1.0, h / 2.0)
         v[2] = float(np.clip(c.vertical_gain * (dz_goal - dz), -c.vertical_speed, c.vertical_speed))
-        if c.approach_hold > 0.0 and v[2] > 0.0 and dz < c.hover:
-            miss = max((h - xy_tol) / c.approach_hold, (err - yaw_tol) / c.approach_hold_yaw)
-            v[2] *= float(np.clip(miss, 0.0, 1.0))
         rotate = gate * float(np.clip(c.rotate_gain * turn, -1.0, 1.0))
     elif phase == "descend":
         v[:2] = servo()
@@ -292,10 +280,10 @@ FAST_DESCENT = {"descend_speed": 2.0, "descend_min_speed": 0.6, "descend_gain": 
 #: (against 0.3 m/s until 0.6): a jaw tip resting on a neighbouring log slides off it and the
 #: grapple sinks onto the target instead of shutting above it
 PRESS_CLOSE = {"close_push": 1.0, "push_open": 0.3}
-#: at the funnel's bottom edge: hold height rather than rise back to hover, and close when
-#: resting on the logs within 0.4 m of the target (against: rise at once, close only inside
-#: the funnel): the labels have no jump there for a clone to average into standing still
-FUNNEL_EDGE = {"approach_hold": 0.3, "rest_xy_tolerance": 0.4}
+#: at the funnel's bottom edge: close when resting on the logs within 0.4 m of the target
+#: (against: close only inside the funnel, rise back to hover outside it): the labels have no
+#: jump there for a clone to average into standing still
+FUNNEL_EDGE = {"rest_xy_tolerance": 0.4}
 
 #: The servo expert's presets for training configuration: name -> the :class:`ServoConfig`
 #: fields it sets (each preset adds to the one before it).
