@@ -222,3 +222,80 @@ def test_a_bad_policy_exits_2_at_once_with_one_line(tmp_path, make_policy, messa
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("craneassist eval: error: ") and message in last, proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+# -- action noise ---------------------------------------------------------------------------
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.floats(-1.0, 1.0, width=32), min_size=5, max_size=5),
+    st.floats(0.0, 5.0),
+    st.sets(st.sampled_from("xyzrg"), min_size=1).map(lambda p: "".join(sorted(p))),
+    st.integers(0, 2**31 - 1),
+)
+def test_action_noise_stays_in_bounds_and_leaves_other_parts_exact(action, sigma, parts, seed):
+    import numpy as np
+
+    from craneassist.rollout import ActionNoise
+
+    noise = ActionNoise(sigma, parts)
+    a = np.array(action, dtype=np.float32)
+    out = noise.apply(a, np.random.default_rng(seed), noise.mask())
+    assert out.shape == (5,) and out.dtype == np.float32
+    assert np.all(np.abs(out) <= 1.0)
+    for k, c in enumerate("xyzrg"):
+        if c not in parts or sigma == 0.0:
+            assert out[k] == a[k]
+
+
+@pytest.mark.parametrize(
+    ("sigma", "parts"), [(-0.1, "z"), (float("nan"), "z"), (0.1, ""), (0.1, "zq")]
+)
+def test_bad_action_noise_is_refused(sigma, parts):
+    from craneassist.rollout import ActionNoise
+
+    with pytest.raises(ValueError, match="action noise"):
+        ActionNoise(sigma, parts)
+
+
+def test_action_noise_perturbs_the_episodes_the_same_way_on_any_workers(tmp_path):
+    from craneassist.rollout import ActionNoise
+
+    def run(name, noise, workers=1, **kw):
+        evaluate(
+            "servo",
+            2,
+            4,
+            tmp_path / name,
+            difficulty=1.0,
+            workers=workers,
+            progress=False,
+            env_kwargs=FAST,
+            action_noise=noise,
+            **kw,
+        )
+        recs = read_records(tmp_path / name / "episodes.jsonl")
+        return sorted(recs, key=lambda r: r["episode"])
+
+    clean = run("clean", None)
+    assert run("zero", ActionNoise(0.0)) == clean  # no noise: the very same episodes
+    z = ActionNoise(0.3, "z")
+    noisy = run("z1", z)
+    assert noisy != clean  # the vertical command was perturbed: another trajectory
+    assert [r["pile_seed"] for r in noisy] == [r["pile_seed"] for r in clean]  # same piles
+    assert run("z2", z, workers=2) == noisy  # drawn from each episode's seed, not the worker's
+    summary = json.loads((tmp_path / "z1" / "summary.json").read_text())
+    assert summary["action_noise"] == {"sigma": 0.3, "parts": "z"}
+    with pytest.raises(ValueError, match="other settings"):  # resume with other noise
+        run("z1", ActionNoise(0.1, "z"), resume=True)
+
+
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [("--action-noise", "-0.1"), ("--action-noise", "x"), ("--action-noise-parts", "zq")],
+)
+def test_bad_action_noise_options_exit_2_naming_the_option(tmp_path, capsys, option, value):
+    assert exit_code(["eval", option, value, "--out", str(tmp_path / "o")]) == 2
+    assert option in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

@@ -10,7 +10,9 @@ evaluation's records, summary and figures.
 from __future__ import annotations
 
 from craneassist.rollout.episode import (
+    ACTION_PARTS,
     EPISODE_KEYS,
+    ActionNoise,
     EpisodeSpec,
     PolicyEnv,
     Recorder,
@@ -32,7 +34,9 @@ from craneassist.rollout.summary import (
 )
 
 __all__ = [
+    "ACTION_PARTS",
     "EPISODE_KEYS",
+    "ActionNoise",
     "EpisodeSpec",
     "PolicyEnv",
     "Recorder",

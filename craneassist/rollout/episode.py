@@ -8,6 +8,8 @@ training, its stage evaluations, the studies, the demo and its recordings.
 
 from __future__ import annotations
 
+import argparse
+import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -77,6 +79,58 @@ def logs_range(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(str(exc).removeprefix("--logs ")) from None
 
 
+#: the action's parts, in its order: tip velocity x, y, z, rotator, grip
+ACTION_PARTS = "xyzrg"
+#: mixed into the seed of an episode's action noise
+NOISE_STREAM = 0x4E015E
+
+
+@dataclass(frozen=True)
+class ActionNoise:
+    """Independent Gaussian noise of std ``sigma`` (in units of full scale) added every tick
+    to the parts ``parts`` of the normalised action (letters of :data:`ACTION_PARTS`), the
+    result clipped to [-1, 1]: how a policy's grasps survive perturbed commands. The noise
+    of episode ``i`` is drawn from its pile seed and ``i`` alone, so results do not depend
+    on the workers."""
+
+    sigma: float
+    parts: str = ACTION_PARTS
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.sigma) and self.sigma >= 0.0):
+            raise InvalidInput(f"action noise sigma must be a number >= 0, got {self.sigma!r}")
+        if not self.parts or set(self.parts) - set(ACTION_PARTS):
+            raise InvalidInput(
+                f"action noise parts must be letters of {ACTION_PARTS!r} "
+                "(tip x, y, z, rotator, grip), e.g. 'z' or 'xy', "
+                f"got {self.parts!r}"
+            )
+
+    def mask(self) -> np.ndarray:
+        return np.array([c in self.parts for c in ACTION_PARTS], dtype=np.float64)
+
+    def rng(self, spec: EpisodeSpec) -> np.random.Generator:
+        return np.random.default_rng([NOISE_STREAM, int(spec.pile_seed), int(spec.episode)])
+
+    def apply(self, action, rng: np.random.Generator, mask: np.ndarray) -> np.ndarray:
+        """``action`` (5,) with this tick's noise on the chosen parts, clipped to [-1, 1];
+        the other parts are returned exactly as given."""
+        a = np.asarray(action, dtype=np.float64)
+        noisy = np.clip(a + rng.normal(0.0, self.sigma, a.shape), -1.0, 1.0)
+        return np.where(mask > 0, noisy, a).astype(np.float32)
+
+    def record(self) -> dict:
+        return {"sigma": float(self.sigma), "parts": self.parts}
+
+
+def parse_action_parts(text: str) -> str:
+    """argparse type: letters of :data:`ACTION_PARTS` (the action parts to perturb)."""
+    try:
+        return ActionNoise(0.0, text.strip()).parts
+    except InvalidInput as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
 #: mixed into the seed of a library evaluation's episodes (the library's pile seeds follow)
 LIBRARY_STREAM = 0x4C1B
 
@@ -136,13 +190,20 @@ def episode_specs(
     return out
 
 
-def run_episode(env, policy, spec: EpisodeSpec, recorder: Recorder | None = None) -> dict:
+def run_episode(
+    env,
+    policy,
+    spec: EpisodeSpec,
+    recorder: Recorder | None = None,
+    noise: ActionNoise | None = None,
+) -> dict:
     """One episode of ``policy`` in ``env``; returns its record (the keys of EPISODE_KEYS).
 
     Each tick the env steps with ``policy.action(obs, info)`` where the policy has such a
     method (a normalised action array, used exactly as given), else with
     ``env.unwrapped.action_from_command(policy.act(obs, info))``. Returns and reward terms
-    are rounded to 1e-6, positions [m] to 1e-4.
+    are rounded to 1e-6, positions [m] to 1e-4. With ``noise``, the env steps with the
+    action perturbed by :class:`ActionNoise` (the recorder sees the policy's own action).
     """
     options: dict[str, Any] = {"difficulty": spec.difficulty}
     if spec.pile is not None:
@@ -156,6 +217,8 @@ def run_episode(env, policy, spec: EpisodeSpec, recorder: Recorder | None = None
     from_command = env.unwrapped.action_from_command
     total = {"return": 0.0, "r_target": 0.0, "r_guide": 0.0, "r_energy": 0.0}
     steps = 0
+    if noise is not None:
+        noise_rng, noise_mask = noise.rng(spec), noise.mask()
     while True:
         if direct is not None:
             action = direct(obs, info)
@@ -163,6 +226,8 @@ def run_episode(env, policy, spec: EpisodeSpec, recorder: Recorder | None = None
             action = from_command(policy.act(obs, info))
         if recorder is not None:
             recorder(obs, action, info)
+        if noise is not None:
+            action = noise.apply(action, noise_rng, noise_mask)
         obs, reward, terminated, truncated, info = env.step(action)
         steps += 1
         total["return"] += float(reward)
@@ -227,13 +292,17 @@ def load_for_env(policy_name: str, env):
 
 @dataclass
 class PolicyEnv:
-    """A worker's state: one env (``make_env(**env_kwargs)``) and one policy loaded for it."""
+    """A worker's state: one env (``make_env(**env_kwargs)``), one policy loaded for it and
+    the action noise its episodes run with (None: none)."""
 
     env: Any
     policy: Any
+    noise: ActionNoise | None = None
 
     @classmethod
-    def build(cls, policy_name: str | None, env_kwargs: dict | None) -> PolicyEnv:
+    def build(
+        cls, policy_name: str | None, env_kwargs: dict | None, noise: ActionNoise | None = None
+    ) -> PolicyEnv:
         """Either part may be left out (None): a task that needs no env or no policy."""
         env = None
         if env_kwargs is not None:
@@ -248,7 +317,7 @@ class PolicyEnv:
                 policy = load(policy_name)
             else:
                 policy = load_for_env(policy_name, env)
-        return cls(env, policy)
+        return cls(env, policy, noise)
 
     def close(self) -> None:
         if self.env is not None:
@@ -256,7 +325,7 @@ class PolicyEnv:
 
 
 def _episode_task(state: PolicyEnv, spec: EpisodeSpec) -> dict:
-    return run_episode(state.env, state.policy, spec)
+    return run_episode(state.env, state.policy, spec, noise=state.noise)
 
 
 def run_specs(
@@ -266,14 +335,15 @@ def run_specs(
     env_kwargs: dict | None = None,
     *,
     ordered: bool = False,
+    noise: ActionNoise | None = None,
 ) -> Iterator[dict]:
     """Yield the records of ``policy_name``'s episodes ``specs`` as they finish (any order
     with several workers unless ``ordered``), each worker with one env
-    (``make_env(**env_kwargs)``) and the policy; the policy name is checked first, in this
-    process."""
+    (``make_env(**env_kwargs)``) and the policy, with ``noise`` on its actions (None: none); the
+    policy name is checked first, in this process."""
     check_policy(policy_name)
     if not specs:
         return
-    setup_args = (policy_name, env_kwargs or {})
+    setup_args = (policy_name, env_kwargs or {}, noise)
     with WorkerPool(PolicyEnv.build, setup_args, workers=max(1, min(workers, len(specs)))) as pool:
         yield from pool.imap(_episode_task, specs, ordered=ordered)

@@ -5,7 +5,8 @@ Writes ``DIR/episodes.jsonl`` (one line per episode, flushed as it finishes, so 
 interrupted run keeps every finished episode and ``--resume`` continues it),
 ``DIR/summary.json``, ``DIR/success.png`` and ``DIR/targets.png``. Episode ``i`` of a run with
 seed ``S`` always gets the same pile, difficulty and logs, so the records do not depend on the
-number of worker processes.
+number of worker processes. ``--action-noise SIGMA`` (with ``--action-noise-parts``) perturbs
+every action the env steps with, to measure how the grasps survive perturbed commands.
 """
 
 from __future__ import annotations
@@ -18,12 +19,13 @@ from pathlib import Path
 from craneassist.argtypes import (
     HelpFormatter,
     description,
+    nonnegative_float,
     nonnegative_int,
     positive_int,
     unit_interval,
 )
 from craneassist.errors import InvalidInput
-from craneassist.rollout.episode import logs_range
+from craneassist.rollout.episode import ACTION_PARTS, ActionNoise, logs_range, parse_action_parts
 
 
 def evaluate(
@@ -39,6 +41,7 @@ def evaluate(
     env_kwargs: dict | None = None,
     library: str | None = None,
     library_placements: bool = False,
+    action_noise: ActionNoise | None = None,
 ) -> dict:
     """Run (or finish) an evaluation and write episodes.jsonl, summary.json and figures.
 
@@ -47,6 +50,7 @@ def evaluate(
     gets a fresh pile drawn from ``seed``. A library episode's placement (target position and
     yaw) comes from ``seed`` alone, or with ``library_placements`` from ``seed`` and the
     library's pile seeds, so that two libraries evaluated with one seed share no placements.
+    ``action_noise`` perturbs every action the env steps with (:class:`ActionNoise`).
     Returns the summary.
     """
     from dataclasses import replace
@@ -72,6 +76,8 @@ def evaluate(
     }
     if library_placements:
         meta["library_placements"] = True
+    if action_noise is not None:
+        meta["action_noise"] = action_noise.record()
     if library is not None:
         from craneassist.sim.config import EnvConfig
 
@@ -101,7 +107,7 @@ def evaluate(
         bar = tqdm(total=len(specs), initial=len(done), desc=f"eval {policy}", unit="ep")
     try:
         with path.open("a") as f:
-            for rec in run_specs(policy, todo, workers, env_kwargs):
+            for rec in run_specs(policy, todo, workers, env_kwargs, noise=action_noise):
                 f.write(json.dumps(rec) + "\n")
                 f.flush()
                 done[rec["episode"]] = rec
@@ -117,6 +123,8 @@ def evaluate(
     summary["policy"] = policy
     summary["seed"] = seed
     summary["difficulty"] = difficulty
+    if action_noise is not None:
+        summary["action_noise"] = action_noise.record()
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     plot_summary(records, summary, out, title=f"{policy}, d={difficulty}, seed {seed}")
     return summary
@@ -154,6 +162,22 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "evaluation of record in docs/results.md)",
     )
     parser.add_argument(
+        "--action-noise",
+        type=nonnegative_float,
+        default=0.0,
+        metavar="SIGMA",
+        help="add Gaussian noise of this std (fraction of full scale) to every action each tick, "
+        "clipped to [-1, 1], drawn from each episode's seed (default 0: none)",
+    )
+    parser.add_argument(
+        "--action-noise-parts",
+        type=parse_action_parts,
+        default=ACTION_PARTS,
+        metavar="PARTS",
+        help="which action parts --action-noise perturbs: letters of xyzrg (tip x, y, z, "
+        "rotator, grip; default all)",
+    )
+    parser.add_argument(
         "--workers", type=positive_int, default=os.cpu_count() or 1, help="worker processes"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -186,6 +210,9 @@ def run(args: argparse.Namespace) -> int:
         not args.no_progress,
         library=args.library,
         library_placements=args.library_placements,
+        action_noise=ActionNoise(args.action_noise, args.action_noise_parts)
+        if args.action_noise > 0
+        else None,
     )
     print(format_summary(summary))
     print(f"wrote {out}/episodes.jsonl, summary.json, success.png, targets.png")
