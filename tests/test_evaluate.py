@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from craneassist.rollout import (
     EPISODE_KEYS,
     episode_specs,
+    format_summary,
     parse_logs,
     read_records,
     summarize,
@@ -287,6 +288,10 @@ def test_action_noise_perturbs_the_episodes_the_same_way_on_any_workers(tmp_path
     assert run("z2", z, workers=2) == noisy  # drawn from each episode's seed, not the worker's
     summary = json.loads((tmp_path / "z1" / "summary.json").read_text())
     assert summary["action_noise"] == {"sigma": 0.3, "parts": "z"}
+    assert format_summary(summary).endswith("with action noise: std 0.3 of full scale on z")
+    assert "noise" not in format_summary(
+        json.loads((tmp_path / "clean" / "summary.json").read_text())
+    )
     with pytest.raises(ValueError, match="other settings"):  # resume with other noise
         run("z1", ActionNoise(0.1, "z"), resume=True)
 

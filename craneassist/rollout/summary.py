@@ -58,7 +58,8 @@ def summarize(records: list[dict]) -> dict:
 
 
 def format_summary(summary: dict) -> str:
-    """The summary as a few lines of text: overall success, then a table by pile size."""
+    """The summary as a few lines of text: overall success, then a table by pile size (and the
+    action noise the episodes ran with, if any)."""
     lines = [
         f"success {summary['success_rate']:.1%} of {summary['episodes']} "
         f"(95 % CI {summary['ci95'][0]:.1%}-{summary['ci95'][1]:.1%}), "
@@ -70,6 +71,9 @@ def format_summary(summary: dict) -> str:
         lines.append(
             f"{s:>12} | {v['episodes']:>8} | {v['success_rate']:>7.1%} | {v['mean_grasped']:.2f}"
         )
+    noise = summary.get("action_noise")
+    if noise:
+        lines.append(f"with action noise: std {noise['sigma']:g} of full scale on {noise['parts']}")
     return "\n".join(lines)
 
 
