@@ -8,12 +8,14 @@ import sys
 import time
 import zipfile
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from craneassist.rollout import (
     EPISODE_KEYS,
+    ActionNoise,
     episode_specs,
     format_summary,
     parse_logs,
@@ -236,10 +238,6 @@ def test_a_bad_policy_exits_2_at_once_with_one_line(tmp_path, make_policy, messa
     st.integers(0, 2**31 - 1),
 )
 def test_action_noise_stays_in_bounds_and_leaves_other_parts_exact(action, sigma, parts, seed):
-    import numpy as np
-
-    from craneassist.rollout import ActionNoise
-
     noise = ActionNoise(sigma, parts)
     a = np.array(action, dtype=np.float32)
     out = noise.apply(a, np.random.default_rng(seed), noise.mask())
@@ -254,15 +252,11 @@ def test_action_noise_stays_in_bounds_and_leaves_other_parts_exact(action, sigma
     ("sigma", "parts"), [(-0.1, "z"), (float("nan"), "z"), (0.1, ""), (0.1, "zq")]
 )
 def test_bad_action_noise_is_refused(sigma, parts):
-    from craneassist.rollout import ActionNoise
-
     with pytest.raises(ValueError, match="action noise"):
         ActionNoise(sigma, parts)
 
 
 def test_action_noise_perturbs_the_episodes_the_same_way_on_any_workers(tmp_path):
-    from craneassist.rollout import ActionNoise
-
     def run(name, noise, workers=1, **kw):
         evaluate(
             "servo",
